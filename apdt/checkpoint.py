@@ -1,0 +1,60 @@
+"""Checkpoints and data files: numpy archives without pickle, a SHA-256 manifest, atomic writes."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+class IntegrityError(ValueError):
+    """A file is missing or its content does not match the hash it was recorded with."""
+
+
+def sha256_file(path: str | os.PathLike) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def manifest_path(path: str | os.PathLike) -> Path:
+    return Path(f"{path}.json")
+
+
+def save_arrays(path: str | os.PathLike, arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> str:
+    """Write `path` (.npz) and its manifest `path.json`; returns the archive's SHA-256."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as handle:
+        np.savez(handle, **{k: np.asarray(v) for k, v in arrays.items()})
+    digest = sha256_file(tmp)
+    manifest = manifest_path(path)
+    tmp_manifest = manifest.with_name(manifest.name + ".tmp")
+    tmp_manifest.write_text(json.dumps({"sha256": digest, "meta": meta}, sort_keys=True, indent=1))
+    os.replace(tmp, path)
+    os.replace(tmp_manifest, manifest)
+    return digest
+
+
+def load_arrays(path: str | os.PathLike, expected_sha256: str | None = None
+                ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """Read what `save_arrays` wrote, refusing a missing file or one whose hash differs."""
+    path = Path(path)
+    manifest = manifest_path(path)
+    if not path.is_file() or not manifest.is_file():
+        raise IntegrityError(f"{path}: missing (or its manifest {manifest.name} is)")
+    recorded = json.loads(manifest.read_text())
+    expected = expected_sha256 or recorded["sha256"]
+    found = sha256_file(path)
+    if found != expected:
+        raise IntegrityError(f"{path}: corrupted, expected sha256 {expected}, found {found}")
+    with np.load(path, allow_pickle=False) as archive:
+        arrays = {k: archive[k] for k in archive.files}
+    return arrays, recorded["meta"]

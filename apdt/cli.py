@@ -1,0 +1,118 @@
+"""The `apdt` command line (SPEC §8). Bad input: one line naming what is wrong, exit code 2."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+EXIT_USAGE = 2
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """argparse that reports a usage error on one line (no usage block) and exits 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message}\n")
+
+
+class UsageError(ValueError):
+    """Raised by a verb for input that is wrong before any work starts."""
+
+
+def results_dir(args: argparse.Namespace) -> Path:
+    return Path(args.results or os.environ.get("APDT_RESULTS") or "results").resolve()
+
+
+def _simulate(args: argparse.Namespace) -> int:
+    from apdt import registry
+    from apdt.rollout import run_episodes
+    from apdt.scenario import Scenario
+
+    overrides = {}
+    if args.density is not None:
+        overrides["density"] = args.density
+    if args.num_users is not None:
+        overrides["num_users"] = args.num_users
+    scenario = Scenario.preset(args.preset, **overrides)
+    policies = [p for group in args.policy for p in group.split(",") if p]
+    algos = [registry.make(name, scenario=scenario, seed=args.seed) for name in policies]
+    if args.episodes < 1:
+        raise UsageError(f"--episodes={args.episodes}: must be >= 1")
+
+    population = (f"rho={scenario.density:g}" if scenario.dynamic else f"{scenario.num_users} users")
+    print(f"preset={args.preset} ({population}, channel={scenario.channel}, "
+          f"packet={scenario.packet_bits / 1e6:g} Mb, budget={scenario.energy_budget_j / 1e3:g} kJ) "
+          f"seed={args.seed}")
+    print(f"{'policy':>14} {'episode':>7} {'aoi':>8} {'energy_kj':>9} {'violation':>9} "
+          f"{'lower_bound':>11}")
+    summary = []
+    for name, algo in zip(policies, algos, strict=False):
+        def show(j: int, row: dict[str, float], name: str = name) -> None:
+            print(f"{name:>14} {j:>7d} {row['aoi']:>8.3f} {row['energy_kj']:>9.3f} "
+                  f"{int(row['violation']):>9d} {row['lower_bound_aoi']:>11.3f}", flush=True)
+
+        rows = run_episodes(scenario, algo, args.episodes, seed=args.seed,
+                            num_envs=args.num_envs, on_episode=show)
+        summary.append((name, {k: np.array([r[k] for r in rows]) for k in rows[0]}))
+
+    print(f"\nmean over {args.episodes} episodes (same users for every policy)")
+    print(f"{'policy':>14} {'aoi':>8} {'+-95%':>6} {'lower_bound':>11} {'aoi/bound':>9} "
+          f"{'energy_kj':>9} {'violation':>9} {'served':>7}")
+    for name, m in summary:
+        half = 1.96 * m["aoi"].std(ddof=1) / np.sqrt(len(m["aoi"])) if len(m["aoi"]) > 1 else 0.0
+        print(f"{name:>14} {m['aoi'].mean():>8.3f} {half:>6.3f} {m['lower_bound_aoi'].mean():>11.3f} "
+              f"{m['aoi'].mean() / m['lower_bound_aoi'].mean():>9.3f} {m['energy_kj'].mean():>9.3f} "
+              f"{m['violation'].mean():>9.2f} {m['served_fraction'].mean():>7.3f}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from apdt import registry
+    from apdt.scenario import PRESETS
+
+    parser = OneLineParser(prog="apdt", description="apdt-bench: re-run the APDT paper's experiments.")
+    parser.add_argument("--results", metavar="DIR",
+                        help="results folder (default: $APDT_RESULTS or ./results)")
+    verbs = parser.add_subparsers(dest="verb", required=True, metavar="VERB")
+
+    sim = verbs.add_parser("simulate", help="run policies in a scenario and print per-episode metrics",
+                           description="Run policies in one scenario; every policy meets the same "
+                                       "users (paired). Prints one line per episode and a summary.")
+    sim.add_argument("--preset", default="paper", choices=list(PRESETS),
+                     help="scenario preset (default: paper)")
+    population = sim.add_mutually_exclusive_group()
+    population.add_argument("--density", type=float, help="dynamic population with mean rho users")
+    population.add_argument("--num-users", type=int, help="fixed population of N users")
+    sim.add_argument("--policy", action="append", metavar="NAME",
+                     help=f"policy (repeat or comma-separate); one of {', '.join(registry.names())} "
+                          "(default: the heuristics)")
+    sim.add_argument("--episodes", type=int, default=10, help="episodes per policy (default: 10)")
+    sim.add_argument("--seed", type=int, default=0, help="run seed (default: 0)")
+    sim.add_argument("--num-envs", type=int, default=16,
+                     help="episodes simulated side by side (default: 16); results do not depend on it")
+    sim.set_defaults(run=_simulate, policy=None)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if getattr(args, "policy", "unset") is None:
+        args.policy = ["hover-oldest,fly-oldest,random"]
+    try:
+        return args.run(args)
+    except (UsageError, ValueError) as error:
+        print(f"apdt {args.verb}: error: {error}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

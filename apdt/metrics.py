@@ -1,0 +1,64 @@
+"""Per-episode metrics and run summaries with the fixed MLflow keys of SPEC §5.1."""
+
+from __future__ import annotations
+
+import numpy as np
+
+EPISODE_KEYS = ("aoi", "energy_kj", "violation", "energy_excess_kj", "served_fraction",
+                "lower_bound_aoi", "num_users_mean")
+SUMMARY_KEYS = ("final_aoi", "final_violation_rate", "convergence_episode")
+
+
+def episode_metrics(mean_aoi: np.ndarray, energy_j: np.ndarray, served: np.ndarray,
+                    num_users: np.ndarray, lower_bound_aoi: np.ndarray,
+                    budget_j: float) -> list[dict[str, float]]:
+    """Metrics of each env's episode from per-slot arrays of shape (T, num_envs).
+
+    `served_fraction` counts served slots among the slots with at least one user present.
+    """
+    total_j = energy_j.sum(axis=0)
+    occupied = (num_users > 0).sum(axis=0)
+    served_fraction = np.where(occupied > 0, served.sum(axis=0) / np.maximum(occupied, 1), 0.0)
+    rows = {
+        "aoi": mean_aoi.mean(axis=0),
+        "energy_kj": total_j / 1e3,
+        "violation": (total_j > budget_j).astype(float),
+        "energy_excess_kj": np.maximum(total_j - budget_j, 0.0) / 1e3,
+        "served_fraction": served_fraction,
+        "lower_bound_aoi": lower_bound_aoi.mean(axis=0),
+        "num_users_mean": num_users.mean(axis=0),
+    }
+    return [{k: float(v[i]) for k, v in rows.items()} for i in range(total_j.shape[0])]
+
+
+def final_window(num_episodes: int) -> int:
+    """The last 10 % of a run's episodes (at least one)."""
+    return max(1, int(round(0.1 * num_episodes)))
+
+
+def final_aoi(aoi: np.ndarray) -> float:
+    aoi = np.asarray(aoi, float)
+    return float(aoi[-final_window(len(aoi)):].mean())
+
+
+def final_violation_rate(violation: np.ndarray) -> float:
+    violation = np.asarray(violation, float)
+    return float(violation[-final_window(len(violation)):].mean())
+
+
+def convergence_episode(aoi: np.ndarray, window: int = 10, tolerance: float = 0.05) -> int:
+    """First episode index from which the trailing `window`-episode mean of `aoi` stays within
+    `tolerance` of `final_aoi` (the index is where that window ends; windows shrink at the start)."""
+    aoi = np.asarray(aoi, float)
+    target = final_aoi(aoi)
+    csum = np.concatenate([[0.0], np.cumsum(aoi)])
+    ends = np.arange(1, len(aoi) + 1)
+    starts = np.maximum(ends - window, 0)
+    moving = (csum[ends] - csum[starts]) / (ends - starts)
+    outside = np.nonzero(np.abs(moving - target) > tolerance * abs(target))[0]
+    return 0 if len(outside) == 0 else int(outside[-1] + 1)
+
+
+def run_summary(aoi: np.ndarray, violation: np.ndarray) -> dict[str, float]:
+    return {"final_aoi": final_aoi(aoi), "final_violation_rate": final_violation_rate(violation),
+            "convergence_episode": float(convergence_episode(aoi))}

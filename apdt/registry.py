@@ -1,0 +1,153 @@
+"""One interface and one registry for every method the suite compares (SPEC §4).
+
+The harness drives every algorithm through the same life cycle and never branches on its name:
+
+    algo = make(name, config, scenario=target, seed=seed)
+    algo.pretrain(setup)                   # once per (algorithm, seed); no-op for heuristics
+    for each online episode:
+        obs = env.reset(); algo.begin_episode(obs)
+        until truncated: a = algo.act(obs); obs = env.step(a); algo.observe(transition)
+        metrics = algo.end_episode()       # online learners update here or in observe
+    algo.save(path) / algo.load(path)
+
+Observations and actions carry a leading batch axis (one row per env of a `BatchedUavAoi`).
+"""
+
+from __future__ import annotations
+
+import abc
+import dataclasses
+import importlib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+
+from apdt.checkpoint import load_arrays, save_arrays
+from apdt.scenario import Scenario
+
+Observation = dict[str, np.ndarray]
+
+
+@dataclass(frozen=True)
+class Transition:
+    """One slot of a batch of envs, as the rollout hands it to `Algorithm.observe`."""
+
+    obs: Observation
+    action: np.ndarray
+    reward: np.ndarray
+    cost: np.ndarray
+    next_obs: Observation
+    truncated: np.ndarray
+    info: dict[str, np.ndarray]
+
+
+@dataclass(frozen=True)
+class PretrainSetup:
+    """What pre-training may use: the training scenarios, the run seed, and offline datasets."""
+
+    scenarios: tuple[Scenario, ...]
+    seed: int
+    datasets: dict[str, Path] = field(default_factory=dict)
+    """Training-scenario name -> dataset file (for the offline sequence models)."""
+
+
+@dataclass(frozen=True)
+class NoConfig:
+    """For algorithms without settings."""
+
+
+class Algorithm(abc.ABC):
+    """Base class of every method. Subclasses set `name` and `config_cls` and implement `act`."""
+
+    name: ClassVar[str]
+    config_cls: ClassVar[type] = NoConfig
+
+    def __init__(self, config: Any, scenario: Scenario, seed: int) -> None:
+        self.config = config
+        self.scenario = scenario
+        self.seed = seed
+
+    def pretrain(self, setup: PretrainSetup) -> dict[str, float]:
+        """Learn before deployment; returns summary metrics. Methods with nothing to learn keep this."""
+        return {}
+
+    def begin_episode(self, obs: Observation) -> None:
+        """Called after every env reset, before the first `act`."""
+
+    @abc.abstractmethod
+    def act(self, obs: Observation) -> np.ndarray:
+        """Actions in [-1, 1]^3, shape (num_envs, 3)."""
+
+    def observe(self, transition: Transition) -> None:
+        """Called after every slot; sequence models extend their context, online learners store it."""
+
+    def end_episode(self) -> dict[str, float]:
+        """Called when the episode is truncated; returns per-episode metrics (e.g. `lambda`, `loss`)."""
+        return {}
+
+    # ------------------------------------------------------------------ persistence
+    def state(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        """Arrays and JSON-able values that `restore` needs; stateless methods keep the default."""
+        return {}, {}
+
+    def restore(self, arrays: dict[str, np.ndarray], values: dict[str, Any]) -> None:
+        """Inverse of `state`."""
+
+    def save(self, path: str | Path) -> str:
+        arrays, values = self.state()
+        meta = {"algorithm": self.name, "config": dataclasses.asdict(self.config), "seed": self.seed,
+                "values": values}
+        return save_arrays(path, arrays, meta)
+
+    def load(self, path: str | Path) -> None:
+        arrays, meta = load_arrays(path)
+        if meta["algorithm"] != self.name:
+            raise ValueError(f"{path}: checkpoint of {meta['algorithm']!r}, not {self.name!r}")
+        self.restore(arrays, meta["values"])
+
+
+#: Built-in algorithms: name -> "module:Class", imported on first use.
+_REGISTRY: dict[str, str] = {
+    "hover-oldest": "baselines.heuristics:HoverOldest",
+    "fly-oldest": "baselines.heuristics:FlyOldest",
+    "random": "baselines.heuristics:RandomPolicy",
+}
+
+
+def register(name: str, target: str) -> None:
+    """Add an algorithm: `target` is "module:Class" of an `Algorithm` subclass."""
+    _REGISTRY[name] = target
+
+
+def names() -> list[str]:
+    return list(_REGISTRY)
+
+
+def algorithm_class(name: str) -> type[Algorithm]:
+    if name not in _REGISTRY:
+        raise ValueError(f"algorithm={name!r}: unknown, choose one of {', '.join(_REGISTRY)}")
+    module, _, attr = _REGISTRY[name].partition(":")
+    return getattr(importlib.import_module(module), attr)
+
+
+def build_config(cls: type[Algorithm], config: Any = None) -> Any:
+    """A config dataclass from None (defaults), a dict of overrides, or an instance."""
+    if config is None:
+        return cls.config_cls()
+    if isinstance(config, cls.config_cls):
+        return config
+    if not isinstance(config, dict):
+        raise ValueError(f"{cls.name}.config: expected a dict or {cls.config_cls.__name__}")
+    known = {f.name for f in dataclasses.fields(cls.config_cls)}
+    for key in config:
+        if key not in known:
+            raise ValueError(f"{cls.name}.config.{key}: unknown field")
+    return cls.config_cls(**config)
+
+
+def make(name: str, config: Any = None, *, scenario: Scenario, seed: int = 0) -> Algorithm:
+    """Instantiate a registered algorithm for the scenario it will be deployed in."""
+    cls = algorithm_class(name)
+    return cls(build_config(cls, config), scenario, seed)

@@ -1,0 +1,56 @@
+"""The one episode loop every algorithm runs through, producing the SPEC §5.1 metrics."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from apdt.env import BatchedUavAoi
+from apdt.metrics import episode_metrics
+from apdt.registry import Algorithm, Transition
+from apdt.scenario import Scenario
+from apdt.seeding import derive_seed
+
+
+def rollout(env: BatchedUavAoi, algo: Algorithm, seed: int | None = None) -> list[dict[str, float]]:
+    """One episode in every env of the batch; returns one metrics row per env."""
+    obs = env.reset(seed)
+    algo.begin_episode(obs)
+    horizon, n = env.scenario.horizon, env.num_envs
+    trace = {k: np.zeros((horizon, n)) for k in ("mean_aoi", "energy_j", "served", "num_users",
+                                                 "lower_bound_aoi")}
+    for t in range(horizon):
+        action = algo.act(obs)
+        next_obs, reward, cost, truncated, info = env.step(action)
+        for key, column in trace.items():
+            column[t] = info[key]
+        algo.observe(Transition(obs, action, reward, cost, next_obs, truncated, info))
+        obs = next_obs
+    extras = algo.end_episode()
+    rows = episode_metrics(trace["mean_aoi"], trace["energy_j"], trace["served"],
+                           trace["num_users"], trace["lower_bound_aoi"],
+                           env.scenario.energy_budget_j)
+    for row, episode_seed in zip(rows, env.episode_seeds, strict=False):
+        row.update(extras)
+        row["env_seed"] = int(episode_seed)
+    return rows
+
+
+def run_episodes(scenario: Scenario, algo: Algorithm, episodes: int, seed: int, num_envs: int = 1,
+                 role: str = "env:target",
+                 on_episode: Callable[[int, dict[str, float]], None] | None = None
+                 ) -> list[dict[str, float]]:
+    """`episodes` episodes in `scenario`; episode j meets the users of env seed base + j, where
+    base = derive_seed(seed, role), whatever the algorithm (paired comparisons)."""
+    if episodes < 1:
+        raise ValueError(f"episodes={episodes!r}: must be >= 1")
+    env = BatchedUavAoi(scenario, num_envs=min(num_envs, episodes), seed=derive_seed(seed, role))
+    rows: list[dict[str, float]] = []
+    while len(rows) < episodes:
+        for row in rollout(env, algo):
+            if len(rows) < episodes:
+                if on_episode is not None:
+                    on_episode(len(rows), row)
+                rows.append(row)
+    return rows

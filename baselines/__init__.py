@@ -1,0 +1,1 @@
+"""Comparison methods behind the one `apdt.registry.Algorithm` interface."""

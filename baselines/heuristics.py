@@ -1,0 +1,98 @@
+"""Model-based heuristics: what a simple rule reaches, drawn beside every learned method."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numba import njit
+
+from apdt.env.actions import encode_action
+from apdt.env.physics import DMAX, physics_vector, serves
+from apdt.registry import Algorithm, NoConfig, Observation
+from apdt.seeding import derive_seed
+
+
+def oldest_rows(obs: Observation) -> tuple[np.ndarray, np.ndarray]:
+    """Row of the max-AoI present user in each env (earliest arrival on ties) and K(t)."""
+    aoi = np.where(obs["mask"], obs["users"][..., 2], -np.inf)
+    return aoi.argmax(axis=1), obs["mask"].sum(axis=1)
+
+
+class HoverOldest(Algorithm):
+    """Never fly (d = 0), serve the oldest user: round-robin when every user is in range."""
+
+    name = "hover-oldest"
+    config_cls = NoConfig
+
+    def act(self, obs: Observation) -> np.ndarray:
+        row, count = oldest_rows(obs)
+        zeros = np.zeros(len(row))
+        return encode_action(zeros, zeros, row, count, self.scenario.d_max_m)
+
+
+@dataclass(frozen=True)
+class FlyOldestConfig:
+    step_m: float = 1.0
+    """Resolution of the search for the shortest flight that serves the oldest user."""
+
+
+@njit(cache=True)
+def _shortest_serving_flight(uav, target, phys, step_m):
+    """Per env: the shortest flight toward the target after which it is served, else as far as
+    allowed (d_max, never past the target)."""
+    out = np.empty(uav.shape[0])
+    for e in range(uav.shape[0]):
+        dx, dy = target[e, 0] - uav[e, 0], target[e, 1] - uav[e, 1]
+        gap = math.hypot(dx, dy)
+        reach = min(phys[DMAX], gap)
+        out[e] = reach
+        steps = int(math.ceil(reach / step_m))
+        for j in range(steps + 1):
+            d = min(j * step_m, reach)
+            if serves(gap - d, d, phys):
+                out[e] = d
+                break
+    return out
+
+
+class FlyOldest(Algorithm):
+    """Fly toward the oldest user just far enough to serve it this slot (else d_max), serve it."""
+
+    name = "fly-oldest"
+    config_cls = FlyOldestConfig
+
+    def __init__(self, config: FlyOldestConfig, scenario, seed: int) -> None:
+        super().__init__(config, scenario, seed)
+        self._phys = physics_vector(scenario)
+
+    def act(self, obs: Observation) -> np.ndarray:
+        row, count = oldest_rows(obs)
+        target = obs["users"][np.arange(len(row)), row, :2]
+        distance = _shortest_serving_flight(obs["uav"], target, self._phys, self.config.step_m)
+        delta = target - obs["uav"]
+        angle = np.arctan2(delta[:, 1], delta[:, 0])
+        distance = np.where(count > 0, distance, 0.0)
+        return encode_action(distance, angle, row, count, self.scenario.d_max_m)
+
+
+class RandomPolicy(Algorithm):
+    """Uniform actions in [-1, 1]^3 from its own stream."""
+
+    name = "random"
+    config_cls = NoConfig
+
+    def __init__(self, config: NoConfig, scenario, seed: int) -> None:
+        super().__init__(config, scenario, seed)
+        self._rng = np.random.default_rng(derive_seed(seed, "policy:random"))
+
+    def act(self, obs: Observation) -> np.ndarray:
+        return self._rng.uniform(-1.0, 1.0, size=(obs["uav"].shape[0], 3))
+
+    def state(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        return {}, {"bit_generator": self._rng.bit_generator.state}
+
+    def restore(self, arrays: dict[str, np.ndarray], values: dict[str, Any]) -> None:
+        self._rng.bit_generator.state = values["bit_generator"]
