@@ -18,8 +18,9 @@ INFO_KEYS = ("cost", "energy_j", "energy_used_j", "energy_left_j", "flight_s", "
 
 
 @njit(cache=True)
-def _step(t, actions, phys, uav, aoi, pos, count, uid, prev_row, out_f, out_i):
-    """One slot for every env; updates uav and aoi in place, writes per-env results.
+def _step(t, actions, phys, uav, aoi, pos, count, uid, prev_row, out_f, out_i, users_next, mask_next):
+    """One slot for every env; updates uav and aoi in place, writes per-env results and the next
+    observation's users and mask (so the step reads the population buffers once).
 
     out_f columns: reward, energy, flight, hover, rate, required, mean_aoi
     out_i columns: target id, served, num_users
@@ -56,7 +57,13 @@ def _step(t, actions, phys, uav, aoi, pos, count, uid, prev_row, out_f, out_i):
         out_i[e, 1] = served
         out_i[e, 2] = n
         carry_aoi(aoi[e], count[e, t + 1], prev_row[e, t + 1], carried)
-        aoi[e, :] = carried
+        n_next = count[e, t + 1]
+        for k in range(aoi.shape[1]):
+            aoi[e, k] = carried[k]
+            users_next[e, k, 0] = pos[e, t + 1, k, 0]
+            users_next[e, k, 1] = pos[e, t + 1, k, 1]
+            users_next[e, k, 2] = carried[k]
+            mask_next[e, k] = k < n_next
 
 
 class BatchedUavAoi:
@@ -115,8 +122,10 @@ class BatchedUavAoi:
         if not np.all(np.isfinite(actions)):
             raise ValueError("actions: must be finite")
         pop, t = self.population, self.t
+        users = np.empty((self.num_envs, self.scenario.max_users, 3))
+        mask = np.empty((self.num_envs, self.scenario.max_users), bool)
         _step(t, actions, self.phys, self.uav, self.aoi, pop.pos, pop.count, pop.uid,
-              pop.prev_row, self._out_f, self._out_i)
+              pop.prev_row, self._out_f, self._out_i, users, mask)
         f, i = self._out_f, self._out_i
         energy = f[:, 1].copy()
         self.energy_used += energy
@@ -132,4 +141,5 @@ class BatchedUavAoi:
             "lower_bound_aoi": pop.lower_bound[:, t].copy(),
         }
         truncated = np.full(self.num_envs, self.t >= self.scenario.horizon)
-        return self.observation(), f[:, 0].copy(), energy, truncated, info
+        obs = {"uav": self.uav.copy(), "users": users, "mask": mask}
+        return obs, f[:, 0].copy(), energy, truncated, info

@@ -15,11 +15,11 @@ from apdt.scenario import Scenario
 def observation_space(scenario: Scenario) -> spaces.Dict:
     hw, k = scenario.half_width_m, scenario.max_users
     low = np.tile([-hw, -hw, 0.0], (k, 1))
-    high = np.tile([hw, hw, np.inf], (k, 1))
+    high = np.tile([hw, hw, scenario.horizon + 1.0], (k, 1))  # AoI grows at most 1 per slot from 1
     return spaces.Dict({
         "uav": spaces.Box(-hw, hw, (2,), np.float64),
         "users": spaces.Box(low, high, (k, 3), np.float64),
-        "mask": spaces.Box(False, True, (k,), bool),
+        "mask": spaces.Box(0, 1, (k,), np.bool_),
     })
 
 

@@ -18,6 +18,7 @@ import numpy as np
 from numba import njit
 
 from apdt.env.physics import GM_AH, GM_AS, GM_MEAN, GM_SH, GM_SS, HALF, SLOT, SPREAD, physics_vector
+from apdt.env.rng import below, normal, poisson, seed_state, uniform_between
 from apdt.scenario import Scenario
 
 #: Stream id of the population process inside an episode seed (see `stream_seeds`).
@@ -25,13 +26,13 @@ POPULATION_STREAM = 0x9E3779B9
 
 
 def stream_seeds(episode_seeds: np.ndarray, stream: int) -> np.ndarray:
-    """32-bit seeds for one random stream of each episode (splitmix64 of seed and stream id)."""
+    """64-bit seeds for one random stream of each episode (splitmix64 of seed and stream id)."""
     z = (np.asarray(episode_seeds, dtype=np.uint64) * np.uint64(0x9E3779B97F4A7C15)
          + np.uint64(stream))
     z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
     z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
     z = z ^ (z >> np.uint64(31))
-    return (z >> np.uint64(32)).astype(np.uint32)
+    return z
 
 
 @dataclass
@@ -74,18 +75,19 @@ def _generate(seeds, phys, horizon, fixed_users, density, arrival_rate, static,
     mean_heading = np.empty(max_users)
     ids = np.empty(max_users, np.int32)
     came_from = np.empty(max_users, np.int32)
+    state = np.empty(4, np.uint64)
     for e in range(seeds.shape[0]):
-        np.random.seed(seeds[e])
-        n = np.random.poisson(density) if dynamic else fixed_users
+        seed_state(seeds[e], state)
+        n = poisson(state, density) if dynamic else fixed_users
         dropped[e, :] = 0
         arrivals[e, :] = 0
         departures[e, :] = 0
         dropped[e, 0] = max(0, n - max_users)
         n = min(n, max_users)
         for k in range(n):
-            x[k] = np.random.uniform(-half, half)
-            y[k] = np.random.uniform(-half, half)
-            mean_heading[k] = np.random.uniform(0.0, 2.0 * math.pi)
+            x[k] = uniform_between(state, -half, half)
+            y[k] = uniform_between(state, -half, half)
+            mean_heading[k] = uniform_between(state, 0.0, 2.0 * math.pi)
             heading[k] = mean_heading[k]
             speed[k] = mean_speed
             ids[k] = k
@@ -98,9 +100,9 @@ def _generate(seeds, phys, horizon, fixed_users, density, arrival_rate, static,
                     nx, ny = x[k], y[k]
                     if not static:
                         speed[k] = max(0.0, a_s * speed[k] + (1.0 - a_s) * mean_speed
-                                       + noise_s * np.random.standard_normal())
+                                       + noise_s * normal(state))
                         heading[k] = (a_h * heading[k] + (1.0 - a_h) * mean_heading[k]
-                                      + noise_h * np.random.standard_normal())
+                                      + noise_h * normal(state))
                         nx += slot * speed[k] * math.cos(heading[k])
                         ny += slot * speed[k] * math.sin(heading[k])
                     if dynamic:
@@ -123,22 +125,22 @@ def _generate(seeds, phys, horizon, fixed_users, density, arrival_rate, static,
                     kept += 1
                 n = kept
                 if dynamic:
-                    for _ in range(np.random.poisson(arrival_rate)):
-                        side = np.random.randint(0, 4)
-                        along = np.random.uniform(-half, half)
-                        turn = np.random.uniform(-spread, spread)
+                    for _ in range(poisson(state, arrival_rate)):
+                        side = below(state, 4)
+                        along = uniform_between(state, -half, half)
+                        turn = uniform_between(state, -spread, spread)
                         if n >= max_users:
                             dropped[e, t] += 1
                             continue
                         if side == 0:
-                            x[n], y[n], normal = -half, along, 0.0
+                            x[n], y[n], inward = -half, along, 0.0
                         elif side == 1:
-                            x[n], y[n], normal = half, along, math.pi
+                            x[n], y[n], inward = half, along, math.pi
                         elif side == 2:
-                            x[n], y[n], normal = along, -half, 0.5 * math.pi
+                            x[n], y[n], inward = along, -half, 0.5 * math.pi
                         else:
-                            x[n], y[n], normal = along, half, -0.5 * math.pi
-                        mean_heading[n] = normal + turn
+                            x[n], y[n], inward = along, half, -0.5 * math.pi
+                        mean_heading[n] = inward + turn
                         heading[n] = mean_heading[n]
                         speed[n] = mean_speed
                         ids[n] = next_id
