@@ -21,7 +21,7 @@ class OneLineParser(argparse.ArgumentParser):
 
 
 class UsageError(ValueError):
-    """Raised by a verb for input that is wrong before any work starts."""
+    """Raised by a verb, before any work starts, for input that is wrong (exit code 2)."""
 
 
 def results_dir(args: argparse.Namespace) -> Path:
@@ -38,11 +38,16 @@ def _simulate(args: argparse.Namespace) -> int:
         overrides["density"] = args.density
     if args.num_users is not None:
         overrides["num_users"] = args.num_users
-    scenario = Scenario.preset(args.preset, **overrides)
-    policies = [p for group in args.policy for p in group.split(",") if p]
-    algos = [registry.make(name, scenario=scenario, seed=args.seed) for name in policies]
     if args.episodes < 1:
         raise UsageError(f"--episodes={args.episodes}: must be >= 1")
+    if args.num_envs < 1:
+        raise UsageError(f"--num-envs={args.num_envs}: must be >= 1")
+    policies = [p for group in args.policy for p in group.split(",") if p]
+    try:
+        scenario = Scenario.preset(args.preset, **overrides)
+        algos = [registry.make(name, scenario=scenario, seed=args.seed) for name in policies]
+    except ValueError as error:
+        raise UsageError(str(error)) from None
 
     population = (f"rho={scenario.density:g}" if scenario.dynamic else f"{scenario.num_users} users")
     print(f"preset={args.preset} ({population}, channel={scenario.channel}, "
@@ -106,7 +111,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         args.policy = ["hover-oldest,fly-oldest,random"]
     try:
         return args.run(args)
-    except (UsageError, ValueError) as error:
+    except UsageError as error:
         print(f"apdt {args.verb}: error: {error}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:

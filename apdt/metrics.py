@@ -12,23 +12,23 @@ SUMMARY_KEYS = ("final_aoi", "final_violation_rate", "convergence_episode")
 def episode_metrics(mean_aoi: np.ndarray, energy_j: np.ndarray, served: np.ndarray,
                     num_users: np.ndarray, lower_bound_aoi: np.ndarray,
                     budget_j: float) -> list[dict[str, float]]:
-    """Metrics of each env's episode from per-slot arrays of shape (T, num_envs).
+    """Metrics of each env's episode from per-slot arrays of shape (num_envs, T).
 
     `served_fraction` counts served slots among the slots with at least one user present.
     """
-    total_j = energy_j.sum(axis=0)
-    occupied = (num_users > 0).sum(axis=0)
-    served_fraction = np.where(occupied > 0, served.sum(axis=0) / np.maximum(occupied, 1), 0.0)
+    total_j = energy_j.sum(axis=1)
+    occupied = (num_users > 0).sum(axis=1)
+    served_fraction = np.where(occupied > 0, served.sum(axis=1) / np.maximum(occupied, 1), 0.0)
     rows = {
-        "aoi": mean_aoi.mean(axis=0),
+        "aoi": mean_aoi.mean(axis=1),
         "energy_kj": total_j / 1e3,
         "violation": (total_j > budget_j).astype(float),
         "energy_excess_kj": np.maximum(total_j - budget_j, 0.0) / 1e3,
         "served_fraction": served_fraction,
-        "lower_bound_aoi": lower_bound_aoi.mean(axis=0),
-        "num_users_mean": num_users.mean(axis=0),
+        "lower_bound_aoi": lower_bound_aoi.mean(axis=1),
+        "num_users_mean": num_users.mean(axis=1),
     }
-    return [{k: float(v[i]) for k, v in rows.items()} for i in range(total_j.shape[0])]
+    return [{k: float(v[i]) for k, v in rows.items()} for i in range(len(total_j))]
 
 
 def final_window(num_episodes: int) -> int:

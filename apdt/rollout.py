@@ -18,13 +18,14 @@ def rollout(env: BatchedUavAoi, algo: Algorithm, seed: int | None = None) -> lis
     obs = env.reset(seed)
     algo.begin_episode(obs)
     horizon, n = env.scenario.horizon, env.num_envs
-    trace = {k: np.zeros((horizon, n)) for k in ("mean_aoi", "energy_j", "served", "num_users",
+    # (env, slot): each env's episode is one contiguous row, so its sums do not depend on the batch size
+    trace = {k: np.zeros((n, horizon)) for k in ("mean_aoi", "energy_j", "served", "num_users",
                                                  "lower_bound_aoi")}
     for t in range(horizon):
         action = algo.act(obs)
         next_obs, reward, cost, truncated, info = env.step(action)
-        for key, column in trace.items():
-            column[t] = info[key]
+        for key, per_env in trace.items():
+            per_env[:, t] = info[key]
         algo.observe(Transition(obs, action, reward, cost, next_obs, truncated, info))
         obs = next_obs
     extras = algo.end_episode()

@@ -126,8 +126,8 @@ class Scenario:
         if (self.num_users is None) == (self.density is None):
             bad("num_users", "exactly one of num_users / density must be set")
         if self.num_users is not None and (not isinstance(self.num_users, int)
-                                           or not 0 <= self.num_users <= self.max_users):
-            bad("num_users", f"must be an integer in [0, max_users={self.max_users}]")
+                                           or not 1 <= self.num_users <= self.max_users):
+            bad("num_users", f"must be an integer in [1, max_users={self.max_users}]")
         if self.density is not None and (not math.isfinite(self.density) or not 0 < self.density
                                          <= self.max_users):
             bad("density", f"must be in (0, max_users={self.max_users}]")

@@ -4,8 +4,7 @@ import numpy as np
 import pytest
 
 from apdt.env.actions import decode_action, encode_action
-from apdt.env.physics import (achievable_rate, channel_gain, physics_vector, serves,
-                              slot_energy)
+from apdt.env.physics import achievable_rate, channel_gain, physics_vector, serves, slot_energy
 from apdt.scenario import Scenario
 
 PAPER = physics_vector(Scenario.preset("paper"))
@@ -33,7 +32,7 @@ def test_alhourani_urban_serves_to_about_1_1_km_when_hovering():
 
 
 def test_service_threshold_is_the_rate_inequality():
-    # LoS: N/delta_h <= B log2(1 + beta0 P / (sigma^2 d^2))  <=>  d^2 <= beta0 P / (sigma^2 (2^(N/(B dh)) - 1))
+    # LoS: N/dh <= B log2(1 + beta0 P / (sigma^2 d^2))  <=>  d^2 <= beta0 P / (sigma^2 (2^(N/(B dh)) - 1))
     for distance in (0.0, 20.0, 40.0):
         hover = 5.0 - distance / 20.0
         d2_max = 1e-5 * 0.5 / (1e-14 * (2 ** (30e6 / (1e6 * hover)) - 1))
