@@ -76,6 +76,62 @@ def _simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _int_list(text: str, option: str) -> list[int]:
+    try:
+        return [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise UsageError(f"{option}={text!r}: expected comma-separated integers") from None
+
+
+def _collect(args: argparse.Namespace) -> int:
+    from apdt import registry
+    from apdt.checkpoint import IntegrityError
+    from apdt.datasets import Dataset, collect
+    from apdt.registry import PretrainSetup
+    from apdt.scenario import Scenario
+
+    users = _int_list(args.users, "--users")
+    if not users:
+        raise UsageError("--users: give at least one training population")
+    if args.noise < 0:
+        raise UsageError(f"--noise={args.noise}: must be >= 0")
+    if args.pretrain_episodes is not None and args.pretrain_episodes < 1:
+        raise UsageError(f"--pretrain-episodes={args.pretrain_episodes}: must be >= 1")
+    overrides = {} if args.pretrain_episodes is None else {"pretrain_episodes": args.pretrain_episodes}
+    try:
+        scenarios = [Scenario.preset(args.preset, num_users=n) for n in users]
+        if args.expert_steps < scenarios[0].horizon:
+            raise ValueError(f"--expert-steps={args.expert_steps}: must be at least one episode "
+                             f"({scenarios[0].horizon} slots)")
+        experts = [registry.make("td3-lag", overrides, scenario=s, seed=args.seed) for s in scenarios]
+    except ValueError as error:
+        raise UsageError(str(error)) from None
+
+    root = results_dir(args)
+    for n, scenario, expert in zip(users, scenarios, experts, strict=True):
+        stem = f"{args.preset}-u{n}-s{args.seed}"
+        path = root / "datasets" / f"{stem}.npz"
+        if path.exists():
+            try:
+                existing = Dataset.load(path)
+                print(f"{path}: exists ({existing.num_episodes} episodes), kept")
+                continue
+            except IntegrityError as error:
+                print(f"{error}; collecting again", file=sys.stderr)
+        summary = expert.pretrain(PretrainSetup(
+            (scenario,), seed=args.seed, checkpoint=root / "checkpoints" / "td3-lag-expert" / f"{stem}.npz"))
+        print(f"td3-lag on {n} users: {summary['pretrain_episodes']:.0f} episodes, converged "
+              f"{bool(summary['pretrain_converged'])}, final aoi {summary['pretrain_final_aoi']:.3f}")
+        expert.learning = False
+        data = collect(expert, scenario, args.expert_steps, seed=args.seed, noise_std=args.noise,
+                       num_envs=args.num_envs)
+        digest = data.save(path)
+        print(f"{path}: {data.num_episodes}/{data.meta['collected_episodes']} episodes kept "
+              f"({data.meta['kept_fraction']:.0%} within the budget), mean aoi "
+              f"{data.meta['mean_aoi_kept']:.3f}, sha256 {digest}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from apdt import registry
     from apdt.scenario import PRESETS
@@ -101,6 +157,22 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--num-envs", type=int, default=16,
                      help="episodes simulated side by side (default: 16); results do not depend on it")
     sim.set_defaults(run=_simulate, policy=None)
+
+    col = verbs.add_parser("collect", help="train TD3-Lag experts and collect the offline datasets",
+                           description="For each training population: train TD3-Lag to convergence (resuming "
+                                       "from its checkpoint), then collect expert episodes with small action "
+                                       "noise and keep those within the budget, under <results>/datasets/.")
+    col.add_argument("--preset", default="binding", choices=list(PRESETS),
+                     help="scenario preset of the training scenarios (default: binding)")
+    col.add_argument("--users", default="11,13,15", help="fixed populations (default: 11,13,15)")
+    col.add_argument("--expert-steps", type=int, default=100_000,
+                     help="slots collected per training scenario (default: 100000, the paper's)")
+    col.add_argument("--noise", type=float, default=0.05,
+                     help="std of the Gaussian action noise while collecting (default: 0.05)")
+    col.add_argument("--pretrain-episodes", type=int, help="cap on TD3-Lag's training episodes")
+    col.add_argument("--seed", type=int, default=0, help="run seed (default: 0)")
+    col.add_argument("--num-envs", type=int, default=16, help="episodes collected side by side")
+    col.set_defaults(run=_collect)
     return parser
 
 

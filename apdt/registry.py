@@ -18,6 +18,7 @@ from __future__ import annotations
 import abc
 import dataclasses
 import importlib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
@@ -51,6 +52,10 @@ class PretrainSetup:
     seed: int
     datasets: dict[str, Path] = field(default_factory=dict)
     """Training-scenario name -> dataset file (for the offline sequence models)."""
+    checkpoint: Path | None = None
+    """Where pre-training saves its progress, and resumes from if a checkpoint is already there."""
+    log: Callable[[str], None] = print
+    """Where progress lines go (one per batched episode)."""
 
 
 @dataclass(frozen=True)
@@ -113,6 +118,9 @@ _REGISTRY: dict[str, str] = {
     "hover-oldest": "baselines.heuristics:HoverOldest",
     "fly-oldest": "baselines.heuristics:FlyOldest",
     "random": "baselines.heuristics:RandomPolicy",
+    "td3-lag": "baselines.td3_lag:TD3Lag",
+    "sac-lag": "baselines.sac_lag:SACLag",
+    "ipo": "baselines.ipo:IPO",
 }
 
 

@@ -1,0 +1,124 @@
+"""Expert datasets (SPEC §5): trajectories of a trained policy, in-budget episodes only, stored as a
+numpy archive without pickle and a SHA-256 manifest, with K-step prompt segments drawn from them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from apdt.checkpoint import load_arrays, save_arrays
+from apdt.env.actions import encode_action
+from apdt.registry import Algorithm, Observation, Transition
+from apdt.rollout import run_episodes
+from apdt.scenario import Scenario
+from apdt.seeding import derive_seed
+
+PROMPT_LEN = 5
+"""K of the prompts (SPEC §4: K = 5)."""
+
+
+@dataclass
+class Dataset:
+    """Episodes on axis 0, slots on axis 1; raw physical units as the env returns them."""
+
+    uav: np.ndarray        # (N, T, 2) float32, metres
+    users: np.ndarray      # (N, T, K_max, 3) float32, (x, y, AoI) of present users, zero rows after them
+    mask: np.ndarray       # (N, T, K_max) bool
+    actions: np.ndarray    # (N, T, 3) float32 in [-1, 1], the user component at its bin centre
+    rewards: np.ndarray    # (N, T) float32, -mean AoI
+    costs: np.ndarray      # (N, T) float32, J
+    prompts: np.ndarray    # (P, 2) int64: (episode, first slot) of K-step segments
+    meta: dict[str, Any]
+
+    ARRAYS = ("uav", "users", "mask", "actions", "rewards", "costs", "prompts")
+
+    @property
+    def num_episodes(self) -> int:
+        return len(self.rewards)
+
+    def returns_to_go(self) -> np.ndarray:
+        """R-hat per slot: the sum of the remaining rewards."""
+        return np.flip(np.cumsum(np.flip(self.rewards, 1), 1), 1)
+
+    def costs_to_go(self) -> np.ndarray:
+        """C-hat per slot: the energy still to be spent."""
+        return np.flip(np.cumsum(np.flip(self.costs, 1), 1), 1)
+
+    def save(self, path: str | Path) -> str:
+        return save_arrays(path, {k: getattr(self, k) for k in self.ARRAYS}, self.meta)
+
+    @classmethod
+    def load(cls, path: str | Path, expected_sha256: str | None = None) -> Dataset:
+        """Refuses a missing file or one whose SHA-256 differs (from its manifest or `expected_sha256`)."""
+        arrays, meta = load_arrays(path, expected_sha256)
+        return cls(**{k: arrays[k] for k in cls.ARRAYS}, meta=meta)
+
+
+class _Recorder(Algorithm):
+    """Wraps a policy: adds Gaussian action noise and records every slot of every env."""
+
+    name = "recorder"
+
+    def __init__(self, policy: Algorithm, scenario: Scenario, noise_std: float, seed: int) -> None:
+        super().__init__(None, scenario, seed)
+        self.policy, self.noise_std = policy, noise_std
+        self.rng = np.random.default_rng(derive_seed(seed, "expert:noise"))
+        self.episodes: list[dict[str, np.ndarray]] = []
+        self._slots: list[dict[str, np.ndarray]] = []
+
+    def begin_episode(self, obs: Observation) -> None:
+        self.policy.begin_episode(obs)
+        self._slots = []
+
+    def act(self, obs: Observation) -> np.ndarray:
+        action = self.policy.act(obs)
+        return np.clip(action + self.rng.normal(0.0, self.noise_std, action.shape), -1.0, 1.0)
+
+    def observe(self, transition: Transition) -> None:
+        self.policy.observe(transition)
+        obs, info = transition.obs, transition.info
+        count = obs["mask"].sum(axis=1)
+        action = np.array(transition.action, float)
+        row = np.minimum(np.floor((action[:, 2] + 1.0) / 2.0 * count), np.maximum(count - 1, 0))
+        snapped = encode_action(np.zeros(len(count)), np.zeros(len(count)), row, count, 1.0)[:, 2]
+        action[:, 2] = np.where(count > 0, snapped, action[:, 2])  # the chosen row at its bin centre
+        self._slots.append({"uav": obs["uav"], "users": obs["users"], "mask": obs["mask"],
+                            "actions": action, "rewards": transition.reward, "costs": info["cost"]})
+
+    def end_episode(self) -> dict[str, float]:
+        stacked = {k: np.stack([s[k] for s in self._slots], axis=1) for k in self._slots[0]}
+        num_envs = len(stacked["rewards"])
+        self.episodes.extend({k: v[e] for k, v in stacked.items()} for e in range(num_envs))
+        return self.policy.end_episode()
+
+
+def collect(policy: Algorithm, scenario: Scenario, steps: int, seed: int, noise_std: float = 0.05,
+            num_envs: int = 16, prompts: int = 1000) -> Dataset:
+    """Run `policy` (not learning) with noise for `steps` slots, keep the in-budget episodes."""
+    if steps < scenario.horizon:
+        raise ValueError(f"expert_steps={steps}: must be at least one episode ({scenario.horizon} slots)")
+    episodes = steps // scenario.horizon
+    recorder = _Recorder(policy, scenario, noise_std, seed)
+    rows = run_episodes(scenario, recorder, episodes, seed=seed, num_envs=num_envs, role="env:expert")
+    keep = [j for j, r in enumerate(rows) if not r["violation"]]
+    kept = [recorder.episodes[j] for j in keep]
+    meta = {"scenario": scenario.to_dict(), "scenario_hash": scenario.config_hash(),
+            "policy": policy.name, "seed": seed, "noise_std": noise_std,
+            "collected_episodes": episodes, "kept_episodes": len(kept),
+            "kept_fraction": len(kept) / episodes,
+            "mean_aoi_kept": float(np.mean([rows[j]["aoi"] for j in keep])) if keep else float("nan"),
+            "prompt_len": PROMPT_LEN}
+    if not kept:
+        raise RuntimeError(f"no episode of {policy.name} stayed within the budget; nothing to keep")
+    arrays = {k: np.stack([ep[k] for ep in kept]) for k in kept[0]}
+    draw = np.random.default_rng(derive_seed(seed, "expert:prompts"))
+    starts = draw.integers(0, scenario.horizon - PROMPT_LEN + 1, size=prompts)
+    prompt_rows = np.stack([draw.integers(0, len(kept), size=prompts), starts], axis=1)
+    return Dataset(uav=arrays["uav"].astype(np.float32), users=arrays["users"].astype(np.float32),
+                   mask=arrays["mask"].astype(bool), actions=arrays["actions"].astype(np.float32),
+                   rewards=arrays["rewards"].astype(np.float32), costs=arrays["costs"].astype(np.float32),
+                   prompts=prompt_rows.astype(np.int64), meta=meta)

@@ -1,0 +1,1 @@
+"""What the learned baselines share: networks, storage, the Lagrange multiplier, the training loop."""

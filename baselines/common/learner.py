@@ -1,0 +1,217 @@
+"""The life cycle every learned safe-RL baseline shares: normalised inputs, the multiplier, learning
+on and off, and pre-training in the training scenarios with progress lines, checkpoints and resume.
+
+A subclass supplies `build()` (its networks), `policy(x, explore)`, `store(...)` (what it does with a
+slot), optionally `finish_episode()` (an update at the end of a batched episode), `multiplier` and
+`module_parts()` / `extra_state()` for checkpoints.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from apdt.checkpoint import manifest_path
+from apdt.env import BatchedUavAoi
+from apdt.features import budget_units, cost_units, flat_dim, flatten, reward_units
+from apdt.registry import Algorithm, Observation, PretrainSetup, Transition
+from apdt.rollout import rollout
+from apdt.scenario import Scenario
+from apdt.seeding import derive_seed
+from baselines.common.torch_state import (
+    load_module,
+    load_optimizer,
+        module_arrays,
+    optimizer_state,
+)
+
+
+@dataclass(frozen=True)
+class LearnerConfig:
+    """Settings every learned baseline has (defaults: see docs/baselines.md for their sources)."""
+
+    hidden: int = 256
+    """Width of the two hidden layers of every network."""
+    gamma: float = 0.99
+    """Discount factor."""
+    num_envs: int = 8
+    """Episodes simulated side by side during pre-training."""
+    pretrain_episodes: int = 960
+    """Most pre-training episodes, over all training scenarios together."""
+    convergence_block: int = 96
+    """Episodes per block of the convergence rule (a multiple of num_envs x scenarios keeps blocks even)."""
+    convergence_tolerance: float = 0.03
+    """Converged when a block's mean AoI is within this fraction of the previous block's ..."""
+    convergence_violation: float = 0.10
+    """... and at most this fraction of its episodes exceed the budget."""
+    checkpoint_every: int = 96
+    """Pre-training episodes between checkpoints (when a checkpoint path is given)."""
+    torch_threads: int = 1
+    """torch intra-op threads (1: parallel trials do not fight over cores; results stay bit-exact)."""
+
+
+class OnlineLearner(Algorithm):
+    """Base of TD3-Lag, SAC-Lag and IPO: learns during pre-training and keeps learning online."""
+
+    config: LearnerConfig
+
+    def __init__(self, config: LearnerConfig, scenario: Scenario, seed: int) -> None:
+        super().__init__(config, scenario, seed)
+        torch.set_num_threads(config.torch_threads)
+        self.rng = np.random.default_rng(derive_seed(seed, f"explore:{self.name}"))
+        # every torch draw after construction comes from this generator, never the global one
+        self.torch_rng = torch.Generator().manual_seed(derive_seed(seed, f"torch:{self.name}"))
+        self.obs_dim, self.act_dim = flat_dim(scenario), 3
+        self.target_scenario = scenario
+        self.learning = True
+        self.losses: dict[str, float] = {}
+        self.episode_cost = np.zeros(0)
+        self.progress: dict[str, Any] = {"round": 0, "history": []}
+        with torch.random.fork_rng(devices=[]):  # initial weights from the seed, global RNG untouched
+            torch.manual_seed(derive_seed(seed, f"torch-init:{self.name}"))
+            self.build()
+
+    # ------------------------------------------------------------------ hooks
+    def build(self) -> None:
+        raise NotImplementedError
+
+    def policy(self, x: np.ndarray, explore: bool) -> np.ndarray:
+        raise NotImplementedError
+
+    def store(self, x, action, reward, cost, next_x, truncated) -> None:
+        raise NotImplementedError
+
+    def finish_episode(self) -> None:
+        """Called at the end of a learning episode, after the multiplier's update."""
+
+    def module_parts(self) -> dict[str, torch.nn.Module | torch.optim.Optimizer]:
+        raise NotImplementedError
+
+    def extra_state(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        return {}, {}
+
+    def restore_extra(self, arrays: dict[str, np.ndarray], values: dict[str, Any]) -> None:
+        """Inverse of `extra_state`."""
+
+    # ------------------------------------------------------------------ the interface
+    def use_scenario(self, scenario: Scenario) -> None:
+        """Act (and measure the budget) in another scenario with the same observation width."""
+        if flat_dim(scenario) != self.obs_dim:
+            raise ValueError(f"scenario.max_users={scenario.max_users}: the networks were built for "
+                             f"{(self.obs_dim - 2) // 3}")
+        self.scenario = scenario
+        self.multiplier.budget = budget_units(scenario)
+
+    def begin_episode(self, obs: Observation) -> None:
+        self.episode_cost = np.zeros(len(obs["uav"]))
+
+    def act(self, obs: Observation) -> np.ndarray:
+        return self.policy(flatten(obs, self.scenario), explore=self.learning)
+
+    def observe(self, transition: Transition) -> None:
+        cost = cost_units(transition.cost, self.scenario)
+        self.episode_cost += cost
+        if self.learning:
+            self.store(flatten(transition.obs, self.scenario), np.asarray(transition.action, np.float32),
+                       reward_units(transition.reward), cost, flatten(transition.next_obs, self.scenario),
+                       transition.truncated)
+
+    def end_episode(self) -> dict[str, float]:
+        """`lambda` every episode; the latest losses when this episode learned."""
+        if not self.learning:
+            return {"lambda": float(self.multiplier.value)}
+        self.multiplier.update(float(self.episode_cost.mean()))
+        self.finish_episode()
+        return {"lambda": float(self.multiplier.value), **self.losses}
+
+    # ------------------------------------------------------------------ pre-training
+    def pretrain(self, setup: PretrainSetup) -> dict[str, float]:
+        return pretrain_in_scenarios(self, setup)
+
+    # ------------------------------------------------------------------ persistence
+    def state(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        arrays: dict[str, np.ndarray] = {"torch_rng": self.torch_rng.get_state().numpy().copy()}
+        values: dict[str, Any] = {"numpy_rng": self.rng.bit_generator.state,
+                                  "multiplier": self.multiplier.value, "progress": self.progress,
+                                  "optimizers": {}}
+        for name, part in self.module_parts().items():
+            if isinstance(part, torch.optim.Optimizer):
+                opt_arrays, values["optimizers"][name] = optimizer_state(name, part)
+                arrays.update(opt_arrays)
+            else:
+                arrays.update(module_arrays(name, part))
+        extra_arrays, values["extra"] = self.extra_state()
+        arrays.update(extra_arrays)
+        return arrays, values
+
+    def restore(self, arrays: dict[str, np.ndarray], values: dict[str, Any]) -> None:
+        for name, part in self.module_parts().items():
+            if isinstance(part, torch.optim.Optimizer):
+                load_optimizer(name, part, arrays, values["optimizers"][name])
+            else:
+                load_module(name, part, arrays)
+        self.torch_rng.set_state(torch.from_numpy(np.array(arrays["torch_rng"], dtype=np.uint8)))
+        self.rng.bit_generator.state = values["numpy_rng"]
+        self.multiplier.value = values["multiplier"]
+        self.progress = values["progress"]
+        self.restore_extra(arrays, values["extra"])
+
+
+def converged(history: list[dict[str, float]], config: LearnerConfig) -> bool:
+    """The stated rule: the last block's mean AoI is within the tolerance of the previous block's and
+    at most `convergence_violation` of the last block's episodes exceed the budget."""
+    block = config.convergence_block
+    if len(history) < 2 * block:
+        return False
+    last, prev = history[-block:], history[-2 * block:-block]
+    last_aoi = np.mean([r["aoi"] for r in last])
+    prev_aoi = np.mean([r["aoi"] for r in prev])
+    violation = np.mean([r["violation"] for r in last])
+    return bool(abs(last_aoi - prev_aoi) <= config.convergence_tolerance * prev_aoi
+                and violation <= config.convergence_violation)
+
+
+def pretrain_in_scenarios(algo: OnlineLearner, setup: PretrainSetup) -> dict[str, float]:
+    """Round robin over the training scenarios, one batched episode per round, until the convergence
+    rule holds or `pretrain_episodes` are spent. With `setup.checkpoint` it saves every
+    `checkpoint_every` episodes and, if a checkpoint is there, resumes from it exactly."""
+    config = algo.config
+    checkpoint = Path(setup.checkpoint) if setup.checkpoint else None
+    if checkpoint is not None and checkpoint.exists() and manifest_path(checkpoint).exists():
+        algo.load(checkpoint)
+        setup.log(f"{algo.name}: resumed at episode {len(algo.progress['history'])} from {checkpoint}")
+    envs = [BatchedUavAoi(s, config.num_envs, seed=0) for s in setup.scenarios]
+    bases = [derive_seed(setup.seed, f"env:train:{i}") for i in range(len(setup.scenarios))]
+    history = algo.progress["history"]
+    start = time.perf_counter()
+    saved_at = len(history)
+    while len(history) < config.pretrain_episodes and not converged(history, config):
+        r = algo.progress["round"]
+        which, lap = r % len(envs), r // len(envs)
+        algo.use_scenario(setup.scenarios[which])
+        rows = rollout(envs[which], algo, seed=bases[which] + lap * config.num_envs)
+        history.extend({"aoi": row["aoi"], "violation": row["violation"], "scenario": which}
+                       for row in rows)
+        algo.progress["round"] = r + 1
+        setup.log(f"{algo.name} pretrain ep {len(history):>5}/{config.pretrain_episodes} "
+                  f"scenario {which} aoi {np.mean([x['aoi'] for x in rows]):7.3f} "
+                  f"violation {np.mean([x['violation'] for x in rows]):4.2f} "
+                  f"lambda {algo.multiplier.value:7.3f} "
+                  + " ".join(f"{k} {v:.4g}" for k, v in algo.losses.items()))
+        if checkpoint is not None and len(history) - saved_at >= config.checkpoint_every:
+            algo.save(checkpoint)
+            saved_at = len(history)
+    if checkpoint is not None:
+        algo.save(checkpoint)
+    algo.use_scenario(algo.target_scenario)
+    block = history[-config.convergence_block:]
+    return {"pretrain_episodes": float(len(history)),
+            "pretrain_converged": float(converged(history, config)),
+            "pretrain_final_aoi": float(np.mean([r["aoi"] for r in block])) if block else float("nan"),
+            "pretrain_final_violation": float(np.mean([r["violation"] for r in block])) if block else 0.0,
+            "pretrain_wall_s": time.perf_counter() - start}

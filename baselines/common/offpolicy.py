@@ -1,0 +1,102 @@
+"""What TD3-Lag and SAC-Lag share: the replay buffer, warm-up, update cadence and target networks."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from apdt.features import budget_units
+from baselines.common.lagrange import Lagrange
+from baselines.common.learner import LearnerConfig, OnlineLearner
+from baselines.common.replay import ReplayBuffer
+
+
+@dataclass(frozen=True)
+class OffPolicyConfig(LearnerConfig):
+    buffer_size: int = 200_000
+    """Replay capacity in transitions."""
+    batch_size: int = 256
+    """Transitions per gradient update."""
+    warmup_steps: int = 4_000
+    """Transitions with uniform random actions before the first update."""
+    updates_per_transition: float = 0.25
+    """Gradient updates per stored transition (with 8 envs: 2 updates per slot)."""
+    tau: float = 0.005
+    """Polyak factor of the target networks."""
+    critic_lr: float = 1e-3
+    """Adam step size of the reward and cost critics."""
+    actor_lr: float = 3e-4
+    """Adam step size of the actor."""
+    lambda_init: float = 0.0
+    """Initial Lagrange multiplier."""
+    lambda_lr: float = 0.5
+    """Step size of the multiplier's ascent on (episode cost - budget) / T, in cost units."""
+
+
+class OffPolicyLearner(OnlineLearner):
+    config: OffPolicyConfig
+
+    def build(self) -> None:
+        c = self.config
+        self.buffer = ReplayBuffer(c.buffer_size, self.obs_dim, self.act_dim)
+        self.multiplier = Lagrange(c.lambda_init, c.lambda_lr, budget_units(self.scenario),
+                                   self.scenario.horizon)
+        self.seen = 0
+        self.update_debt = 0.0
+        self.updates = 0
+        self.build_networks()
+
+    def build_networks(self) -> None:
+        raise NotImplementedError
+
+    def greedy(self, x: torch.Tensor) -> torch.Tensor:
+        raise NotImplementedError
+
+    def explore(self, x: torch.Tensor) -> np.ndarray:
+        raise NotImplementedError
+
+    def update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
+        raise NotImplementedError
+
+    def policy(self, x: np.ndarray, explore: bool) -> np.ndarray:
+        if explore and self.seen < self.config.warmup_steps:
+            return self.rng.uniform(-1.0, 1.0, (len(x), self.act_dim))
+        with torch.no_grad():
+            obs = torch.from_numpy(x)
+            action = self.explore(obs) if explore else self.greedy(obs).numpy()
+        return np.clip(action, -1.0, 1.0).astype(np.float64)
+
+    def store(self, x, action, reward, cost, next_x, truncated) -> None:
+        self.buffer.add(x, action, reward, cost, next_x, np.zeros(len(x)))  # truncation bootstraps
+        self.seen += len(x)
+        if self.seen < self.config.warmup_steps:
+            return
+        self.update_debt += self.config.updates_per_transition * len(x)
+        while self.update_debt >= 1.0:
+            self.update_debt -= 1.0
+            raw = self.buffer.sample(self.config.batch_size, self.rng)
+            batch = {k: torch.from_numpy(v) for k, v in raw.items()}
+            self.losses = self.update(batch)
+            self.updates += 1
+
+    @staticmethod
+    def soft_update(target: torch.nn.Module, source: torch.nn.Module, tau: float) -> None:
+        with torch.no_grad():
+            for t, s in zip(target.parameters(), source.parameters(), strict=True):
+                t.mul_(1.0 - tau).add_(s, alpha=tau)
+
+    def lagrangian_actor_loss(self, q_reward: torch.Tensor, q_cost: torch.Tensor) -> torch.Tensor:
+        """(-Q_r + lambda Q_c) / (1 + lambda), the SPEC's scaled Lagrangian."""
+        lam = float(self.multiplier.value)
+        return ((-q_reward + lam * q_cost) / (1.0 + lam)).mean()
+
+    def extra_state(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        return self.buffer.state(), {"seen": self.seen, "update_debt": self.update_debt,
+                                     "updates": self.updates}
+
+    def restore_extra(self, arrays: dict[str, np.ndarray], values: dict[str, Any]) -> None:
+        self.buffer.restore(arrays)
+        self.seen, self.update_debt, self.updates = values["seen"], values["update_debt"], values["updates"]

@@ -1,0 +1,93 @@
+"""TD3-Lag: TD3 (Fujimoto et al. 2018) with a cost critic and a Lagrange multiplier.
+
+Defaults follow CleanRL's td3_continuous_action (policy noise 0.2, noise clip 0.5, policy delay 2,
+exploration noise 0.1, tau 0.005, batch 256, 256-unit layers) except for the shorter warm-up and the
+update ratio, sized for 100-slot episodes on a 2-core machine.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from baselines.common.nets import DeterministicActor, TwinQ, mlp
+from baselines.common.offpolicy import OffPolicyConfig, OffPolicyLearner
+
+
+@dataclass(frozen=True)
+class TD3LagConfig(OffPolicyConfig):
+    exploration_noise: float = 0.1
+    """Std of the Gaussian noise added to the actor's action while learning."""
+    policy_noise: float = 0.2
+    """Std of the target policy smoothing noise."""
+    noise_clip: float = 0.5
+    """Bound of the target policy smoothing noise."""
+    policy_delay: int = 2
+    """Critic updates per actor (and target) update."""
+
+
+class TD3Lag(OffPolicyLearner):
+    name = "td3-lag"
+    config_cls = TD3LagConfig
+    config: TD3LagConfig
+
+    def build_networks(self) -> None:
+        c = self.config
+        self.actor = DeterministicActor(self.obs_dim, self.act_dim, c.hidden)
+        self.q_reward = TwinQ(self.obs_dim, self.act_dim, c.hidden)
+        self.q_cost = mlp(self.obs_dim + self.act_dim, c.hidden, 1)
+        self.actor_target = copy.deepcopy(self.actor)
+        self.q_reward_target = copy.deepcopy(self.q_reward)
+        self.q_cost_target = copy.deepcopy(self.q_cost)
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=c.actor_lr)
+        self.critic_opt = torch.optim.Adam([*self.q_reward.parameters(), *self.q_cost.parameters()],
+                                           lr=c.critic_lr)
+
+    def module_parts(self):
+        return {"actor": self.actor, "q_reward": self.q_reward, "q_cost": self.q_cost,
+                "actor_target": self.actor_target, "q_reward_target": self.q_reward_target,
+                "q_cost_target": self.q_cost_target, "actor_opt": self.actor_opt,
+                "critic_opt": self.critic_opt}
+
+    def greedy(self, x: torch.Tensor) -> torch.Tensor:
+        return self.actor(x)
+
+    def explore(self, x: torch.Tensor) -> np.ndarray:
+        action = self.actor(x).numpy()
+        return action + self.rng.normal(0.0, self.config.exploration_noise, action.shape)
+
+    def update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
+        c = self.config
+        obs, act, next_obs = batch["obs"], batch["action"], batch["next_obs"]
+        with torch.no_grad():
+            noise = torch.randn(act.shape, generator=self.torch_rng) * c.policy_noise
+            noise = noise.clamp(-c.noise_clip, c.noise_clip)
+            next_act = (self.actor_target(next_obs) + noise).clamp(-1.0, 1.0)
+            q1_next, q2_next = self.q_reward_target(next_obs, next_act)
+            target_r = batch["reward"] + c.gamma * torch.min(q1_next, q2_next)
+            qc_next = self.q_cost_target(torch.cat([next_obs, next_act], 1)).squeeze(1)
+            target_c = batch["cost"] + c.gamma * qc_next
+        q1, q2 = self.q_reward(obs, act)
+        qc = self.q_cost(torch.cat([obs, act], 1)).squeeze(1)
+        critic_loss = F.mse_loss(q1, target_r) + F.mse_loss(q2, target_r) + F.mse_loss(qc, target_c)
+        self.critic_opt.zero_grad()
+        critic_loss.backward()
+        self.critic_opt.step()
+        losses = {"loss": critic_loss.item(), "loss_actor": self.losses.get("loss_actor", 0.0)}
+        if self.updates % c.policy_delay == 0:
+            pi = self.actor(obs)
+            q_r = self.q_reward(obs, pi)[0]
+            q_c = self.q_cost(torch.cat([obs, pi], 1)).squeeze(1)
+            actor_loss = self.lagrangian_actor_loss(q_r, q_c)
+            self.actor_opt.zero_grad()
+            actor_loss.backward()
+            self.actor_opt.step()
+            losses["loss_actor"] = actor_loss.item()
+            for target, source in ((self.actor_target, self.actor), (self.q_reward_target, self.q_reward),
+                                   (self.q_cost_target, self.q_cost)):
+                self.soft_update(target, source, c.tau)
+        return losses

@@ -1,0 +1,125 @@
+"""TD3-Lag, SAC-Lag and IPO: their shared parts by hand, determinism, checkpoints and resume."""
+
+import numpy as np
+import pytest
+import torch
+
+from apdt import registry
+from apdt.features import budget_units, cost_units, flatten, reward_units
+from apdt.registry import PretrainSetup
+from apdt.rollout import run_episodes
+from apdt.scenario import Scenario
+from baselines.common.lagrange import Lagrange
+from baselines.common.replay import ReplayBuffer
+from baselines.ipo import Barrier, gae
+
+LEARNERS = ("td3-lag", "sac-lag", "ipo")
+SMALL = Scenario.preset("binding", num_users=4, horizon=20)
+TINY = {"hidden": 16, "num_envs": 2, "pretrain_episodes": 8, "convergence_block": 4}
+OFF_POLICY_TINY = {**TINY, "warmup_steps": 40, "batch_size": 16, "buffer_size": 1000}
+
+
+def tiny(name: str) -> dict:
+    return TINY if name == "ipo" else OFF_POLICY_TINY
+
+
+def quiet(_: str) -> None:
+    pass
+
+
+def test_features_by_hand():
+    scenario = Scenario.preset("binding", num_users=2, max_users=3)
+    users = np.array([[[125.0, -250.0, 20.0], [0.0, 50.0, 1.0], [99.0, 99.0, 99.0]]])  # row 3 absent
+    obs = {"uav": np.array([[100.0, 100.0]]), "users": users, "mask": np.array([[True, True, False]])}
+    np.testing.assert_allclose(flatten(obs, scenario),
+                               [[0.4, 0.4, 0.5, -1.0, 2.0, 0.0, 0.2, 0.1, 0.0, 0.0, 0.0]], rtol=1e-6)
+    assert budget_units(scenario) == pytest.approx(50.0)  # (46750 - 100 * 400) / 135
+    np.testing.assert_allclose(cost_units(np.array([400.0, 535.0, 467.5]), scenario), [0, 1, 0.5])
+    np.testing.assert_allclose(reward_units(np.array([-10.0])), [-1.0])
+
+
+def test_lagrange_and_barrier_by_hand():
+    lam = Lagrange(init=0.0, lr=0.5, budget=50.0, horizon=100)
+    assert lam.update(60.0) == pytest.approx(0.5 * 10 / 100)
+    assert lam.update(40.0) == 0.0  # projected back to lambda >= 0
+    barrier = Barrier(t=1.0, floor=0.02, budget=50.0)
+    assert barrier.update(40.0) == pytest.approx(1 / 10)
+    assert barrier.update(60.0) == pytest.approx(1 / (0.02 * 50))  # infeasible: clipped slack
+
+
+def test_gae_by_hand():
+    rewards = np.array([[1.0], [2.0]])
+    values = np.array([[0.5], [1.0]])
+    adv, ret = gae(rewards, values, np.array([4.0]), gamma=0.5, lam=0.5)
+    delta1 = 2.0 + 0.5 * 4.0 - 1.0           # 3.0
+    delta0 = 1.0 + 0.5 * 1.0 - 0.5           # 1.0
+    np.testing.assert_allclose(adv[:, 0], [delta0 + 0.25 * delta1, delta1])
+    np.testing.assert_allclose(ret, adv + values)
+
+
+def test_replay_buffer_wraps_and_round_trips():
+    buf = ReplayBuffer(capacity=3, obs_dim=1, act_dim=1)
+    for k in range(2):
+        buf.add(np.full((2, 1), k), np.zeros((2, 1)), np.full(2, k), np.zeros(2), np.zeros((2, 1)),
+                np.zeros(2))
+    assert buf.size == 3 and buf.cursor == 1 and list(buf.reward) == [1.0, 0.0, 1.0]
+    other = ReplayBuffer(capacity=3, obs_dim=1, act_dim=1)
+    other.restore(buf.state())
+    np.testing.assert_array_equal(other.obs, buf.obs)
+    assert (other.size, other.cursor) == (3, 1)
+
+
+def _train(name: str, seed: int = 0, **overrides):
+    algo = registry.make(name, {**tiny(name), **overrides}, scenario=SMALL, seed=seed)
+    summary = algo.pretrain(PretrainSetup((SMALL, SMALL.replace(num_users=3)), seed=seed, log=quiet))
+    return algo, summary
+
+
+@pytest.mark.parametrize("name", LEARNERS)
+def test_same_seed_same_updates_and_metrics(name):
+    a, sa = _train(name)
+    b, sb = _train(name)
+    assert a.losses == b.losses and a.losses
+    for (key, x), (_, y) in zip(a.state()[0].items(), b.state()[0].items(), strict=True):
+        np.testing.assert_array_equal(x, y, err_msg=key)
+    sa.pop("pretrain_wall_s"), sb.pop("pretrain_wall_s")
+    assert sa == sb
+    rows_a = run_episodes(SMALL, a, 3, seed=5)
+    rows_b = run_episodes(SMALL, b, 3, seed=5)
+    assert rows_a == rows_b and all("lambda" in r for r in rows_a)
+    c, _ = _train(name, seed=1)
+    assert c.losses != a.losses
+
+
+@pytest.mark.parametrize("name", LEARNERS)
+def test_interrupted_pretraining_resumes_exactly(name, tmp_path):
+    whole, _ = _train(name)
+    ckpt = tmp_path / f"{name}.npz"
+    first = registry.make(name, {**tiny(name), "pretrain_episodes": 4, "checkpoint_every": 2},
+                          scenario=SMALL, seed=0)
+    first.pretrain(PretrainSetup((SMALL, SMALL.replace(num_users=3)), seed=0, checkpoint=ckpt, log=quiet))
+    lines: list[str] = []
+    resumed = registry.make(name, tiny(name), scenario=SMALL, seed=0)  # a new process, in effect
+    resumed.pretrain(PretrainSetup((SMALL, SMALL.replace(num_users=3)), seed=0, checkpoint=ckpt,
+                                   log=lines.append))
+    assert lines[0].startswith(f"{name}: resumed at episode 4")
+    for (key, x), (_, y) in zip(whole.state()[0].items(), resumed.state()[0].items(), strict=True):
+        np.testing.assert_array_equal(x, y, err_msg=key)
+
+
+@pytest.mark.parametrize("name", LEARNERS)
+def test_checkpoint_round_trip_acts_the_same(name, tmp_path):
+    algo, _ = _train(name)
+    algo.learning = False
+    algo.save(tmp_path / "a.npz")
+    other = registry.make(name, tiny(name), scenario=SMALL, seed=9)
+    other.load(tmp_path / "a.npz")
+    other.learning = False
+    assert run_episodes(SMALL, algo, 2, seed=3) == run_episodes(SMALL, other, 2, seed=3)
+
+
+def test_lagrangian_actor_loss_is_the_scaled_form():
+    algo = registry.make("td3-lag", OFF_POLICY_TINY, scenario=SMALL)
+    algo.multiplier.value = 3.0
+    loss = algo.lagrangian_actor_loss(torch.tensor([2.0, 4.0]), torch.tensor([1.0, 1.0]))
+    assert float(loss) == pytest.approx(((-2 + 3) + (-4 + 3)) / 2 / 4)
