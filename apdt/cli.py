@@ -103,7 +103,8 @@ def _collect(args: argparse.Namespace) -> int:
         if args.expert_steps < scenarios[0].horizon:
             raise ValueError(f"--expert-steps={args.expert_steps}: must be at least one episode "
                              f"({scenarios[0].horizon} slots)")
-        experts = [registry.make("td3-lag", overrides, scenario=s, seed=args.seed) for s in scenarios]
+        experts = [registry.make(args.expert, overrides or None, scenario=s, seed=args.seed)
+                   for s in scenarios]
     except ValueError as error:
         raise UsageError(str(error)) from None
 
@@ -119,9 +120,10 @@ def _collect(args: argparse.Namespace) -> int:
             except IntegrityError as error:
                 print(f"{error}; collecting again", file=sys.stderr)
         summary = expert.pretrain(PretrainSetup(
-            (scenario,), seed=args.seed, checkpoint=root / "checkpoints" / "td3-lag-expert" / f"{stem}.npz"))
-        print(f"td3-lag on {n} users: {summary['pretrain_episodes']:.0f} episodes, converged "
-              f"{bool(summary['pretrain_converged'])}, final aoi {summary['pretrain_final_aoi']:.3f}")
+            (scenario,), seed=args.seed,
+            checkpoint=root / "checkpoints" / f"{args.expert}-expert" / f"{stem}.npz"))
+        if summary:
+            print(f"{args.expert} on {n} users: " + ", ".join(f"{k} {v:.4g}" for k, v in summary.items()))
         expert.learning = False
         data = collect(expert, scenario, args.expert_steps, seed=args.seed, noise_std=args.noise,
                        num_envs=args.num_envs)
@@ -158,7 +160,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="episodes simulated side by side (default: 16); results do not depend on it")
     sim.set_defaults(run=_simulate, policy=None)
 
-    col = verbs.add_parser("collect", help="train TD3-Lag experts and collect the offline datasets",
+    col = verbs.add_parser("collect", help="train the experts and collect the offline datasets",
                            description="For each training population: train TD3-Lag to convergence (resuming "
                                        "from its checkpoint), then collect expert episodes with small action "
                                        "noise and keep those within the budget, under <results>/datasets/.")
@@ -169,7 +171,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="slots collected per training scenario (default: 100000, the paper's)")
     col.add_argument("--noise", type=float, default=0.05,
                      help="std of the Gaussian action noise while collecting (default: 0.05)")
-    col.add_argument("--pretrain-episodes", type=int, help="cap on TD3-Lag's training episodes")
+    col.add_argument("--expert", default="td3-lag", metavar="NAME",
+                     help="the expert policy (default: td3-lag, the paper's); any registered algorithm")
+    col.add_argument("--pretrain-episodes", type=int, help="cap on the expert's training episodes")
     col.add_argument("--seed", type=int, default=0, help="run seed (default: 0)")
     col.add_argument("--num-envs", type=int, default=16, help="episodes collected side by side")
     col.set_defaults(run=_collect)

@@ -68,6 +68,9 @@ class Algorithm(abc.ABC):
 
     name: ClassVar[str]
     config_cls: ClassVar[type] = NoConfig
+    learning: bool = False
+    """Whether episodes update the method; learners start True, the harness turns it off to evaluate
+    or to collect data."""
 
     def __init__(self, config: Any, scenario: Scenario, seed: int) -> None:
         self.config = config

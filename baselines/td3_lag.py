@@ -1,8 +1,8 @@
 """TD3-Lag: TD3 (Fujimoto et al. 2018) with a cost critic and a Lagrange multiplier.
 
 Defaults follow CleanRL's td3_continuous_action (policy noise 0.2, noise clip 0.5, policy delay 2,
-exploration noise 0.1, tau 0.005, batch 256, 256-unit layers) except for the shorter warm-up and the
-update ratio, sized for 100-slot episodes on a 2-core machine.
+tau 0.005) except where docs/baselines.md says why: exploration noise 0.2, 128-unit layers, batch 128,
+discount 0.9, a shorter warm-up and 0.25 updates per transition, sized for 2 cores.
 """
 
 from __future__ import annotations
@@ -20,8 +20,9 @@ from baselines.common.offpolicy import OffPolicyConfig, OffPolicyLearner
 
 @dataclass(frozen=True)
 class TD3LagConfig(OffPolicyConfig):
-    exploration_noise: float = 0.1
-    """Std of the Gaussian noise added to the actor's action while learning."""
+    exploration_noise: float = 0.2
+    """Std of the Gaussian noise added to the actor's action while learning (CleanRL: 0.1; doubled so
+    that the user component reaches neighbouring users' bins: docs/baselines.md)."""
     policy_noise: float = 0.2
     """Std of the target policy smoothing noise."""
     noise_clip: float = 0.5

@@ -15,7 +15,8 @@ from baselines.ipo import Barrier, gae
 
 LEARNERS = ("td3-lag", "sac-lag", "ipo")
 SMALL = Scenario.preset("binding", num_users=4, horizon=20)
-TINY = {"hidden": 16, "num_envs": 2, "pretrain_episodes": 8, "convergence_block": 4}
+TINY = {"hidden": 16, "num_envs": 2, "pretrain_episodes": 8, "pretrain_min_episodes": 8,
+        "convergence_block": 4}
 OFF_POLICY_TINY = {**TINY, "warmup_steps": 40, "batch_size": 16, "buffer_size": 1000}
 
 
@@ -123,3 +124,17 @@ def test_lagrangian_actor_loss_is_the_scaled_form():
     algo.multiplier.value = 3.0
     loss = algo.lagrangian_actor_loss(torch.tensor([2.0, 4.0]), torch.tensor([1.0, 1.0]))
     assert float(loss) == pytest.approx(((-2 + 3) + (-4 + 3)) / 2 / 4)
+
+
+def test_convergence_rule_by_hand():
+    from baselines.common.learner import LearnerConfig, converged
+
+    config = LearnerConfig(convergence_block=4, pretrain_min_episodes=8, convergence_tolerance=0.03)
+
+    def history(aoi, violation=0.0):
+        return [{"aoi": a, "violation": violation} for a in aoi]
+
+    assert converged(history([10.0] * 4 + [10.2] * 4), config)              # 2 % apart
+    assert not converged(history([10.0] * 4 + [11.0] * 4), config)          # 10 % apart
+    assert not converged(history([10.0] * 8, violation=0.5), config)        # over budget too often
+    assert not converged(history([10.0] * 6), config)                       # before the minimum

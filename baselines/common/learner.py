@@ -35,14 +35,16 @@ from baselines.common.torch_state import (
 class LearnerConfig:
     """Settings every learned baseline has (defaults: see docs/baselines.md for their sources)."""
 
-    hidden: int = 256
+    hidden: int = 128
     """Width of the two hidden layers of every network."""
-    gamma: float = 0.99
-    """Discount factor."""
+    gamma: float = 0.9
+    """Discount factor (AoI rewards credit a choice within a few slots; docs/baselines.md)."""
     num_envs: int = 8
     """Episodes simulated side by side during pre-training."""
     pretrain_episodes: int = 960
     """Most pre-training episodes, over all training scenarios together."""
+    pretrain_min_episodes: int = 480
+    """The convergence rule is not checked before this many episodes (learning curves plateau early)."""
     convergence_block: int = 96
     """Episodes per block of the convergence rule (a multiple of num_envs x scenarios keeps blocks even)."""
     convergence_tolerance: float = 0.03
@@ -166,7 +168,7 @@ def converged(history: list[dict[str, float]], config: LearnerConfig) -> bool:
     """The stated rule: the last block's mean AoI is within the tolerance of the previous block's and
     at most `convergence_violation` of the last block's episodes exceed the budget."""
     block = config.convergence_block
-    if len(history) < 2 * block:
+    if len(history) < max(2 * block, config.pretrain_min_episodes):
         return False
     last, prev = history[-block:], history[-2 * block:-block]
     last_aoi = np.mean([r["aoi"] for r in last])

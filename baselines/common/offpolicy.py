@@ -18,9 +18,9 @@ from baselines.common.replay import ReplayBuffer
 class OffPolicyConfig(LearnerConfig):
     buffer_size: int = 200_000
     """Replay capacity in transitions."""
-    batch_size: int = 256
+    batch_size: int = 128
     """Transitions per gradient update."""
-    warmup_steps: int = 4_000
+    warmup_steps: int = 1_600
     """Transitions with uniform random actions before the first update."""
     updates_per_transition: float = 0.25
     """Gradient updates per stored transition (with 8 envs: 2 updates per slot)."""

@@ -1,0 +1,185 @@
+"""Throughput of the learned safe-RL baselines, each beside a plain reference, measured in one run.
+
+    python benchmarks/bench_learners.py [--seconds 5]
+
+1. Gradient updates per second of TD3-Lag, SAC-Lag and IPO at their default sizes, against a plain
+   reference update written the textbook way (one optimizer and one backward pass per network, torch's
+   default thread count).
+2. IPO's rollout: env-steps/s through the batched simulator with one batched policy call per slot,
+   against a loop over gymnasium envs with one policy call per env.
+3. From the measured rates: the time of one pre-training and one online run at the budgets of
+   `apdt.profiles.PROFILES["paper"]`, and what the three leave of the paper profile's 3 hours.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import time
+
+import torch
+import torch.nn.functional as F
+
+from apdt import registry
+from apdt.env import BatchedUavAoi, UavAoiEnv
+from apdt.features import flatten
+from apdt.profiles import PROFILES
+from apdt.rollout import rollout, run_episodes
+from apdt.scenario import Scenario
+from baselines.common.nets import DeterministicActor, TwinQ, mlp
+
+TRAIN = tuple(Scenario.preset("binding", num_users=n) for n in (11, 13, 15))
+TARGET = Scenario.preset("binding", density=20)
+
+
+def rate(fn, seconds: float) -> float:
+    """Calls per second of fn over about `seconds` (after a warm-up call)."""
+    fn()
+    calls, start = 0, time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        fn()
+        calls += 1
+    return calls / (time.perf_counter() - start)
+
+
+def warmed(name: str):
+    """A learner after one learning episode in a training scenario: the replay buffer holds a
+    batched episode (off-policy), or one PPO update has run (IPO)."""
+    algo = registry.make(name, scenario=TRAIN[1], seed=0)
+    env = BatchedUavAoi(TRAIN[1], algo.config.num_envs, seed=0)
+    rollout(env, algo)
+    return algo, env
+
+
+def update_rate(name: str, seconds: float) -> float:
+    algo, env = warmed(name)
+    if name == "ipo":  # time the PPO epochs over one stored batched episode, in gradient steps
+        algo.finish_episode = lambda: None  # keep the rollout's slots instead of learning from them
+        rollout(env, algo)
+        del algo.finish_episode
+        stored = list(algo.steps)
+        c = algo.config
+        steps = c.epochs * max(1, (c.num_envs * TRAIN[1].horizon) // c.minibatch_size)
+
+        def one():
+            algo.steps = list(stored)
+            algo.finish_episode()
+        return rate(one, seconds) * steps
+    batch = {k: torch.from_numpy(v) for k, v in algo.buffer.sample(algo.config.batch_size, algo.rng).items()}
+    return rate(lambda: algo.update(batch), seconds)
+
+
+def reference_td3_update(seconds: float) -> float:
+    """TD3-Lag's update written plainly: three optimizers, three backward passes, default threads."""
+    torch.set_num_threads(torch.get_num_interop_threads())
+    dim, hidden, batch = 2 + 3 * 40, 128, 128
+    actor, q, qc = DeterministicActor(dim, 3, hidden), TwinQ(dim, 3, hidden), mlp(dim + 3, hidden, 1)
+    actor_t, q_t, qc_t = copy.deepcopy(actor), copy.deepcopy(q), copy.deepcopy(qc)
+    opts = [torch.optim.Adam(m.parameters(), lr=1e-3) for m in (actor, q, qc)]
+    obs, act = torch.randn(batch, dim), torch.rand(batch, 3) * 2 - 1
+    rew, cost, nxt = torch.randn(batch), torch.rand(batch), torch.randn(batch, dim)
+    step = [0]
+
+    def one():
+        with torch.no_grad():
+            na = (actor_t(nxt) + (0.2 * torch.randn(batch, 3)).clamp(-0.5, 0.5)).clamp(-1, 1)
+            tr = rew + 0.9 * torch.min(*q_t(nxt, na))
+            tc = cost + 0.9 * qc_t(torch.cat([nxt, na], 1)).squeeze(1)
+        q1, q2 = q(obs, act)
+        loss_q = F.mse_loss(q1, tr) + F.mse_loss(q2, tr)
+        opts[1].zero_grad()
+        loss_q.backward()
+        opts[1].step()
+        loss_c = F.mse_loss(qc(torch.cat([obs, act], 1)).squeeze(1), tc)
+        opts[2].zero_grad()
+        loss_c.backward()
+        opts[2].step()
+        step[0] += 1
+        if step[0] % 2 == 0:
+            pi = actor(obs)
+            loss_a = (-q(obs, pi)[0] + qc(torch.cat([obs, pi], 1)).squeeze(1)).mean()
+            opts[0].zero_grad()
+            loss_a.backward()
+            opts[0].step()
+            for t, s in ((actor_t, actor), (q_t, q), (qc_t, qc)):
+                for pt, ps in zip(t.parameters(), s.parameters(), strict=True):
+                    pt.data = 0.995 * pt.data + 0.005 * ps.data
+    r = rate(one, seconds)
+    torch.set_num_threads(1)
+    return r
+
+
+def ipo_rollout_rates(seconds: float) -> tuple[float, float]:
+    algo = registry.make("ipo", scenario=TARGET, seed=0)
+    algo.learning = False
+    n = algo.config.num_envs
+    batched = BatchedUavAoi(TARGET, n, seed=0)
+    singles = [UavAoiEnv(TARGET, seed=i) for i in range(n)]
+
+    def batched_episode():
+        obs = batched.reset()
+        for _ in range(TARGET.horizon):
+            obs = batched.step(algo.act(obs))[0]
+
+    def looped_episode():
+        obs = [env.reset()[0] for env in singles]
+        for _ in range(TARGET.horizon):
+            for i, env in enumerate(singles):
+                one = {k: v[None] for k, v in obs[i].items()}
+                with torch.no_grad():
+                    x = torch.from_numpy(flatten(one, TARGET))
+                    action = algo.pi.distribution(x).mean.clamp(-1, 1).numpy()[0]
+                obs[i] = env.step(action)[0]
+    steps = n * TARGET.horizon
+    return rate(batched_episode, seconds) * steps, rate(looped_episode, seconds) * steps
+
+
+def episode_seconds(name: str, online: bool, seconds: float) -> float:
+    """Wall time of one learning episode: a pre-training round (num_envs episodes) per episode, or one
+    online episode (one env, learning after every slot as in deployment)."""
+    algo, _ = warmed(name)
+    algo.learning = True
+    if online:
+        episodes = [0]
+
+        def one():
+            run_episodes(TARGET, algo, 1, seed=episodes[0])
+            episodes[0] += 1
+        return 1.0 / rate(one, seconds)
+    env = BatchedUavAoi(TRAIN[0], algo.config.num_envs, seed=1)
+    return 1.0 / (rate(lambda: rollout(env, algo), seconds) * algo.config.num_envs)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=5.0, help="measuring time per row")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    print("gradient updates per second (default sizes, one thread)")
+    updates = {name: update_rate(name, args.seconds) for name in ("td3-lag", "sac-lag", "ipo")}
+    reference = reference_td3_update(args.seconds)
+    for name, value in updates.items():
+        print(f"  {name:<9}{value:>10,.0f} /s")
+    print(f"  {'plain TD3-Lag reference':<24}{reference:>8,.0f} /s   td3-lag / reference = "
+          f"{updates['td3-lag'] / reference:.2f}x")
+    batched, looped = ipo_rollout_rates(args.seconds)
+    print(f"IPO rollout: batched {batched:,.0f} env-steps/s, gymnasium loop {looped:,.0f} env-steps/s, "
+          f"ratio {batched / looped:.1f}x")
+    paper = PROFILES["paper"]
+    print(f"\nat the paper profile's budgets ({paper.online_episodes} online episodes per run, "
+          f"{len(paper.densities)} densities x {paper.seeds} seeds):")
+    total = 0.0
+    for name in ("td3-lag", "sac-lag", "ipo"):
+        algo = registry.make(name, scenario=TRAIN[0])
+        pre = episode_seconds(name, False, args.seconds) * algo.config.pretrain_episodes
+        run = episode_seconds(name, True, args.seconds) * paper.online_episodes
+        runs = run * len(paper.densities) * paper.seeds + pre * paper.seeds
+        total += runs
+        print(f"  {name:<9} pre-training {pre / 60:6.1f} min, one online run {run / 60:6.1f} min, "
+              f"all its runs {runs / 3600:5.2f} h on one core")
+    print(f"  the three together: {total / 3600:.2f} core-hours = {total / 7200:.2f} h on 2 cores "
+          f"of the paper profile's ~3 h")
+
+
+if __name__ == "__main__":
+    main()

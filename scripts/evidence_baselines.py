@@ -1,0 +1,63 @@
+"""Full-scale evidence for the learned baselines (issue 3): pre-train with the default budgets in the
+training scenarios (fixed 11, 13, 15 users) of a preset, then run the online phase (learning on) on
+fixed 13 users, and compare the last 20 episodes with the heuristics and the lower bound on the same
+users. Usage: python scripts/evidence_baselines.py --preset binding [--algorithms td3-lag,sac-lag,ipo]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from apdt import registry
+from apdt.registry import PretrainSetup
+from apdt.rollout import run_episodes
+from apdt.scenario import Scenario
+
+ONLINE_EPISODES, LAST = 60, 20
+
+
+def summary(rows: list[dict[str, float]]) -> dict[str, float]:
+    last = rows[-LAST:]
+    return {k: float(np.mean([r[k] for r in last])) for k in ("aoi", "violation", "energy_kj",
+                                                                "lower_bound_aoi")}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--preset", default="binding")
+    parser.add_argument("--algorithms", default="td3-lag,sac-lag,ipo")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    train = tuple(Scenario.preset(args.preset, num_users=n) for n in (11, 13, 15))
+    target = Scenario.preset(args.preset, num_users=13)
+    results = {}
+    for name in ("random", "hover-oldest", "fly-oldest"):
+        algo = registry.make(name, scenario=target, seed=args.seed)
+        results[name] = summary(run_episodes(target, algo, ONLINE_EPISODES, seed=args.seed + 1))
+    for name in args.algorithms.split(","):
+        start = time.perf_counter()
+        algo = registry.make(name, scenario=target, seed=args.seed)
+        pre = algo.pretrain(PretrainSetup(train, seed=args.seed, log=lambda line: None))
+        rows = run_episodes(target, algo, ONLINE_EPISODES, seed=args.seed + 1)
+        results[name] = {**summary(rows), "pretrain_episodes": pre["pretrain_episodes"],
+                         "converged": pre["pretrain_converged"], "lambda": rows[-1]["lambda"],
+                         "wall_min": (time.perf_counter() - start) / 60}
+        print(f"{name}: done in {results[name]['wall_min']:.1f} min", flush=True)
+    bar = 0.7 * results["random"]["aoi"]
+    print(f"\npreset={args.preset}, fixed 13 users, last {LAST} of {ONLINE_EPISODES} online episodes "
+          f"(learning on), seed {args.seed}; bar = 0.7 x random = {bar:.2f}")
+    print("| method | final AoI | vs random | AoI / lower bound | in budget | energy kJ | pre-training |")
+    print("|---|---|---|---|---|---|---|")
+    for name, r in results.items():
+        pre = (f"{r['pretrain_episodes']:.0f} ep, converged {bool(r['converged'])}, {r['wall_min']:.1f} min"
+               if "wall_min" in r else "-")
+        print(f"| {name} | {r['aoi']:.2f} | {r['aoi'] / results['random']['aoi'] - 1:+.0%} "
+              f"| {r['aoi'] / r['lower_bound_aoi']:.2f} | {1 - r['violation']:.0%} | {r['energy_kj']:.2f} "
+              f"| {pre} |")
+
+
+if __name__ == "__main__":
+    main()

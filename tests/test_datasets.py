@@ -1,0 +1,92 @@
+"""Expert datasets: what is kept, the action encoding, the file format and its refusals, the CLI."""
+
+import json
+
+import numpy as np
+import pytest
+
+from apdt import registry
+from apdt.checkpoint import IntegrityError
+from apdt.cli import main
+from apdt.datasets import PROMPT_LEN, Dataset, collect
+from apdt.env.actions import decode_action
+from apdt.env.physics import physics_vector
+from apdt.scenario import Scenario
+
+SMALL = Scenario.preset("binding", num_users=4, horizon=20)
+
+
+def test_random_expert_keeps_only_in_budget_episodes():
+    scenario = Scenario.preset("binding", num_users=5)
+    data = collect(registry.make("random", scenario=scenario, seed=0), scenario, 3000, seed=0,
+                   num_envs=10)
+    assert data.meta["collected_episodes"] == 30
+    # random flights cost 46.75 kJ on average, exactly the budget: roughly half survive
+    assert 0.2 < data.meta["kept_fraction"] < 0.8
+    assert data.num_episodes == round(30 * data.meta["kept_fraction"])
+    assert (data.costs.sum(axis=1) <= scenario.energy_budget_j + 1e-6).all()
+
+
+def test_actions_are_stored_at_the_bin_centre_of_the_chosen_row():
+    data = collect(registry.make("hover-oldest", scenario=SMALL), SMALL, 200, seed=1, noise_std=0.3)
+    phys = physics_vector(SMALL)
+    k = data.mask.sum(axis=2)
+    bins = 2 * (np.arange(4) + 0.5) / 4 - 1
+    assert np.isin(np.round(data.actions[..., 2], 6), np.round(bins, 6)).all()
+    first = data.actions[0, 0].astype(float)
+    assert decode_action(first, int(k[0, 0]), phys)[2] == 0  # all AoI 1: the oldest is row 0
+    assert data.actions.min() >= -1 and data.actions.max() <= 1
+
+
+def test_returns_and_costs_to_go_by_hand():
+    data = collect(registry.make("hover-oldest", scenario=SMALL), SMALL, 40, seed=0, noise_std=0.0)
+    np.testing.assert_allclose(data.returns_to_go()[0], np.cumsum(data.rewards[0][::-1])[::-1], rtol=1e-6)
+    assert data.costs_to_go()[0, 0] == pytest.approx(20 * 400.0)  # hovering: 400 J a slot
+    assert data.costs_to_go()[0, -1] == pytest.approx(400.0)
+    assert (data.prompts[:, 1] + PROMPT_LEN <= SMALL.horizon).all()
+    assert (data.prompts[:, 0] < data.num_episodes).all() and len(data.prompts) == 1000
+
+
+def test_file_round_trip_and_refusals(tmp_path):
+    data = collect(registry.make("hover-oldest", scenario=SMALL), SMALL, 60, seed=0)
+    path = tmp_path / "d.npz"
+    digest = data.save(path)
+    back = Dataset.load(path, expected_sha256=digest)
+    for name in Dataset.ARRAYS:
+        np.testing.assert_array_equal(getattr(back, name), getattr(data, name))
+    assert back.meta == json.loads(json.dumps(data.meta))
+    with pytest.raises(IntegrityError, match=f"expected sha256 {'0' * 64}, found {digest}"):
+        Dataset.load(path, expected_sha256="0" * 64)
+    raw = bytearray(path.read_bytes())
+    raw[len(raw) // 2] ^= 1
+    path.write_bytes(bytes(raw))
+    with pytest.raises(IntegrityError, match=rf"{path}: corrupted"):
+        Dataset.load(path)
+
+
+def test_cli_collect_writes_datasets_and_keeps_them(tmp_path, capsys):
+    argv = ["--results", str(tmp_path), "collect", "--expert", "hover-oldest", "--users", "3,4",
+            "--expert-steps", "300", "--num-envs", "3"]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    assert "3/3 episodes kept (100% within the budget)" in out
+    for n in (3, 4):
+        assert Dataset.load(tmp_path / "datasets" / f"binding-u{n}-s0.npz").num_episodes == 3
+    assert main(argv) == 0
+    assert capsys.readouterr().out.count("exists (3 episodes), kept") == 2
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["collect", "--users", "0"], "scenario.num_users=0"),
+    (["collect", "--users", "a,b"], "--users='a,b': expected comma-separated integers"),
+    (["collect", "--expert-steps", "5"], "--expert-steps=5: must be at least one episode"),
+    (["collect", "--noise", "-1"], "--noise=-1.0: must be >= 0"),
+    (["collect", "--expert", "hover-oldest", "--pretrain-episodes", "3"],
+     "hover-oldest.config.pretrain_episodes: unknown field"),
+    (["collect", "--expert", "nope"], "algorithm='nope': unknown"),
+])
+def test_cli_collect_bad_input(argv, message, tmp_path, capsys):
+    assert main(["--results", str(tmp_path / "r"), *argv]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0]
+    assert not (tmp_path / "r").exists()
