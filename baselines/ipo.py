@@ -78,7 +78,7 @@ class IPO(OnlineLearner):
         self.v_reward = mlp(self.obs_dim, c.hidden, 1)
         self.v_cost = mlp(self.obs_dim, c.hidden, 1)
         self.opt = torch.optim.Adam([*self.pi.parameters(), *self.v_reward.parameters(),
-                                     *self.v_cost.parameters()], lr=c.lr)
+                                     *self.v_cost.parameters()], lr=c.lr, foreach=True)
         self.steps: list[dict[str, np.ndarray]] = []
         self._pending: dict[str, np.ndarray] = {}
 

@@ -41,10 +41,10 @@ class SACLag(OffPolicyLearner):
         self.q_reward_target = copy.deepcopy(self.q_reward)
         self.q_cost_target = copy.deepcopy(self.q_cost)
         self.log_alpha = torch.nn.Parameter(torch.tensor(math.log(c.alpha_init)))
-        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=c.actor_lr)
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=c.actor_lr, foreach=True)
         self.critic_opt = torch.optim.Adam([*self.q_reward.parameters(), *self.q_cost.parameters()],
-                                           lr=c.critic_lr)
-        self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=c.alpha_lr)
+                                           lr=c.critic_lr, foreach=True)
+        self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=c.alpha_lr, foreach=True)
         self.target_entropy = -float(self.act_dim)
 
     def module_parts(self):

@@ -44,9 +44,9 @@ class TD3Lag(OffPolicyLearner):
         self.actor_target = copy.deepcopy(self.actor)
         self.q_reward_target = copy.deepcopy(self.q_reward)
         self.q_cost_target = copy.deepcopy(self.q_cost)
-        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=c.actor_lr)
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=c.actor_lr, foreach=True)
         self.critic_opt = torch.optim.Adam([*self.q_reward.parameters(), *self.q_cost.parameters()],
-                                           lr=c.critic_lr)
+                                           lr=c.critic_lr, foreach=True)
 
     def module_parts(self):
         return {"actor": self.actor, "q_reward": self.q_reward, "q_cost": self.q_cost,

@@ -3,8 +3,8 @@
     python benchmarks/bench_learners.py [--seconds 5]
 
 1. Gradient updates per second of TD3-Lag, SAC-Lag and IPO at their default sizes, against a plain
-   reference update written the textbook way (one optimizer and one backward pass per network, torch's
-   default thread count).
+   reference TD3-Lag update written the textbook way (one optimizer and one backward pass per network,
+   per-tensor Adam, a Python loop over the target parameters), one thread for both.
 2. IPO's rollout: env-steps/s through the batched simulator with one batched policy call per slot,
    against a loop over gymnasium envs with one policy call per env.
 3. From the measured rates: the time of one pre-training and one online run at the budgets of
@@ -66,16 +66,16 @@ def update_rate(name: str, seconds: float) -> float:
             algo.finish_episode()
         return rate(one, seconds) * steps
     batch = {k: torch.from_numpy(v) for k, v in algo.buffer.sample(algo.config.batch_size, algo.rng).items()}
-    return rate(lambda: algo.update(batch), seconds)
+    return rate(lambda: algo.learn(batch), seconds)
 
 
 def reference_td3_update(seconds: float) -> float:
-    """TD3-Lag's update written plainly: three optimizers, three backward passes, default threads."""
-    torch.set_num_threads(torch.get_num_interop_threads())
+    """TD3-Lag's update written plainly (three optimizers and backward passes, per-tensor Adam, a
+    Python loop for the target networks), same sizes and thread count."""
     dim, hidden, batch = 2 + 3 * 40, 128, 128
     actor, q, qc = DeterministicActor(dim, 3, hidden), TwinQ(dim, 3, hidden), mlp(dim + 3, hidden, 1)
     actor_t, q_t, qc_t = copy.deepcopy(actor), copy.deepcopy(q), copy.deepcopy(qc)
-    opts = [torch.optim.Adam(m.parameters(), lr=1e-3) for m in (actor, q, qc)]
+    opts = [torch.optim.Adam(m.parameters(), lr=1e-3, foreach=False) for m in (actor, q, qc)]
     obs, act = torch.randn(batch, dim), torch.rand(batch, 3) * 2 - 1
     rew, cost, nxt = torch.randn(batch), torch.rand(batch), torch.randn(batch, dim)
     step = [0]
@@ -104,9 +104,7 @@ def reference_td3_update(seconds: float) -> float:
             for t, s in ((actor_t, actor), (q_t, q), (qc_t, qc)):
                 for pt, ps in zip(t.parameters(), s.parameters(), strict=True):
                     pt.data = 0.995 * pt.data + 0.005 * ps.data
-    r = rate(one, seconds)
-    torch.set_num_threads(1)
-    return r
+    return rate(one, seconds)
 
 
 def ipo_rollout_rates(seconds: float) -> tuple[float, float]:

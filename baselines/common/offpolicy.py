@@ -78,15 +78,18 @@ class OffPolicyLearner(OnlineLearner):
         while self.update_debt >= 1.0:
             self.update_debt -= 1.0
             raw = self.buffer.sample(self.config.batch_size, self.rng)
-            batch = {k: torch.from_numpy(v) for k, v in raw.items()}
-            self.losses = self.update(batch)
-            self.updates += 1
+            self.learn({k: torch.from_numpy(v) for k, v in raw.items()})
+
+    def learn(self, batch: dict[str, torch.Tensor]) -> None:
+        """One gradient update on a sampled batch (what training and the benchmark both call)."""
+        self.losses = self.update(batch)
+        self.updates += 1
 
     @staticmethod
     def soft_update(target: torch.nn.Module, source: torch.nn.Module, tau: float) -> None:
+        """target <- (1 - tau) target + tau source, one fused call over all parameters."""
         with torch.no_grad():
-            for t, s in zip(target.parameters(), source.parameters(), strict=True):
-                t.mul_(1.0 - tau).add_(s, alpha=tau)
+            torch._foreach_lerp_(list(target.parameters()), list(source.parameters()), tau)
 
     def lagrangian_actor_loss(self, q_reward: torch.Tensor, q_cost: torch.Tensor) -> torch.Tensor:
         """(-Q_r + lambda Q_c) / (1 + lambda), the SPEC's scaled Lagrangian."""
