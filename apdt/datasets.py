@@ -40,6 +40,12 @@ class Dataset:
     def num_episodes(self) -> int:
         return len(self.rewards)
 
+    def scenario(self) -> Scenario:
+        """The scenario the episodes were collected in."""
+        fields = dict(self.meta["scenario"])
+        fields["uav_start_m"] = tuple(fields["uav_start_m"])
+        return Scenario(**fields)
+
     def returns_to_go(self) -> np.ndarray:
         """R-hat per slot: the sum of the remaining rewards."""
         return np.flip(np.cumsum(np.flip(self.rewards, 1), 1), 1)
@@ -97,14 +103,14 @@ class _Recorder(Algorithm):
 
 
 def collect(policy: Algorithm, scenario: Scenario, steps: int, seed: int, noise_std: float = 0.05,
-            num_envs: int = 16, prompts: int = 1000) -> Dataset:
-    """Run `policy` (not learning) with noise for `steps` slots, keep the in-budget episodes."""
+            num_envs: int = 16, prompts: int = 1000, in_budget_only: bool = True) -> Dataset:
+    """Run `policy` with noise for `steps` slots; keep the in-budget episodes (or all of them)."""
     if steps < scenario.horizon:
         raise ValueError(f"expert_steps={steps}: must be at least one episode ({scenario.horizon} slots)")
     episodes = steps // scenario.horizon
     recorder = _Recorder(policy, scenario, noise_std, seed)
     rows = run_episodes(scenario, recorder, episodes, seed=seed, num_envs=num_envs, role="env:expert")
-    keep = [j for j, r in enumerate(rows) if not r["violation"]]
+    keep = [j for j, r in enumerate(rows) if not (in_budget_only and r["violation"])]
     kept = [recorder.episodes[j] for j in keep]
     meta = {"scenario": scenario.to_dict(), "scenario_hash": scenario.config_hash(),
             "policy": policy.name, "seed": seed, "noise_std": noise_std,

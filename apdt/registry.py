@@ -113,6 +113,7 @@ class Algorithm(abc.ABC):
         arrays, meta = load_arrays(path)
         if meta["algorithm"] != self.name:
             raise ValueError(f"{path}: checkpoint of {meta['algorithm']!r}, not {self.name!r}")
+        self.seed = meta["seed"]  # streams derived from it later (episode seeds) continue the same way
         self.restore(arrays, meta["values"])
 
 
@@ -124,6 +125,8 @@ _REGISTRY: dict[str, str] = {
     "td3-lag": "baselines.td3_lag:TD3Lag",
     "sac-lag": "baselines.sac_lag:SACLag",
     "ipo": "baselines.ipo:IPO",
+    "dt": "baselines.dt:DT",
+    "apdt": "apdt.prompt_dt:APDT",
 }
 
 

@@ -23,7 +23,7 @@ from apdt.registry import Algorithm, Observation, PretrainSetup, Transition
 from apdt.rollout import rollout
 from apdt.scenario import Scenario
 from apdt.seeding import derive_seed
-from baselines.common.torch_state import (
+from apdt.torch_state import (
     load_module,
     load_optimizer,
         module_arrays,

@@ -1,0 +1,280 @@
+"""What DT and APDT share: context windows of (return-to-go, cost-to-go, state, action) slots, the
+offline pre-training loop on the expert datasets, the deployment-time targets and their decrement.
+
+A model (`SequenceModel`) maps a window batch to predicted actions; an agent (`DecisionAgent`) owns one,
+keeps every env's context during an episode, and says how to build prompts (APDT) or not (DT).
+Normalisation: states as `apdt.features` (positions / half width, AoI / 10, absent rows zero);
+return-to-go in reward units per slot of the horizon (R-hat / (10 T)); cost-to-go as a fraction of the
+energy budget (C-hat / E_max).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from apdt.checkpoint import manifest_path
+from apdt.datasets import PROMPT_LEN, Dataset
+from apdt.features import AOI_UNIT
+from apdt.registry import Algorithm, Observation, PretrainSetup, Transition
+from apdt.scenario import Scenario
+from apdt.seeding import derive_seed
+from apdt.transformer import TransformerConfig
+
+
+@dataclass(frozen=True)
+class SequenceConfig:
+    """Settings shared by DT and APDT (sources: docs/sequence_models.md)."""
+
+    d_model: int = 64
+    """Token width."""
+    layers: int = 2
+    """Transformer blocks."""
+    heads: int = 1
+    """Attention heads."""
+    dropout: float = 0.1
+    """Dropout while training."""
+    context: int = 10
+    """Slots of history in the window."""
+    batch_size: int = 32
+    """Windows per training scenario per step."""
+    lr: float = 1e-4
+    """AdamW step size."""
+    weight_decay: float = 1e-4
+    """AdamW weight decay."""
+    grad_clip: float = 0.25
+    """Gradient norm clip."""
+    pretrain_steps: int = 2000
+    """Offline gradient steps."""
+    checkpoint_every: int = 500
+    """Steps between checkpoints (with a checkpoint path)."""
+    target_quantile: float = 0.9
+    """Target-return rule: this quantile of the datasets' per-user episode returns (docs)."""
+    torch_threads: int = 1
+    """torch intra-op threads."""
+
+
+def windows(data: Dataset, episodes: np.ndarray, ends: np.ndarray, context: int, scenario: Scenario
+            ) -> dict[str, np.ndarray]:
+    """Normalised windows of `context` slots ending at `ends`, left-padded (`padding` True)."""
+    offsets = np.arange(context) - context + 1
+    slots = ends[:, None] + offsets[None, :]
+    padding = slots < 0
+    slots = np.maximum(slots, 0)
+    e = episodes[:, None]
+    half = scenario.half_width_m
+    users = data.users[e, slots] * np.array([1 / half, 1 / half, 1 / AOI_UNIT], np.float32)
+    return {
+        "rtg": data.returns_to_go()[e, slots] / (AOI_UNIT * scenario.horizon),
+        "ctg": data.costs_to_go()[e, slots] / scenario.energy_budget_j,
+        "uav": data.uav[e, slots] / half,
+        "users": np.where(data.mask[e, slots][..., None], users, 0.0),
+        "mask": data.mask[e, slots],
+        "actions": data.actions[e, slots],
+        "timesteps": slots,
+        "padding": padding,
+    }
+
+
+def to_torch(batch: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
+    out = {}
+    for k, v in batch.items():
+        v = np.ascontiguousarray(v)
+        out[k] = torch.from_numpy(v.astype(np.float32) if v.dtype.kind == "f" else v)
+    return out
+
+
+class SequenceModel(nn.Module):
+    """Maps a window batch (and an optional prompt batch) to actions (B, context, 3) in [-1, 1]."""
+
+    def forward(self, batch: dict[str, torch.Tensor], prompt: dict[str, torch.Tensor] | None = None
+                ) -> torch.Tensor:
+        raise NotImplementedError
+
+
+class DecisionAgent(Algorithm):
+    """Life cycle of a decision transformer; subclasses build the model and decide about prompts."""
+
+    config: SequenceConfig
+    uses_prompt = False
+
+    def __init__(self, config: SequenceConfig, scenario: Scenario, seed: int) -> None:
+        super().__init__(config, scenario, seed)
+        torch.set_num_threads(config.torch_threads)
+        self.rng = np.random.default_rng(derive_seed(seed, f"sample:{self.name}"))
+        self.torch_rng = torch.Generator().manual_seed(derive_seed(seed, f"torch:{self.name}"))
+        self.transformer_config = TransformerConfig(
+            d_model=config.d_model, layers=config.layers, heads=config.heads, dropout=config.dropout,
+            max_tokens=self.tokens_per_slot * (config.context + (PROMPT_LEN if self.uses_prompt else 0)))
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(derive_seed(seed, f"torch-init:{self.name}"))
+            self.model = self.build_model().eval()
+        self.optimizer = torch.optim.AdamW(self.model.parameters(), lr=config.lr,
+                                           weight_decay=config.weight_decay, foreach=True)
+        self.progress: dict[str, Any] = {"step": 0, "losses": []}
+        self.targets = {"return_per_user": -1.0, "cost_j": scenario.energy_budget_j}
+        self.context: dict[str, np.ndarray] = {}
+
+    tokens_per_slot = 3
+
+    def build_model(self) -> SequenceModel:
+        raise NotImplementedError
+
+    # ------------------------------------------------------------------ offline pre-training
+    def pretrain(self, setup: PretrainSetup) -> dict[str, float]:
+        """Algorithm 1, offline: every step, for each training scenario n a batch from D_n (and for
+        APDT a prompt from P_n); MSE on the actions of real (not padded) slots."""
+        if not setup.datasets:
+            raise ValueError(f"{self.name}: pre-training needs the expert datasets (apdt collect)")
+        data = {name: Dataset.load(path) for name, path in setup.datasets.items()}
+        scenarios = {name: d.scenario() for name, d in data.items()}
+        self.set_targets(list(data.values()))
+        checkpoint = Path(setup.checkpoint) if setup.checkpoint else None
+        if checkpoint is not None and checkpoint.exists() and manifest_path(checkpoint).exists():
+            self.load(checkpoint)
+            setup.log(f"{self.name}: resumed at step {self.progress['step']} from {checkpoint}")
+        c = self.config
+        start = time.perf_counter()
+        while self.progress["step"] < c.pretrain_steps:
+            # one forward pass over the scenarios' batches side by side; the loss averages per scenario
+            parts = [self.sample(d, scenarios[name], c.batch_size) for name, d in data.items()]
+            batch = {k: torch.cat([p[0][k] for p in parts]) for k in parts[0][0]}
+            prompt = None if parts[0][1] is None else {k: torch.cat([p[1][k] for p in parts])
+                                                       for k in parts[0][1]}
+            loss = self.gradient_step(batch, prompt, groups=len(parts))
+            self.progress["step"] += 1
+            self.progress["losses"].append(loss)
+            step = self.progress["step"]
+            if step % 100 == 0 or step == c.pretrain_steps:
+                setup.log(f"{self.name} pretrain step {step:>6}/{c.pretrain_steps} "
+                          f"loss {np.mean(self.progress['losses'][-100:]):.5f}")
+            if checkpoint is not None and step % c.checkpoint_every == 0:
+                self.save(checkpoint)
+        if checkpoint is not None:
+            self.save(checkpoint)
+        return {"pretrain_steps": float(self.progress["step"]),
+                "pretrain_loss": float(np.mean(self.progress["losses"][-100:])),
+                "pretrain_wall_s": time.perf_counter() - start}
+
+    def sample(self, data: Dataset, scenario: Scenario, size: int):
+        episodes = self.rng.integers(0, data.num_episodes, size)
+        ends = self.rng.integers(0, scenario.horizon, size)
+        batch = to_torch(windows(data, episodes, ends, self.config.context, scenario))
+        return batch, None
+
+    def gradient_step(self, batch: dict[str, torch.Tensor], prompt: dict[str, torch.Tensor] | None,
+                      groups: int = 1) -> float:
+        """One AdamW step on the action MSE; dropout draws from the agent's own generator."""
+        self.model.train()
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(int(torch.randint(0, 2**62, (1,), generator=self.torch_rng)))
+            loss = self.loss(batch, prompt, groups)
+            if not torch.isfinite(loss):
+                raise FloatingPointError(f"{self.name}: loss is {loss.item()} "
+                                         f"at step {self.progress['step']}")
+            self.optimizer.zero_grad()
+            loss.backward()
+        torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.config.grad_clip)
+        self.optimizer.step()
+        self.model.eval()  # acting never drops out
+        return loss.item()
+
+    def loss(self, batch: dict[str, torch.Tensor], prompt: dict[str, torch.Tensor] | None,
+             groups: int = 1) -> torch.Tensor:
+        """Mean squared error over the real slots only (padding contributes nothing), averaged within
+        each of `groups` equal parts of the batch (the training scenarios), then over them."""
+        predicted = self.model(batch, prompt)
+        real = (~batch["padding"]).float()[..., None].expand_as(predicted)
+        error = ((predicted - batch["actions"]) ** 2 * real).unflatten(0, (groups, -1))
+        return (error.flatten(1).sum(1) / real.unflatten(0, (groups, -1)).flatten(1).sum(1)).mean()
+
+    # ------------------------------------------------------------------ deployment targets
+    def set_targets(self, datasets: list[Dataset]) -> None:
+        """The documented rule: the target return is `target_quantile` of the datasets' episode returns
+        per present user (AoI grows with the number of users), times the target's expected users; the
+        target cost is the same quantile of the datasets' episode energy, never above the budget."""
+        per_user, energy = [], []
+        for d in datasets:
+            users = d.mask.sum(axis=2).mean(axis=1)
+            per_user.append(d.rewards.sum(axis=1) / np.maximum(users, 1))
+            energy.append(d.costs.sum(axis=1))
+        q = self.config.target_quantile
+        self.targets = {"return_per_user": float(np.quantile(np.concatenate(per_user), q)),
+                        "cost_j": float(np.quantile(np.concatenate(energy), q))}
+
+    def initial_targets(self, scenario: Scenario) -> tuple[float, float]:
+        users = scenario.density if scenario.dynamic else scenario.num_users
+        return (self.targets["return_per_user"] * users,
+                min(self.targets["cost_j"], scenario.energy_budget_j))
+
+    # ------------------------------------------------------------------ acting
+    def begin_episode(self, obs: Observation) -> None:
+        n, w = len(obs["uav"]), self.config.context
+        k = self.scenario.max_users
+        ret, cost = self.initial_targets(self.scenario)
+        self.context = {"rtg": np.zeros((n, w)), "ctg": np.zeros((n, w)), "uav": np.zeros((n, w, 2)),
+                        "users": np.zeros((n, w, k, 3)), "mask": np.zeros((n, w, k), bool),
+                        "actions": np.zeros((n, w, 3)), "timesteps": np.zeros((n, w), np.int64),
+                        "padding": np.ones((n, w), bool)}
+        self.to_go = np.stack([np.full(n, ret), np.full(n, cost)], axis=1)
+        self.slot = 0
+        self.begin_prompts(n)
+
+    def begin_prompts(self, num_envs: int) -> None:
+        """APDT draws each env's prompt here; DT has none."""
+
+    def prompt_batch(self) -> dict[str, torch.Tensor] | None:
+        return None
+
+    def _push_state(self, obs: Observation) -> None:
+        c, half = self.context, self.scenario.half_width_m
+        for key in c:
+            c[key] = np.roll(c[key], -1, axis=1)
+        users = obs["users"] * np.array([1 / half, 1 / half, 1 / AOI_UNIT])
+        c["users"][:, -1] = np.where(obs["mask"][..., None], users, 0.0)
+        c["mask"][:, -1] = obs["mask"]
+        c["uav"][:, -1] = obs["uav"] / half
+        c["rtg"][:, -1] = self.to_go[:, 0] / (AOI_UNIT * self.scenario.horizon)
+        c["ctg"][:, -1] = self.to_go[:, 1] / self.scenario.energy_budget_j
+        c["timesteps"][:, -1] = self.slot
+        c["padding"][:, -1] = False
+        c["actions"][:, -1] = 0.0  # not yet chosen; causal masking keeps it from the prediction
+
+    def act(self, obs: Observation) -> np.ndarray:
+        self._push_state(obs)
+        with torch.no_grad():
+            predicted = self.model(to_torch(self.context), self.prompt_batch())
+        action = predicted[:, -1].numpy().astype(np.float64)
+        self.context["actions"][:, -1] = action
+        return action
+
+    def observe(self, transition: Transition) -> None:
+        """R-hat and C-hat are decremented by what the slot gave and cost."""
+        self.to_go[:, 0] -= transition.reward
+        self.to_go[:, 1] -= transition.cost
+        self.slot += 1
+
+    # ------------------------------------------------------------------ persistence
+    def state(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        arrays = {f"model.{k}": v.detach().numpy().copy() for k, v in self.model.state_dict().items()}
+        from apdt.torch_state import optimizer_state
+        opt_arrays, opt_values = optimizer_state("opt", self.optimizer)
+        arrays.update(opt_arrays)
+        arrays["torch_rng"] = self.torch_rng.get_state().numpy().copy()
+        return arrays, {"optimizer": opt_values, "numpy_rng": self.rng.bit_generator.state,
+                        "progress": self.progress, "targets": self.targets}
+
+    def restore(self, arrays: dict[str, np.ndarray], values: dict[str, Any]) -> None:
+        from apdt.torch_state import load_optimizer
+        self.model.load_state_dict({k[6:]: torch.from_numpy(np.array(v)) for k, v in arrays.items()
+                                    if k.startswith("model.")})
+        load_optimizer("opt", self.optimizer, arrays, values["optimizer"])
+        self.torch_rng.set_state(torch.from_numpy(np.array(arrays["torch_rng"], dtype=np.uint8)))
+        self.rng.bit_generator.state = values["numpy_rng"]
+        self.progress, self.targets = values["progress"], values["targets"]

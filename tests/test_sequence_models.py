@@ -1,0 +1,165 @@
+"""DT and APDT: the transformer's causality, APDT's pooling invariances, the loss's padding, the
+targets' decrement, the prompt buffer, checkpoints and determinism."""
+
+import numpy as np
+import pytest
+import torch
+
+from apdt import registry
+from apdt.checkpoint import load_arrays
+from apdt.datasets import PROMPT_LEN, Dataset, collect
+from apdt.decision import to_torch, windows
+from apdt.env import BatchedUavAoi
+from apdt.prompt_dt import UserPooling
+from apdt.registry import PretrainSetup, Transition
+from apdt.rollout import run_episodes
+from apdt.scenario import Scenario
+from apdt.transformer import CausalTransformer, TransformerConfig
+
+TARGET = Scenario.preset("binding", density=4, horizon=20)
+TINY = {"pretrain_steps": 30, "context": 4, "d_model": 16, "layers": 1, "batch_size": 8}
+TINY_DT = {**TINY, "helper_pretrain_episodes": 4, "finetune_steps": 2}
+
+
+def tiny(name):
+    return TINY_DT if name == "dt" else TINY
+
+
+@pytest.fixture(scope="module")
+def datasets(tmp_path_factory):
+    root = tmp_path_factory.mktemp("datasets")
+    paths = {}
+    for n in (3, 4):
+        scenario = Scenario.preset("binding", num_users=n, horizon=20)
+        data = collect(registry.make("hover-oldest", scenario=scenario), scenario, 200, seed=n, num_envs=5)
+        paths[f"u{n}"] = root / f"u{n}.npz"
+        data.save(paths[f"u{n}"])
+    return paths
+
+
+def trained(name, datasets, seed=0, **overrides):
+    algo = registry.make(name, {**tiny(name), **overrides}, scenario=TARGET, seed=seed)
+    train = tuple(Scenario.preset("binding", num_users=n, horizon=20) for n in (3, 4))
+    summary = algo.pretrain(PretrainSetup(train, seed=seed, datasets=datasets, log=lambda _: None))
+    return algo, summary
+
+
+def test_causal_mask_later_tokens_never_change_earlier_outputs():
+    torch.manual_seed(0)
+    config = TransformerConfig(d_model=16, layers=2, heads=2, dropout=0.0, max_tokens=12)
+    model = CausalTransformer(config).eval()
+    x = torch.randn(2, 12, 16)
+    y = x.clone()
+    y[:, 7:] = torch.randn(2, 5, 16)
+    out_x, out_y = model(x), model(y)
+    torch.testing.assert_close(out_x[:, :7], out_y[:, :7])
+    assert not torch.allclose(out_x[:, 7:], out_y[:, 7:])
+    padded = torch.zeros(2, 12, dtype=torch.bool)
+    padded[:, :3] = True  # left padding: what it holds must not matter
+    z = x.clone()
+    z[:, :3] = 100.0
+    torch.testing.assert_close(model(x, padded)[:, 3:], model(z, padded)[:, 3:])
+
+
+def test_pooling_ignores_absent_rows_and_the_order_of_present_users():
+    torch.manual_seed(1)
+    pool = UserPooling(8)
+    uav = torch.randn(1, 2)
+    users = torch.randn(1, 6, 3)
+    mask = torch.tensor([[True, True, True, True, False, False]])
+    with torch.no_grad():
+        pooled, weights = pool(uav, users, mask)
+    junk = users.clone()
+    junk[:, 4:] = torch.randn(1, 2, 3) * 50
+    torch.testing.assert_close(pool(uav, junk, mask)[0], pooled)
+    assert weights[0, 4:].abs().max() == 0 and float(weights[0].sum()) == pytest.approx(1.0)
+    order = torch.tensor([2, 0, 3, 1, 4, 5])
+    torch.testing.assert_close(pool(uav, users[:, order], mask)[0], pooled, atol=1e-6, rtol=1e-5)
+    empty = pool(uav, users, torch.zeros_like(mask))[0]
+    assert torch.all(empty == 0)
+
+
+def test_padded_users_leave_apdt_action_unchanged(datasets):
+    algo, _ = trained("apdt", datasets)
+    env = BatchedUavAoi(TARGET, 2, seed=3)
+    obs = env.reset()
+    algo.begin_episode(obs)
+    saved = {k: v.copy() for k, v in algo.context.items()}
+    rng = algo.rng.bit_generator.state
+    first = algo.act(obs)
+    junk = {k: v.copy() for k, v in obs.items()}
+    junk["users"][~obs["mask"]] = 123.0  # rows of absent users
+    algo.context, algo.rng.bit_generator.state = saved, rng
+    np.testing.assert_allclose(algo.act(junk), first, rtol=1e-6)
+
+
+def test_loss_ignores_padded_slots(datasets):
+    algo, _ = trained("apdt", datasets)
+    data = Dataset.load(datasets["u3"])
+    scenario = data.scenario()
+    batch = windows(data, np.array([0, 1]), np.array([1, 2]), 4, scenario)  # first slots padded
+    prompt = windows(data, np.array([0, 1]), np.array([4, 4]), PROMPT_LEN, scenario)
+    algo.model.eval()
+    base = algo.loss(to_torch(batch), to_torch(prompt)).item()
+    changed = {k: v.copy() for k, v in batch.items()}
+    changed["actions"][changed["padding"]] = 0.9
+    assert algo.loss(to_torch(changed), to_torch(prompt)).item() == pytest.approx(base, rel=1e-6)
+    changed["actions"][~changed["padding"]] += 0.1
+    assert algo.loss(to_torch(changed), to_torch(prompt)).item() != pytest.approx(base, rel=1e-6)
+
+
+@pytest.mark.parametrize("name", ["apdt", "dt"])
+def test_targets_decrement_every_slot(name, datasets):
+    algo, _ = trained(name, datasets)
+    env = BatchedUavAoi(TARGET, 1, seed=0)
+    obs = env.reset()
+    algo.begin_episode(obs)
+    start = algo.to_go.copy()
+    assert start[0, 1] <= TARGET.energy_budget_j and start[0, 0] < 0
+    rewards, costs = 0.0, 0.0
+    for _ in range(5):
+        obs, reward, cost, _, _ = env.step(algo.act(obs))
+        algo.observe(Transition(obs, None, reward, cost, obs, np.zeros(1, bool), {}))
+        rewards, costs = rewards + reward[0], costs + cost[0]
+    np.testing.assert_allclose(algo.to_go[0], [start[0, 0] - rewards, start[0, 1] - costs])
+    assert algo.context["rtg"][0, -1] == pytest.approx((start[0, 0] - rewards + reward[0]) / (10 * 20))
+
+
+def test_prompt_buffer_is_fifo_at_capacity(datasets):
+    algo, _ = trained("apdt", datasets, prompt_buffer=10)
+    assert len(algo.prompts) == 10  # P' starts from the pre-training prompts
+    run_episodes(TARGET, algo, 3, seed=0)  # 20 slots / K = 5: four segments per episode, 12 in all
+    starts = [int(p["timesteps"][0]) for p in algo.prompts]
+    assert len(algo.prompts) == 10
+    assert starts == [10, 15] + [0, 5, 10, 15] * 2  # the two oldest of the 12 fell out
+
+
+@pytest.mark.parametrize("name", ["apdt", "dt"])
+def test_same_seed_same_numbers_and_checkpoint_round_trip(name, datasets, tmp_path):
+    a, sa = trained(name, datasets)
+    b, sb = trained(name, datasets)
+    sa.pop("pretrain_wall_s"), sb.pop("pretrain_wall_s")
+    sa.pop("helper_pretrain_wall_s", None), sb.pop("helper_pretrain_wall_s", None)
+    assert sa == sb
+    a.save(tmp_path / "a.npz")
+    c = registry.make(name, tiny(name), scenario=TARGET, seed=7)
+    c.load(tmp_path / "a.npz")
+    rows_a = run_episodes(TARGET, a, 3, seed=2)
+    assert rows_a == run_episodes(TARGET, b, 3, seed=2)
+    assert rows_a == run_episodes(TARGET, c, 3, seed=2)
+
+
+def test_attention_export(datasets, tmp_path):
+    algo, _ = trained("apdt", datasets)
+    run_episodes(TARGET, algo, 1, seed=0)
+    algo.export_attention(tmp_path / "att.npz")
+    arrays, meta = load_arrays(tmp_path / "att.npz")
+    assert arrays["weights"].shape == (20, TARGET.max_users)
+    present = arrays["mask"]
+    np.testing.assert_allclose(arrays["weights"].sum(1)[present.any(1)], 1.0, rtol=1e-5)
+    assert (arrays["weights"][~present] == 0).all() and meta["algorithm"] == "apdt"
+
+
+def test_pretraining_without_datasets_is_refused():
+    with pytest.raises(ValueError, match="needs the expert datasets"):
+        registry.make("apdt", TINY, scenario=TARGET).pretrain(PretrainSetup((), seed=0))
