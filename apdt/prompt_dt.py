@@ -36,6 +36,9 @@ class APDTConfig(SequenceConfig):
     """O: capacity of the online FIFO prompt buffer P'."""
     prompt_selection: str = "uniform"
     """'uniform' (the paper) or 'return' (variant: the segment with the highest return)."""
+    online_finetune_steps: int = 0
+    """Variant, off by default (the paper makes no online updates): gradient steps after each online
+    episode on its own last 20 episodes, prompted from P'."""
 
 
 class UserPooling(nn.Module):
@@ -118,6 +121,8 @@ class APDT(DecisionAgent):
         self.prompts: collections.deque = collections.deque(maxlen=config.prompt_buffer)
         self.recording: list[dict[str, np.ndarray]] = []
         self.attention: list[dict[str, np.ndarray]] = []
+        self.own_episodes: list[Dataset] = []
+        self.learning = config.online_finetune_steps > 0
 
     def build_model(self) -> APDTModel:
         return APDTModel(self.config, self.transformer_config, self.scenario.horizon)
@@ -152,31 +157,50 @@ class APDT(DecisionAgent):
             picks = [best] * num_envs
         else:
             picks = self.rng.integers(0, len(self.prompts), num_envs)
-        chosen = [self.prompts[i] for i in picks]
-        self._prompt = to_torch({k: np.stack([p[k] for p in chosen]) for k in chosen[0] if k != "return"})
+        self._prompt = self._prompt_tensors(picks)
         self.recording, self.attention = [], []
+
+    def _prompt_tensors(self, picks) -> dict[str, torch.Tensor]:
+        chosen = [self.prompts[i] for i in picks]
+        return to_torch({k: np.stack([p[k] for p in chosen]) for k in chosen[0] if k != "return"})
 
     def prompt_batch(self) -> dict[str, torch.Tensor]:
         return self._prompt
 
     def observe(self, transition: Transition) -> None:
-        c = self.context
-        self.recording.append({k: c[k][:, -1].copy() for k in c} | {"reward": np.asarray(transition.reward)})
+        obs = transition.obs
+        self.recording.append({"uav": obs["uav"], "users": obs["users"], "mask": obs["mask"],
+                               "actions": np.asarray(transition.action), "rewards": transition.reward,
+                               "costs": transition.cost})
         self.attention.append({"weights": self.model.last_weights[:, -1].numpy().copy(),
-                               "users": transition.obs["users"], "mask": transition.obs["mask"],
-                               "uav": transition.obs["uav"]})
+                               "users": obs["users"], "mask": obs["mask"], "uav": obs["uav"]})
         super().observe(transition)
 
     def end_episode(self) -> dict[str, float]:
-        """Its own episode's K-slot segments enter P' (oldest out first)."""
-        steps = self.recording
-        for e in range(len(steps[0]["rtg"])):
-            for start in range(0, len(steps) - PROMPT_LEN + 1, PROMPT_LEN):
-                seg = {k: np.stack([steps[start + j][k][e] for j in range(PROMPT_LEN)])
-                       for k in steps[0] if k != "reward"}
-                seg["return"] = float(sum(steps[start + j]["reward"][e] for j in range(PROMPT_LEN)))
-                self.prompts.append(seg)
-        return {}
+        """Its own episode's K-slot segments, with the returns and costs to go it actually had, enter
+        P' (oldest out first). With the online fine-tuning variant it then takes gradient steps on its
+        recent episodes, prompted from P'."""
+        episode = Dataset(**{k: np.stack([slot[k] for slot in self.recording], axis=1).astype(
+            np.float32 if k != "mask" else bool) for k in self.recording[0]},
+            prompts=np.zeros((0, 2), np.int64), meta={})
+        starts = np.arange(0, self.scenario.horizon - PROMPT_LEN + 1, PROMPT_LEN)
+        for e in range(episode.num_episodes):
+            segs = windows(episode, np.full(len(starts), e), starts + PROMPT_LEN - 1, PROMPT_LEN,
+                           self.scenario)
+            for i, start in enumerate(starts):
+                self.prompts.append({k: v[i] for k, v in segs.items()} | {
+                    "return": float(episode.rewards[e, start:start + PROMPT_LEN].sum())})
+        if self.config.online_finetune_steps == 0:
+            return {}
+        self.own_episodes = (self.own_episodes + [episode])[-20:]
+        pool = Dataset(**{k: np.concatenate([getattr(d, k) for d in self.own_episodes])
+                          for k in Dataset.ARRAYS if k != "prompts"}, prompts=episode.prompts, meta={})
+        losses = []
+        for _ in range(self.config.online_finetune_steps):
+            batch, _ = DecisionAgent.sample(self, pool, self.scenario, self.config.batch_size)
+            picks = self.rng.integers(0, len(self.prompts), self.config.batch_size)
+            losses.append(self.gradient_step(batch, self._prompt_tensors(picks)))
+        return {"loss": float(np.mean(losses))}
 
     # ------------------------------------------------------------------ interpretability
     def export_attention(self, path: str | Path, env: int = 0) -> str:

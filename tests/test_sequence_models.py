@@ -163,3 +163,16 @@ def test_attention_export(datasets, tmp_path):
 def test_pretraining_without_datasets_is_refused():
     with pytest.raises(ValueError, match="needs the expert datasets"):
         registry.make("apdt", TINY, scenario=TARGET).pretrain(PretrainSetup((), seed=0))
+
+
+def test_apdt_variants_are_off_by_default_and_run_when_asked(datasets):
+    algo, _ = trained("apdt", datasets)
+    assert algo.learning is False and algo.config.prompt_selection == "uniform"
+    before = [p.detach().clone() for p in algo.model.parameters()]
+    run_episodes(TARGET, algo, 2, seed=0)
+    assert all(torch.equal(a, b) for a, b in zip(before, algo.model.parameters(), strict=True))
+    tuned, _ = trained("apdt", datasets, online_finetune_steps=2, prompt_selection="return")
+    rows = run_episodes(TARGET, tuned, 2, seed=0)
+    assert tuned.learning and all(np.isfinite(r["loss"]) for r in rows)
+    with pytest.raises(ValueError, match="prompt_selection='best'"):
+        registry.make("apdt", {**TINY, "prompt_selection": "best"}, scenario=TARGET)
