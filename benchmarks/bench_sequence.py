@@ -101,7 +101,7 @@ def main() -> None:
         paths = datasets(Path(tmp))
         peak = matmul_peak(1024, args.seconds)
         print(f"dense matmul peak (1024 x 1024, one thread): {peak / 1e9:.1f} GFLOP/s")
-        print(f"{'model':<6}{'tokens/step':>12}{'tokens/s':>12}{'GFLOP/s':>10}{'of peak':>9}{'act ms':>9}")
+        print(f"{'model':<6}{'tokens/seq':>12}{'tokens/s':>12}{'GFLOP/s':>10}{'of peak':>9}{'act ms':>9}")
         for name in ("dt", "apdt"):
             tokens_s, flops_s, seq = training_rate(name, paths, args.seconds)
             print(f"{name:<6}{seq:>12}{tokens_s:>12,.0f}{flops_s / 1e9:>10.2f}{flops_s / peak:>9.1%}"
