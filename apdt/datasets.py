@@ -47,12 +47,16 @@ class Dataset:
         return Scenario(**fields)
 
     def returns_to_go(self) -> np.ndarray:
-        """R-hat per slot: the sum of the remaining rewards."""
-        return np.flip(np.cumsum(np.flip(self.rewards, 1), 1), 1)
+        """R-hat per slot: the sum of the remaining rewards (computed once)."""
+        if "_rtg" not in self.__dict__:
+            self._rtg = np.flip(np.cumsum(np.flip(self.rewards, 1), 1), 1)
+        return self._rtg
 
     def costs_to_go(self) -> np.ndarray:
-        """C-hat per slot: the energy still to be spent."""
-        return np.flip(np.cumsum(np.flip(self.costs, 1), 1), 1)
+        """C-hat per slot: the energy still to be spent (computed once)."""
+        if "_ctg" not in self.__dict__:
+            self._ctg = np.flip(np.cumsum(np.flip(self.costs, 1), 1), 1)
+        return self._ctg
 
     def save(self, path: str | Path) -> str:
         return save_arrays(path, {k: getattr(self, k) for k in self.ARRAYS}, self.meta)
