@@ -3,9 +3,8 @@ offline pre-training loop on the expert datasets, the deployment-time targets an
 
 A model (`SequenceModel`) maps a window batch to predicted actions; an agent (`DecisionAgent`) owns one,
 keeps every env's context during an episode, and says how to build prompts (APDT) or not (DT).
-Normalisation: states as `apdt.features` (positions / half width, AoI / 10, absent rows zero);
-return-to-go in reward units per slot of the horizon (R-hat / (10 T)); cost-to-go as a fraction of the
-energy budget (C-hat / E_max).
+Normalisation, all from `apdt.features`: states (positions / half width, AoI / 10, absent rows zero),
+return-to-go R-hat / (10 T), cost-to-go C-hat / E_max.
 """
 
 from __future__ import annotations
@@ -21,7 +20,7 @@ from torch import nn
 
 from apdt.checkpoint import manifest_path
 from apdt.datasets import PROMPT_LEN, Dataset
-from apdt.features import AOI_UNIT
+from apdt.features import cost_to_go_units, normalised_users, return_to_go_units
 from apdt.registry import Algorithm, Observation, PretrainSetup, Transition
 from apdt.scenario import Scenario
 from apdt.seeding import derive_seed
@@ -68,13 +67,11 @@ def windows(data: Dataset, episodes: np.ndarray, ends: np.ndarray, context: int,
     padding = slots < 0
     slots = np.maximum(slots, 0)
     e = episodes[:, None]
-    half = scenario.half_width_m
-    users = data.users[e, slots] * np.array([1 / half, 1 / half, 1 / AOI_UNIT], np.float32)
     return {
-        "rtg": data.returns_to_go()[e, slots] / (AOI_UNIT * scenario.horizon),
-        "ctg": data.costs_to_go()[e, slots] / scenario.energy_budget_j,
-        "uav": data.uav[e, slots] / half,
-        "users": np.where(data.mask[e, slots][..., None], users, 0.0),
+        "rtg": return_to_go_units(data.returns_to_go()[e, slots], scenario),
+        "ctg": cost_to_go_units(data.costs_to_go()[e, slots], scenario),
+        "uav": data.uav[e, slots] / scenario.half_width_m,
+        "users": normalised_users(data.users[e, slots], data.mask[e, slots], scenario),
         "mask": data.mask[e, slots],
         "actions": data.actions[e, slots],
         "timesteps": slots,
@@ -233,15 +230,14 @@ class DecisionAgent(Algorithm):
         return None
 
     def _push_state(self, obs: Observation) -> None:
-        c, half = self.context, self.scenario.half_width_m
+        c, scenario = self.context, self.scenario
         for key in c:
             c[key] = np.roll(c[key], -1, axis=1)
-        users = obs["users"] * np.array([1 / half, 1 / half, 1 / AOI_UNIT])
-        c["users"][:, -1] = np.where(obs["mask"][..., None], users, 0.0)
+        c["users"][:, -1] = normalised_users(obs["users"], obs["mask"], scenario)
         c["mask"][:, -1] = obs["mask"]
-        c["uav"][:, -1] = obs["uav"] / half
-        c["rtg"][:, -1] = self.to_go[:, 0] / (AOI_UNIT * self.scenario.horizon)
-        c["ctg"][:, -1] = self.to_go[:, 1] / self.scenario.energy_budget_j
+        c["uav"][:, -1] = obs["uav"] / scenario.half_width_m
+        c["rtg"][:, -1] = return_to_go_units(self.to_go[:, 0], scenario)
+        c["ctg"][:, -1] = cost_to_go_units(self.to_go[:, 1], scenario)
         c["timesteps"][:, -1] = self.slot
         c["padding"][:, -1] = False
         c["actions"][:, -1] = 0.0  # not yet chosen; causal masking keeps it from the prediction

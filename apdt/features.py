@@ -23,13 +23,28 @@ def flat_dim(scenario: Scenario) -> int:
     return 2 + 3 * scenario.max_users
 
 
+def normalised_users(users: np.ndarray, mask: np.ndarray, scenario: Scenario) -> np.ndarray:
+    """(..., K_max, 3): positions / half width, AoI / AOI_UNIT, absent users' rows zero."""
+    half = scenario.half_width_m
+    scale = np.array([1.0 / half, 1.0 / half, 1.0 / AOI_UNIT], dtype=users.dtype)
+    return np.where(mask[..., None], users * scale, 0.0)
+
+
 def flatten(obs: dict[str, np.ndarray], scenario: Scenario) -> np.ndarray:
     """(E, 2 + 3 K_max) float32 from a batched observation."""
-    half = scenario.half_width_m
-    users = obs["users"] * np.array([1.0 / half, 1.0 / half, 1.0 / AOI_UNIT])
-    users = np.where(obs["mask"][..., None], users, 0.0)
-    flat = np.concatenate([obs["uav"] / half, users.reshape(len(users), -1)], axis=1)
+    users = normalised_users(obs["users"], obs["mask"], scenario)
+    flat = np.concatenate([obs["uav"] / scenario.half_width_m, users.reshape(len(users), -1)], axis=1)
     return flat.astype(np.float32)
+
+
+def return_to_go_units(rtg: np.ndarray, scenario: Scenario) -> np.ndarray:
+    """R-hat in reward units per slot of the horizon: about -1 at the AoI floor."""
+    return rtg / (AOI_UNIT * scenario.horizon)
+
+
+def cost_to_go_units(ctg_j: np.ndarray, scenario: Scenario) -> np.ndarray:
+    """C-hat as a fraction of the episode's energy budget."""
+    return ctg_j / scenario.energy_budget_j
 
 
 def reward_units(reward: np.ndarray) -> np.ndarray:
