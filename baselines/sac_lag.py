@@ -7,16 +7,14 @@ The actor minimises alpha log pi + (-Q_r + lambda Q_c) / (1 + lambda).
 
 from __future__ import annotations
 
-import copy
 import math
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
-from baselines.common.nets import SquashedGaussianActor, TwinQ, mlp
+from baselines.common.nets import SquashedGaussianActor
 from baselines.common.offpolicy import OffPolicyConfig, OffPolicyLearner
 
 
@@ -36,21 +34,15 @@ class SACLag(OffPolicyLearner):
     def build_networks(self) -> None:
         c = self.config
         self.actor = SquashedGaussianActor(self.obs_dim, self.act_dim, c.hidden)
-        self.q_reward = TwinQ(self.obs_dim, self.act_dim, c.hidden)
-        self.q_cost = mlp(self.obs_dim + self.act_dim, c.hidden, 1)
-        self.q_reward_target = copy.deepcopy(self.q_reward)
-        self.q_cost_target = copy.deepcopy(self.q_cost)
+        self.build_critics()
         self.log_alpha = torch.nn.Parameter(torch.tensor(math.log(c.alpha_init)))
         self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=c.actor_lr, foreach=True)
-        self.critic_opt = torch.optim.Adam([*self.q_reward.parameters(), *self.q_cost.parameters()],
-                                           lr=c.critic_lr, foreach=True)
         self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=c.alpha_lr, foreach=True)
         self.target_entropy = -float(self.act_dim)
 
     def module_parts(self):
-        return {"actor": self.actor, "q_reward": self.q_reward, "q_cost": self.q_cost,
-                "q_reward_target": self.q_reward_target, "q_cost_target": self.q_cost_target,
-                "actor_opt": self.actor_opt, "critic_opt": self.critic_opt, "alpha_opt": self.alpha_opt}
+        return {"actor": self.actor, **self.critic_parts(), "actor_opt": self.actor_opt,
+                "alpha_opt": self.alpha_opt}
 
     def greedy(self, x: torch.Tensor) -> torch.Tensor:
         return self.actor.greedy(x)
@@ -60,24 +52,15 @@ class SACLag(OffPolicyLearner):
 
     def update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
         c = self.config
-        obs, act, next_obs = batch["obs"], batch["action"], batch["next_obs"]
+        obs = batch["obs"]
         alpha = self.log_alpha.exp().detach()
         with torch.no_grad():
-            next_act, next_logp = self.actor.sample(next_obs, self.torch_rng)
-            q1_next, q2_next = self.q_reward_target(next_obs, next_act)
-            target_r = batch["reward"] + c.gamma * (torch.min(q1_next, q2_next) - alpha * next_logp)
-            qc_next = self.q_cost_target(torch.cat([next_obs, next_act], 1)).squeeze(1)
-            target_c = batch["cost"] + c.gamma * qc_next
-        q1, q2 = self.q_reward(obs, act)
-        qc = self.q_cost(torch.cat([obs, act], 1)).squeeze(1)
-        critic_loss = F.mse_loss(q1, target_r) + F.mse_loss(q2, target_r) + F.mse_loss(qc, target_c)
-        self.critic_opt.zero_grad()
-        critic_loss.backward()
-        self.critic_opt.step()
+            next_act, next_logp = self.actor.sample(batch["next_obs"], self.torch_rng)
+        critic_loss = self.critic_step(batch, next_act, -alpha * next_logp)
 
         pi, logp = self.actor.sample(obs, self.torch_rng)
         q_r = torch.min(*self.q_reward(obs, pi))
-        q_c = self.q_cost(torch.cat([obs, pi], 1)).squeeze(1)
+        q_c = self.cost_value(self.q_cost, obs, pi)
         actor_loss = (alpha * logp).mean() + self.lagrangian_actor_loss(q_r, q_c)
         self.actor_opt.zero_grad()
         actor_loss.backward()

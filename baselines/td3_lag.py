@@ -12,9 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
-from baselines.common.nets import DeterministicActor, TwinQ, mlp
+from baselines.common.nets import DeterministicActor
 from baselines.common.offpolicy import OffPolicyConfig, OffPolicyLearner
 
 
@@ -39,20 +38,13 @@ class TD3Lag(OffPolicyLearner):
     def build_networks(self) -> None:
         c = self.config
         self.actor = DeterministicActor(self.obs_dim, self.act_dim, c.hidden)
-        self.q_reward = TwinQ(self.obs_dim, self.act_dim, c.hidden)
-        self.q_cost = mlp(self.obs_dim + self.act_dim, c.hidden, 1)
         self.actor_target = copy.deepcopy(self.actor)
-        self.q_reward_target = copy.deepcopy(self.q_reward)
-        self.q_cost_target = copy.deepcopy(self.q_cost)
         self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=c.actor_lr, foreach=True)
-        self.critic_opt = torch.optim.Adam([*self.q_reward.parameters(), *self.q_cost.parameters()],
-                                           lr=c.critic_lr, foreach=True)
+        self.build_critics()
 
     def module_parts(self):
-        return {"actor": self.actor, "q_reward": self.q_reward, "q_cost": self.q_cost,
-                "actor_target": self.actor_target, "q_reward_target": self.q_reward_target,
-                "q_cost_target": self.q_cost_target, "actor_opt": self.actor_opt,
-                "critic_opt": self.critic_opt}
+        return {"actor": self.actor, "actor_target": self.actor_target, **self.critic_parts(),
+                "actor_opt": self.actor_opt}
 
     def greedy(self, x: torch.Tensor) -> torch.Tensor:
         return self.actor(x)
@@ -63,26 +55,17 @@ class TD3Lag(OffPolicyLearner):
 
     def update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
         c = self.config
-        obs, act, next_obs = batch["obs"], batch["action"], batch["next_obs"]
+        obs, act = batch["obs"], batch["action"]
         with torch.no_grad():
             noise = torch.randn(act.shape, generator=self.torch_rng) * c.policy_noise
             noise = noise.clamp(-c.noise_clip, c.noise_clip)
-            next_act = (self.actor_target(next_obs) + noise).clamp(-1.0, 1.0)
-            q1_next, q2_next = self.q_reward_target(next_obs, next_act)
-            target_r = batch["reward"] + c.gamma * torch.min(q1_next, q2_next)
-            qc_next = self.q_cost_target(torch.cat([next_obs, next_act], 1)).squeeze(1)
-            target_c = batch["cost"] + c.gamma * qc_next
-        q1, q2 = self.q_reward(obs, act)
-        qc = self.q_cost(torch.cat([obs, act], 1)).squeeze(1)
-        critic_loss = F.mse_loss(q1, target_r) + F.mse_loss(q2, target_r) + F.mse_loss(qc, target_c)
-        self.critic_opt.zero_grad()
-        critic_loss.backward()
-        self.critic_opt.step()
+            next_act = (self.actor_target(batch["next_obs"]) + noise).clamp(-1.0, 1.0)
+        critic_loss = self.critic_step(batch, next_act)
         losses = {"loss": critic_loss.item(), "loss_actor": self.losses.get("loss_actor", 0.0)}
         if self.updates % c.policy_delay == 0:
             pi = self.actor(obs)
             q_r = self.q_reward(obs, pi)[0]
-            q_c = self.q_cost(torch.cat([obs, pi], 1)).squeeze(1)
+            q_c = self.cost_value(self.q_cost, obs, pi)
             actor_loss = self.lagrangian_actor_loss(q_r, q_c)
             self.actor_opt.zero_grad()
             actor_loss.backward()

@@ -2,15 +2,18 @@
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 
 from apdt.features import budget_units
 from baselines.common.lagrange import Lagrange
 from baselines.common.learner import LearnerConfig, OnlineLearner
+from baselines.common.nets import TwinQ, mlp
 from baselines.common.replay import ReplayBuffer
 
 
@@ -50,7 +53,44 @@ class OffPolicyLearner(OnlineLearner):
         self.build_networks()
 
     def build_networks(self) -> None:
+        """The actor and its optimizer; call `build_critics` for the shared critics."""
         raise NotImplementedError
+
+    def build_critics(self) -> None:
+        """Twin reward critic, cost critic, their targets and one optimizer over both critics."""
+        c = self.config
+        self.q_reward = TwinQ(self.obs_dim, self.act_dim, c.hidden)
+        self.q_cost = mlp(self.obs_dim + self.act_dim, c.hidden, 1)
+        self.q_reward_target = copy.deepcopy(self.q_reward)
+        self.q_cost_target = copy.deepcopy(self.q_cost)
+        self.critic_opt = torch.optim.Adam([*self.q_reward.parameters(), *self.q_cost.parameters()],
+                                           lr=c.critic_lr, foreach=True)
+
+    def critic_parts(self) -> dict[str, torch.nn.Module | torch.optim.Optimizer]:
+        return {"q_reward": self.q_reward, "q_cost": self.q_cost, "q_reward_target": self.q_reward_target,
+                "q_cost_target": self.q_cost_target, "critic_opt": self.critic_opt}
+
+    @staticmethod
+    def cost_value(q_cost: torch.nn.Module, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        return q_cost(torch.cat([obs, act], 1)).squeeze(1)
+
+    def critic_step(self, batch: dict[str, torch.Tensor], next_act: torch.Tensor,
+                    next_bonus: torch.Tensor | float = 0.0) -> torch.Tensor:
+        """One step on both critics toward r + gamma (min Q_r' + bonus) and c + gamma Q_c'
+        (`bonus`: SAC's entropy term); returns the summed MSE."""
+        gamma = self.config.gamma
+        obs, act, next_obs = batch["obs"], batch["action"], batch["next_obs"]
+        with torch.no_grad():
+            target_r = batch["reward"] + gamma * (torch.min(*self.q_reward_target(next_obs, next_act))
+                                                  + next_bonus)
+            target_c = batch["cost"] + gamma * self.cost_value(self.q_cost_target, next_obs, next_act)
+        q1, q2 = self.q_reward(obs, act)
+        loss = (F.mse_loss(q1, target_r) + F.mse_loss(q2, target_r)
+                + F.mse_loss(self.cost_value(self.q_cost, obs, act), target_c))
+        self.critic_opt.zero_grad()
+        loss.backward()
+        self.critic_opt.step()
+        return loss
 
     def greedy(self, x: torch.Tensor) -> torch.Tensor:
         raise NotImplementedError
