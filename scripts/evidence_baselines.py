@@ -9,20 +9,12 @@ from __future__ import annotations
 import argparse
 import time
 
-import numpy as np
+from evidence_common import LAST, ONLINE_EPISODES, heuristics, print_table, summary
 
 from apdt import registry
 from apdt.registry import PretrainSetup
 from apdt.rollout import run_episodes
 from apdt.scenario import Scenario
-
-ONLINE_EPISODES, LAST = 60, 20
-
-
-def summary(rows: list[dict[str, float]]) -> dict[str, float]:
-    last = rows[-LAST:]
-    return {k: float(np.mean([r[k] for r in last])) for k in ("aoi", "violation", "energy_kj",
-                                                                "lower_bound_aoi")}
 
 
 def main() -> None:
@@ -33,10 +25,7 @@ def main() -> None:
     args = parser.parse_args()
     train = tuple(Scenario.preset(args.preset, num_users=n) for n in (11, 13, 15))
     target = Scenario.preset(args.preset, num_users=13)
-    results = {}
-    for name in ("random", "hover-oldest", "fly-oldest"):
-        algo = registry.make(name, scenario=target, seed=args.seed)
-        results[name] = summary(run_episodes(target, algo, ONLINE_EPISODES, seed=args.seed + 1))
+    results = heuristics(target, args.seed)
     for name in args.algorithms.split(","):
         start = time.perf_counter()
         algo = registry.make(name, scenario=target, seed=args.seed)
@@ -46,17 +35,10 @@ def main() -> None:
                          "converged": pre["pretrain_converged"], "lambda": rows[-1]["lambda"],
                          "wall_min": (time.perf_counter() - start) / 60}
         print(f"{name}: done in {results[name]['wall_min']:.1f} min", flush=True)
-    bar = 0.7 * results["random"]["aoi"]
-    print(f"\npreset={args.preset}, fixed 13 users, last {LAST} of {ONLINE_EPISODES} online episodes "
-          f"(learning on), seed {args.seed}; bar = 0.7 x random = {bar:.2f}")
-    print("| method | final AoI | vs random | AoI / lower bound | in budget | energy kJ | pre-training |")
-    print("|---|---|---|---|---|---|---|")
-    for name, r in results.items():
-        pre = (f"{r['pretrain_episodes']:.0f} ep, converged {bool(r['converged'])}, {r['wall_min']:.1f} min"
-               if "wall_min" in r else "-")
-        print(f"| {name} | {r['aoi']:.2f} | {r['aoi'] / results['random']['aoi'] - 1:+.0%} "
-              f"| {r['aoi'] / r['lower_bound_aoi']:.2f} | {1 - r['violation']:.0%} | {r['energy_kj']:.2f} "
-              f"| {pre} |")
+    print_table(f"preset={args.preset}, fixed 13 users, last {LAST} of {ONLINE_EPISODES} online episodes "
+                f"(learning on), seed {args.seed}", results, "pre-training",
+                lambda r: f"{r['pretrain_episodes']:.0f} ep, converged {bool(r['converged'])}, "
+                          f"{r['wall_min']:.1f} min" if "wall_min" in r else "-")
 
 
 if __name__ == "__main__":

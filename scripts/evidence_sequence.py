@@ -10,21 +10,13 @@ import argparse
 import time
 from pathlib import Path
 
-import numpy as np
+from evidence_common import LAST, ONLINE_EPISODES, heuristics, print_table, summary
 
 from apdt import registry
 from apdt.datasets import Dataset
 from apdt.registry import PretrainSetup
 from apdt.rollout import run_episodes
 from apdt.scenario import Scenario
-
-ONLINE_EPISODES, LAST = 60, 20
-
-
-def summary(rows: list[dict[str, float]]) -> dict[str, float]:
-    last = rows[-LAST:]
-    return {k: float(np.mean([r[k] for r in last])) for k in ("aoi", "violation", "energy_kj",
-                                                                "lower_bound_aoi")}
 
 
 def main() -> None:
@@ -39,10 +31,7 @@ def main() -> None:
     paths = {f"u{n}": args.datasets / f"{args.preset}-u{n}-s{args.seed}.npz" for n in (11, 13, 15)}
     train = tuple(Dataset.load(p).scenario() for p in paths.values())
     target = Scenario.preset(args.preset, density=args.density)
-    results = {}
-    for name in ("random", "hover-oldest", "fly-oldest"):
-        algo = registry.make(name, scenario=target, seed=args.seed)
-        results[name] = summary(run_episodes(target, algo, ONLINE_EPISODES, seed=args.seed + 1))
+    results = heuristics(target, args.seed)
     for name in args.algorithms.split(","):
         start = time.perf_counter()
         algo = registry.make(name, scenario=target, seed=args.seed)
@@ -55,15 +44,8 @@ def main() -> None:
         if name == "apdt" and args.attention is not None:
             print("attention:", algo.export_attention(args.attention))
         print(f"{name}: done in {results[name]['wall_min']:.1f} min", flush=True)
-    bar = 0.7 * results["random"]["aoi"]
-    print(f"\npreset={args.preset}, rho={args.density:g}, last {LAST} of {ONLINE_EPISODES} online episodes, "
-          f"seed {args.seed}; bar = 0.7 x random = {bar:.2f}")
-    print("| method | final AoI | vs random | AoI / lower bound | in budget | energy kJ | minutes |")
-    print("|---|---|---|---|---|---|---|")
-    for name, r in results.items():
-        print(f"| {name} | {r['aoi']:.2f} | {r['aoi'] / results['random']['aoi'] - 1:+.0%} "
-              f"| {r['aoi'] / r['lower_bound_aoi']:.2f} | {1 - r['violation']:.0%} | {r['energy_kj']:.2f} "
-              f"| {r.get('wall_min', 0):.1f} |")
+    print_table(f"preset={args.preset}, rho={args.density:g}, last {LAST} of {ONLINE_EPISODES} online "
+                f"episodes, seed {args.seed}", results, "minutes", lambda r: f"{r.get('wall_min', 0):.1f}")
     for name, r in results.items():
         if "pre" in r:
             print(f"{name} pre-training: {r['pre']}")
