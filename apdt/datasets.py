@@ -40,6 +40,12 @@ class Dataset:
     def num_episodes(self) -> int:
         return len(self.rewards)
 
+    @classmethod
+    def concat(cls, parts: list[Dataset], prompts: np.ndarray | None = None) -> Dataset:
+        """The episodes of `parts` in order (for sampling windows; no metadata)."""
+        arrays = {k: np.concatenate([getattr(d, k) for d in parts]) for k in cls.ARRAYS if k != "prompts"}
+        return cls(**arrays, prompts=np.zeros((0, 2), np.int64) if prompts is None else prompts, meta={})
+
     def scenario(self) -> Scenario:
         """The scenario the episodes were collected in."""
         fields = dict(self.meta["scenario"])

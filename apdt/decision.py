@@ -11,19 +11,25 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 from torch import nn
 
-from apdt.checkpoint import manifest_path
 from apdt.datasets import PROMPT_LEN, Dataset
 from apdt.features import cost_to_go_units, normalised_users, return_to_go_units
 from apdt.registry import Algorithm, Observation, PretrainSetup, Transition
 from apdt.scenario import Scenario
 from apdt.seeding import derive_seed
+from apdt.torch_state import (
+    generator_state,
+    load_generator_state,
+    load_module,
+    load_optimizer,
+    module_arrays,
+    optimizer_state,
+)
 from apdt.transformer import TransformerConfig
 
 
@@ -132,9 +138,8 @@ class DecisionAgent(Algorithm):
         data = {name: Dataset.load(path) for name, path in setup.datasets.items()}
         scenarios = {name: d.scenario() for name, d in data.items()}
         self.set_targets(list(data.values()))
-        checkpoint = Path(setup.checkpoint) if setup.checkpoint else None
-        if checkpoint is not None and checkpoint.exists() and manifest_path(checkpoint).exists():
-            self.load(checkpoint)
+        checkpoint = self.resume(setup.checkpoint)
+        if self.resumed_from:
             setup.log(f"{self.name}: resumed at step {self.progress['step']} from {checkpoint}")
         c = self.config
         start = time.perf_counter()
@@ -258,19 +263,16 @@ class DecisionAgent(Algorithm):
 
     # ------------------------------------------------------------------ persistence
     def state(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-        arrays = {f"model.{k}": v.detach().numpy().copy() for k, v in self.model.state_dict().items()}
-        from apdt.torch_state import optimizer_state
+        arrays = module_arrays("model", self.model)
         opt_arrays, opt_values = optimizer_state("opt", self.optimizer)
         arrays.update(opt_arrays)
-        arrays["torch_rng"] = self.torch_rng.get_state().numpy().copy()
+        arrays["torch_rng"] = generator_state(self.torch_rng)
         return arrays, {"optimizer": opt_values, "numpy_rng": self.rng.bit_generator.state,
                         "progress": self.progress, "targets": self.targets}
 
     def restore(self, arrays: dict[str, np.ndarray], values: dict[str, Any]) -> None:
-        from apdt.torch_state import load_optimizer
-        self.model.load_state_dict({k[6:]: torch.from_numpy(np.array(v)) for k, v in arrays.items()
-                                    if k.startswith("model.")})
+        load_module("model", self.model, arrays)
         load_optimizer("opt", self.optimizer, arrays, values["optimizer"])
-        self.torch_rng.set_state(torch.from_numpy(np.array(arrays["torch_rng"], dtype=np.uint8)))
+        load_generator_state(self.torch_rng, arrays["torch_rng"])
         self.rng.bit_generator.state = values["numpy_rng"]
         self.progress, self.targets = values["progress"], values["targets"]

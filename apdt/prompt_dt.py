@@ -193,8 +193,7 @@ class APDT(DecisionAgent):
         if self.config.online_finetune_steps == 0:
             return {}
         self.own_episodes = (self.own_episodes + [episode])[-20:]
-        pool = Dataset(**{k: np.concatenate([getattr(d, k) for d in self.own_episodes])
-                          for k in Dataset.ARRAYS if k != "prompts"}, prompts=episode.prompts, meta={})
+        pool = Dataset.concat(self.own_episodes)
         losses = []
         for _ in range(self.config.online_finetune_steps):
             batch, _ = DecisionAgent.sample(self, pool, self.scenario, self.config.batch_size)

@@ -25,7 +25,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from apdt.checkpoint import load_arrays, save_arrays
+from apdt.checkpoint import load_arrays, manifest_path, save_arrays
 from apdt.scenario import Scenario
 
 Observation = dict[str, np.ndarray]
@@ -68,6 +68,8 @@ class Algorithm(abc.ABC):
 
     name: ClassVar[str]
     config_cls: ClassVar[type] = NoConfig
+    resumed_from: Path | None = None
+    """Set by `resume` when a checkpoint was loaded."""
     learning: bool = False
     """Whether episodes update the method; learners start True, the harness turns it off to evaluate
     or to collect data."""
@@ -108,6 +110,16 @@ class Algorithm(abc.ABC):
         meta = {"algorithm": self.name, "config": dataclasses.asdict(self.config), "seed": self.seed,
                 "values": values}
         return save_arrays(path, arrays, meta)
+
+    def resume(self, checkpoint: str | Path | None) -> Path | None:
+        """The checkpoint path of an interruptible phase; loads it first if one was saved there."""
+        if checkpoint is None:
+            return None
+        path = Path(checkpoint)
+        if path.exists() and manifest_path(path).exists():
+            self.load(path)
+            self.resumed_from = path
+        return path
 
     def load(self, path: str | Path) -> None:
         arrays, meta = load_arrays(path)

@@ -45,3 +45,11 @@ def load_optimizer(prefix: str, optimizer: torch.optim.Optimizer, arrays: dict[s
         pid, name = key.split(".", 1)
         entries.setdefault(int(pid), {})[name] = value
     optimizer.load_state_dict({"state": entries, "param_groups": values["param_groups"]})
+
+
+def generator_state(generator: torch.Generator) -> np.ndarray:
+    return generator.get_state().numpy().copy()
+
+
+def load_generator_state(generator: torch.Generator, state: np.ndarray) -> None:
+    generator.set_state(torch.from_numpy(np.array(state, dtype=np.uint8)))

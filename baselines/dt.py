@@ -102,9 +102,7 @@ class DT(DecisionAgent):
         episode = collect(self.helper, self.scenario, self.scenario.horizon, seed=seed, noise_std=0.0,
                           num_envs=1, prompts=0, in_budget_only=False)
         self.helper_episodes = (self.helper_episodes + [episode])[-self.config.finetune_episodes:]
-        pool = Dataset(**{k: np.concatenate([getattr(d, k) for d in self.helper_episodes])
-                          for k in Dataset.ARRAYS if k != "prompts"},
-                       prompts=np.zeros((0, 2), np.int64), meta={})
+        pool = Dataset.concat(self.helper_episodes)
         losses = []
         for _ in range(self.config.finetune_steps):
             batch = to_torch(windows(pool, self.rng.integers(0, pool.num_episodes, self.config.batch_size),

@@ -10,13 +10,11 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from apdt.checkpoint import manifest_path
 from apdt.env import BatchedUavAoi
 from apdt.features import budget_units, cost_units, flat_dim, flatten, reward_units
 from apdt.registry import Algorithm, Observation, PretrainSetup, Transition
@@ -24,9 +22,11 @@ from apdt.rollout import rollout
 from apdt.scenario import Scenario
 from apdt.seeding import derive_seed
 from apdt.torch_state import (
+    generator_state,
+    load_generator_state,
     load_module,
     load_optimizer,
-        module_arrays,
+    module_arrays,
     optimizer_state,
 )
 
@@ -137,7 +137,7 @@ class OnlineLearner(Algorithm):
 
     # ------------------------------------------------------------------ persistence
     def state(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-        arrays: dict[str, np.ndarray] = {"torch_rng": self.torch_rng.get_state().numpy().copy()}
+        arrays: dict[str, np.ndarray] = {"torch_rng": generator_state(self.torch_rng)}
         values: dict[str, Any] = {"numpy_rng": self.rng.bit_generator.state,
                                   "multiplier": self.multiplier.value, "progress": self.progress,
                                   "optimizers": {}}
@@ -157,7 +157,7 @@ class OnlineLearner(Algorithm):
                 load_optimizer(name, part, arrays, values["optimizers"][name])
             else:
                 load_module(name, part, arrays)
-        self.torch_rng.set_state(torch.from_numpy(np.array(arrays["torch_rng"], dtype=np.uint8)))
+        load_generator_state(self.torch_rng, arrays["torch_rng"])
         self.rng.bit_generator.state = values["numpy_rng"]
         self.multiplier.value = values["multiplier"]
         self.progress = values["progress"]
@@ -183,9 +183,8 @@ def pretrain_in_scenarios(algo: OnlineLearner, setup: PretrainSetup) -> dict[str
     rule holds or `pretrain_episodes` are spent. With `setup.checkpoint` it saves every
     `checkpoint_every` episodes and, if a checkpoint is there, resumes from it exactly."""
     config = algo.config
-    checkpoint = Path(setup.checkpoint) if setup.checkpoint else None
-    if checkpoint is not None and checkpoint.exists() and manifest_path(checkpoint).exists():
-        algo.load(checkpoint)
+    checkpoint = algo.resume(setup.checkpoint)
+    if algo.resumed_from:
         setup.log(f"{algo.name}: resumed at episode {len(algo.progress['history'])} from {checkpoint}")
     envs = [BatchedUavAoi(s, config.num_envs, seed=0) for s in setup.scenarios]
     bases = [derive_seed(setup.seed, f"env:train:{i}") for i in range(len(setup.scenarios))]
