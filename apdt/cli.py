@@ -85,9 +85,7 @@ def _int_list(text: str, option: str) -> list[int]:
 
 def _collect(args: argparse.Namespace) -> int:
     from apdt import registry
-    from apdt.checkpoint import IntegrityError
-    from apdt.datasets import Dataset, collect
-    from apdt.registry import PretrainSetup
+    from apdt.experts import expert_dataset
     from apdt.scenario import Scenario
 
     users = _int_list(args.users, "--users")
@@ -103,35 +101,96 @@ def _collect(args: argparse.Namespace) -> int:
         if args.expert_steps < scenarios[0].horizon:
             raise ValueError(f"--expert-steps={args.expert_steps}: must be at least one episode "
                              f"({scenarios[0].horizon} slots)")
-        experts = [registry.make(args.expert, overrides or None, scenario=s, seed=args.seed)
-                   for s in scenarios]
+        for scenario in scenarios:  # every expert config builds before any work starts
+            registry.make(args.expert, overrides or None, scenario=scenario, seed=args.seed)
     except ValueError as error:
         raise UsageError(str(error)) from None
 
     root = results_dir(args)
-    for n, scenario, expert in zip(users, scenarios, experts, strict=True):
-        stem = f"{args.preset}-u{n}-s{args.seed}"
-        path = root / "datasets" / f"{stem}.npz"
-        if path.exists():
-            try:
-                existing = Dataset.load(path)
-                print(f"{path}: exists ({existing.num_episodes} episodes), kept")
-                continue
-            except IntegrityError as error:
-                print(f"{error}; collecting again", file=sys.stderr)
-        summary = expert.pretrain(PretrainSetup(
-            (scenario,), seed=args.seed,
-            checkpoint=root / "checkpoints" / f"{args.expert}-expert" / f"{stem}.npz"))
-        if summary:
-            print(f"{args.expert} on {n} users: " + ", ".join(f"{k} {v:.4g}" for k, v in summary.items()))
-        expert.learning = False
-        data = collect(expert, scenario, args.expert_steps, seed=args.seed, noise_std=args.noise,
-                       num_envs=args.num_envs)
-        digest = data.save(path)
-        print(f"{path}: {data.num_episodes}/{data.meta['collected_episodes']} episodes kept "
-              f"({data.meta['kept_fraction']:.0%} within the budget), mean aoi "
-              f"{data.meta['mean_aoi_kept']:.3f}, sha256 {digest}")
+    for n in users:
+        expert_dataset(root, args.preset, n, expert=args.expert, expert_config=overrides or None,
+                       steps=args.expert_steps, noise=args.noise, seed=args.seed, num_envs=args.num_envs)
     return 0
+
+
+def _load_sweep(name: str):
+    """(Sweep, its raw table) or a UsageError naming the file and field."""
+    import tomllib
+
+    from sweeps.spec import SweepError, load, resolve
+
+    try:
+        sweep = load(name)
+    except SweepError as error:
+        raise UsageError(str(error)) from None
+    return sweep, tomllib.loads(resolve(name).read_text())
+
+
+def _run_sweeps(names: list[str], root: Path, resume: bool) -> int:
+    from apdt.results import check_cluster, tracking_uri
+    from sweeps.launcher import run_sweep
+
+    loaded = [_load_sweep(name) for name in names]  # every file valid before anything runs
+    try:
+        check_cluster(tracking_uri(root), os.environ.get("RAY_ADDRESS"))
+    except ValueError as error:
+        raise UsageError(str(error)) from None
+    status = 0
+    for sweep, raw in loaded:
+        print(f"sweep {sweep.source}: experiment {sweep.experiment!r}, {len(sweep.algorithms)} algorithms x "
+              f"{len(sweep.densities)} densities x {len(sweep.seeds)} seeds, {sweep.online_episodes} online "
+              f"episodes each, results in {root}", flush=True)
+        failed = run_sweep(sweep, raw, root, resume=resume, log=lambda line: print(line, flush=True))
+        status = status or (1 if failed else 0)
+    return status
+
+
+def _sweep(args: argparse.Namespace) -> int:
+    return _run_sweeps([args.sweep_file], results_dir(args), args.resume)
+
+
+def _reproduce(args: argparse.Namespace) -> int:
+    from reports.build import build_report
+
+    from sweeps.spec import profile_sweeps
+
+    root = results_dir(args)
+    names = profile_sweeps(args.profile)
+    status = _run_sweeps(names, root, resume=True)
+    for name in names:
+        sweep, _ = _load_sweep(name)
+        pdf = build_report(root, sweep.experiment, log=lambda line: print(line, flush=True))
+        print(f"report: {pdf}")
+    return status
+
+
+def _report(args: argparse.Namespace) -> int:
+    from reports.build import ReportError, build_report
+
+    try:
+        pdf = build_report(results_dir(args), args.experiment, log=lambda line: print(line, flush=True))
+    except ReportError as error:
+        raise UsageError(str(error)) from None
+    print(f"report: {pdf}")
+    return 0
+
+
+def _ui(args: argparse.Namespace) -> int:
+    import subprocess
+
+    from apdt.results import tracking_uri
+
+    uri = tracking_uri(results_dir(args))
+    if uri.startswith("sqlite:") and not Path(uri.removeprefix("sqlite:///")).exists():
+        raise UsageError(f"{uri}: no results DB yet (run `apdt reproduce` or `apdt sweep` first)")
+    env = {**os.environ, "MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false"}
+    command = [sys.executable, "-m", "mlflow", "ui", "--backend-store-uri", uri, "--host", args.host,
+               "--port", str(args.port)]
+    artifacts = results_dir(args) / "artifacts"
+    if uri.startswith("sqlite:"):
+        command += ["--default-artifact-root", artifacts.as_uri()]
+    print(f"MLflow UI on http://{args.host}:{args.port} over {uri} (Ctrl-C stops it)", flush=True)
+    return subprocess.call(command, env=env)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -177,6 +236,34 @@ def build_parser() -> argparse.ArgumentParser:
     col.add_argument("--seed", type=int, default=0, help="run seed (default: 0)")
     col.add_argument("--num-envs", type=int, default=16, help="episodes collected side by side")
     col.set_defaults(run=_collect)
+
+    swp = verbs.add_parser("sweep", help="run a sweep definition through Ray Tune into the results DB",
+                           description="Run a sweep file (a path, or a name in sweeps/: smoke, quick, paper, "
+                                       "paper-contested): expert data, pre-training, the online grid. "
+                                       "Runs already FINISHED in the DB are not redone.")
+    swp.add_argument("sweep_file", metavar="SWEEP_FILE", help="sweep definition (path or name in sweeps/)")
+    swp.add_argument("--resume", action="store_true",
+                     help="continue an interrupted sweep from its trial checkpoints")
+    swp.set_defaults(run=_sweep)
+
+    rep = verbs.add_parser("reproduce", help="the whole pipeline: data, pre-training, sweeps, report",
+                           description="Every sweep of a profile, then its report (resumes what an earlier "
+                                       "call left unfinished).")
+    rep.add_argument("--profile", default="quick", choices=["smoke", "quick", "paper"],
+                     help="budget profile (default: quick, <= 20 min on 2 cores)")
+    rep.set_defaults(run=_reproduce)
+
+    rpt = verbs.add_parser("report", help="build the PDF report from the results DB alone",
+                           description="Figures, claims table and per-density tables of one experiment, "
+                                       "under <results>/reports/<experiment>/.")
+    rpt.add_argument("--experiment", default="quick", help="MLflow experiment (default: quick)")
+    rpt.set_defaults(run=_report)
+
+    ui = verbs.add_parser("ui", help="the MLflow UI over the results DB",
+                          description="Serve the MLflow UI over the same DB (127.0.0.1 unless told).")
+    ui.add_argument("--host", default="127.0.0.1", help="bind address (default: 127.0.0.1)")
+    ui.add_argument("--port", type=int, default=5000, help="port (default: 5000)")
+    ui.set_defaults(run=_ui)
     return parser
 
 

@@ -40,18 +40,22 @@ def rollout(env: BatchedUavAoi, algo: Algorithm, seed: int | None = None) -> lis
 
 def run_episodes(scenario: Scenario, algo: Algorithm, episodes: int, seed: int, num_envs: int = 1,
                  role: str = "env:target",
-                 on_episode: Callable[[int, dict[str, float]], None] | None = None
-                 ) -> list[dict[str, float]]:
-    """`episodes` episodes in `scenario`; episode j meets the users of env seed base + j, where
-    base = derive_seed(seed, role), whatever the algorithm (paired comparisons)."""
-    if episodes < 1:
-        raise ValueError(f"episodes={episodes!r}: must be >= 1")
-    env = BatchedUavAoi(scenario, num_envs=min(num_envs, episodes), seed=derive_seed(seed, role))
+                 on_episode: Callable[[int, dict[str, float]], None] | None = None,
+                 first_episode: int = 0) -> list[dict[str, float]]:
+    """Episodes first_episode .. episodes - 1 in `scenario`; episode j meets the users of env seed
+    base + j, where base = derive_seed(seed, role), whatever the algorithm (paired comparisons), so a run
+    resumed at `first_episode` meets the users it would have met."""
+    if episodes < 1 or not 0 <= first_episode <= episodes:
+        raise ValueError(f"episodes={episodes!r}, first_episode={first_episode!r}: "
+                         "need episodes >= 1 and 0 <= first_episode <= episodes")
+    todo = episodes - first_episode
+    env = BatchedUavAoi(scenario, num_envs=max(1, min(num_envs, todo)),
+                        seed=derive_seed(seed, role) + first_episode)
     rows: list[dict[str, float]] = []
-    while len(rows) < episodes:
+    while len(rows) < todo:
         for row in rollout(env, algo):
-            if len(rows) < episodes:
+            if len(rows) < todo:
                 if on_episode is not None:
-                    on_episode(len(rows), row)
+                    on_episode(first_episode + len(rows), row)
                 rows.append(row)
     return rows

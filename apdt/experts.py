@@ -1,0 +1,62 @@
+"""One expert dataset per training scenario (SPEC §5): train the expert to convergence (resumable),
+roll it out with small noise, keep the in-budget episodes. Used by `apdt collect` and by the sweeps.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from apdt import registry
+from apdt.checkpoint import IntegrityError, sha256_file
+from apdt.datasets import Dataset, collect
+from apdt.registry import PretrainSetup
+from apdt.results import config_hash
+from apdt.scenario import Scenario
+
+
+def dataset_path(root: Path, preset: str, num_users: int, seed: int, steps: int) -> Path:
+    """Named by what makes it differ, so profiles with other budgets never overwrite each other's data."""
+    return Path(root) / "datasets" / f"{preset}-u{num_users}-s{seed}-{steps}.npz"
+
+
+def expert_dataset(root: Path, preset: str, num_users: int, *, expert: str = "td3-lag",
+                   expert_config: dict[str, Any] | None = None, steps: int = 100_000, noise: float = 0.05,
+                   seed: int = 0, num_envs: int = 16, log: Callable[[str], None] = print) -> Path:
+    """The dataset file of one training scenario, collected unless an intact one is already there."""
+    path = dataset_path(root, preset, num_users, seed, steps)
+    if path.exists():
+        try:
+            existing = Dataset.load(path)
+            log(f"{path}: exists ({existing.num_episodes} episodes), kept")
+            return path
+        except IntegrityError as error:
+            log(f"{error}; collecting again")
+    scenario = Scenario.preset(preset, num_users=num_users)
+    policy = registry.make(expert, expert_config or None, scenario=scenario, seed=seed)
+    # the expert's checkpoint is named by its config too: another budget never resumes from it
+    tag = config_hash({"config": dataclasses.asdict(policy.config), "noise": noise})
+    summary = policy.pretrain(PretrainSetup(
+        (scenario,), seed=seed, log=log,
+        checkpoint=Path(root) / "checkpoints" / f"{expert}-expert"
+        / f"{preset}-u{num_users}-s{seed}-{tag}.npz"))
+    if summary:
+        log(f"{expert} on {num_users} users: " + ", ".join(f"{k} {v:.4g}" for k, v in summary.items()))
+    policy.learning = False
+    data = collect(policy, scenario, steps, seed=seed, noise_std=noise, num_envs=num_envs)
+    digest = data.save(path)
+    log(f"{path}: {data.num_episodes}/{data.meta['collected_episodes']} episodes kept "
+        f"({data.meta['kept_fraction']:.0%} within the budget), mean aoi {data.meta['mean_aoi_kept']:.3f}, "
+        f"sha256 {digest}")
+    return path
+
+
+def dataset_digests(paths: dict[str, Path]) -> dict[str, str]:
+    """SHA-256 of each dataset file, checked against its manifest (a corrupted file is refused)."""
+    out = {}
+    for name, path in paths.items():
+        Dataset.load(path)  # raises IntegrityError naming the path and both hashes
+        out[name] = sha256_file(path)
+    return out

@@ -1,0 +1,189 @@
+"""The results database (SPEC §6): MLflow, embedded SQLite under the results folder unless
+MLFLOW_TRACKING_URI names a tracking server. Every read and write of runs goes through here.
+
+A run is one (algorithm, density, seed) cell of a sweep. Its identity is `config_hash`, the hash of
+everything that determines its numbers; a FINISHED run with the same hash is never redone, which is what
+makes an interrupted sweep resumable without lost or duplicated runs.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+RUN_TAGS = ("algorithm", "density", "seed", "profile", "git_sha", "config_hash", "dataset_sha256")
+METRICS_PER_BATCH = 900  # MLflow accepts at most 1000 metrics in one log_batch
+
+
+def tracking_uri(results: Path) -> str:
+    """MLFLOW_TRACKING_URI if set, else the embedded SQLite DB `<results>/mlflow.db` (absolute path)."""
+    return os.environ.get("MLFLOW_TRACKING_URI") or f"sqlite:///{Path(results).resolve() / 'mlflow.db'}"
+
+
+def check_cluster(uri: str, ray_address: str | None) -> None:
+    """A SQLite file is not reachable from the workers of a remote Ray cluster: refuse the pair."""
+    local = ray_address in (None, "", "local", "auto") or ray_address.startswith(("127.0.0.1", "localhost"))
+    if uri.startswith("sqlite:") and not local:
+        raise ValueError(f"MLFLOW_TRACKING_URI={uri!r}: a SQLite DB cannot be shared with the Ray cluster at "
+                         f"RAY_ADDRESS={ray_address!r}; point MLFLOW_TRACKING_URI at a tracking server")
+
+
+def config_hash(payload: Mapping[str, Any]) -> str:
+    """A short content hash of a JSON-able mapping (keys sorted), used for run identity and caches."""
+    text = json.dumps(payload, sort_keys=True, default=str, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def flatten_params(config: Mapping[str, Any], prefix: str = "") -> dict[str, str]:
+    """Nested config -> {"a.b": "value"} as MLflow params (strings)."""
+    out: dict[str, str] = {}
+    for key, value in config.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            out.update(flatten_params(value, f"{name}."))
+        else:
+            out[name] = json.dumps(value) if isinstance(value, (list, tuple)) else str(value)
+    return out
+
+
+def git_sha() -> str:
+    """The commit of the code that produced a run ('unknown' outside a git checkout)."""
+    import subprocess
+
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10,
+                             cwd=Path(__file__).resolve().parent)
+        return out.stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def package_versions() -> dict[str, str]:
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {}
+    for name in ("apdt-bench", "torch", "numpy", "ray", "mlflow", "optuna", "gymnasium", "numba"):
+        try:
+            out[f"version.{name}"] = version(name)
+        except PackageNotFoundError:
+            out[f"version.{name}"] = "absent"
+    return out
+
+
+@dataclass
+class ResultsDB:
+    """MLflow access for one tracking URI; `experiment` is created on first use (in the driver)."""
+
+    uri: str
+    artifacts: Path | None = None
+    """Where an embedded DB keeps artifacts (`<results>/artifacts`); a server decides its own."""
+
+    @classmethod
+    def at(cls, results: Path) -> ResultsDB:
+        uri = tracking_uri(results)
+        return cls(uri, Path(results).resolve() / "artifacts" if uri.startswith("sqlite:") else None)
+
+    @property
+    def client(self):
+        if "_client" not in self.__dict__:
+            from mlflow import MlflowClient
+
+            if self.uri.startswith("sqlite:"):
+                Path(self.uri.removeprefix("sqlite:///")).parent.mkdir(parents=True, exist_ok=True)
+            self._client = MlflowClient(tracking_uri=self.uri)
+        return self._client
+
+    def experiment_id(self, name: str, create: bool = True) -> str | None:
+        found = self.client.get_experiment_by_name(name)
+        if found is not None:
+            return found.experiment_id
+        if not create:
+            return None
+        location = None if self.artifacts is None else (self.artifacts / name).as_uri()
+        return self.client.create_experiment(name, artifact_location=location)
+
+    # ------------------------------------------------------------------ writing one run
+    def finished_run(self, experiment: str, key: str) -> str | None:
+        """The id of a FINISHED run with this config hash, if one exists."""
+        exp = self.experiment_id(experiment, create=False)
+        if exp is None:
+            return None
+        query = f"tags.config_hash = '{key}' and attributes.status = 'FINISHED'"
+        runs = self.client.search_runs([exp], query, max_results=1)
+        return runs[0].info.run_id if runs else None
+
+    def start_run(self, experiment: str, name: str, tags: Mapping[str, Any],
+                  params: Mapping[str, str]) -> str:
+        from mlflow.entities import Param
+
+        run = self.client.create_run(self.experiment_id(experiment),
+                                     tags={k: str(v) for k, v in tags.items()}, run_name=name)
+        items = [Param(k, v) for k, v in sorted(params.items())]
+        for i in range(0, len(items), 100):  # params per log_batch are capped at 100
+            self.client.log_batch(run.info.run_id, params=items[i:i + 100])
+        return run.info.run_id
+
+    def reopen(self, run_id: str) -> None:
+        """A retried trial continues its run: back to RUNNING."""
+        self.client.update_run(run_id, status="RUNNING")
+
+    def logged_steps(self, run_id: str, key: str = "aoi") -> set[int]:
+        return {m.step for m in self.client.get_metric_history(run_id, key)}
+
+    def mark_stale(self, experiment: str) -> list[str]:
+        """Runs left RUNNING by a killed sweep become KILLED (called while no trial runs)."""
+        stale = [r.info.run_id for r in self.runs(experiment, "RUNNING")]
+        for run_id in stale:
+            self.finish(run_id, "KILLED")
+        return stale
+
+    def log_rows(self, run_id: str, rows: Iterable[tuple[int, Mapping[str, float]]]) -> None:
+        """Per-episode metrics, step = episode index, in as few batches as MLflow allows."""
+        from mlflow.entities import Metric
+
+        now = int(time.time() * 1000)
+        metrics = [Metric(k, float(v), now, step) for step, row in rows for k, v in sorted(row.items())]
+        for i in range(0, len(metrics), METRICS_PER_BATCH):
+            self.client.log_batch(run_id, metrics=metrics[i:i + METRICS_PER_BATCH])
+
+    def log_summary(self, run_id: str, summary: Mapping[str, float]) -> None:
+        self.log_rows(run_id, [(0, summary)])
+
+    def log_artifacts(self, run_id: str, files: Iterable[Path]) -> None:
+        for path in files:
+            self.client.log_artifact(run_id, str(path))
+
+    def finish(self, run_id: str, status: str = "FINISHED") -> None:
+        self.client.set_terminated(run_id, status=status)
+
+    # ------------------------------------------------------------------ reading for the report
+    def runs(self, experiment: str, status: str = "FINISHED") -> list:
+        """Runs of an experiment with this status, oldest first."""
+        exp = self.experiment_id(experiment, create=False)
+        if exp is None:
+            return []
+        out, token = [], None
+        while True:
+            page = self.client.search_runs([exp], f"attributes.status = '{status}'", max_results=1000,
+                                           order_by=["attributes.start_time ASC"], page_token=token)
+            out.extend(page)
+            token = page.token
+            if not token:
+                return out
+
+    def history(self, run_id: str, key: str) -> list[tuple[int, float]]:
+        """(step, value) of one metric, by step."""
+        return sorted((m.step, m.value) for m in self.client.get_metric_history(run_id, key))
+
+    def download(self, run_id: str, name: str, dst: Path) -> Path:
+        from mlflow.artifacts import download_artifacts
+
+        dst.mkdir(parents=True, exist_ok=True)
+        return Path(download_artifacts(run_id=run_id, artifact_path=name, dst_path=str(dst),
+                                       tracking_uri=self.uri))

@@ -1,0 +1,192 @@
+"""Runs a sweep through Ray Tune (SPEC §6): three grids, one CPU per trial, into one MLflow DB.
+
+    data      one trial per training scenario (expert training and collection)
+    pretrain  one trial per (algorithm, seed), cached by content hash
+    online    one trial per (algorithm, density, seed), checkpointed, retried, resumable
+
+The DB and the experiment are created here in the driver before any trial starts. `RAY_ADDRESS` set:
+the same grids run on that cluster (the results folder must then be shared storage and the DB a tracking
+server). Ray, not the trial, decides where a trial runs; a trial only needs the sweep file's content.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from apdt.results import ResultsDB, check_cluster, tracking_uri
+from sweeps import pipeline
+from sweeps.spec import Sweep, parse, register_plugins
+
+STAGES = ("data", "pretrain", "online")
+
+
+def _trial_setup(config: dict[str, Any]) -> tuple[Sweep, Path]:
+    """Every trial starts from the same state whatever ran in its worker before (reuse_actors)."""
+    import torch
+
+    torch.set_num_threads(1)
+    os.environ["MLFLOW_TRACKING_URI"] = config["tracking_uri"]
+    register_plugins(config["sweep"].get("plugins", {}))
+    return parse(config["sweep"], config["source"]), Path(config["results"])
+
+
+def data_trial(config: dict[str, Any]) -> None:
+    from ray import tune
+
+    sweep, root = _trial_setup(config)
+    path = pipeline.collect_data(sweep, root, config["cell"]["users"], log=_quiet)
+    tune.report({"done": 1, "path": str(path)})
+
+
+def pretrain_trial(config: dict[str, Any]) -> None:
+    from ray import tune
+
+    sweep, root = _trial_setup(config)
+    cell = config["cell"]
+    _, summary = pipeline.pretrained_model(sweep, cell["algorithm"], cell["seed"], root, log=_quiet)
+    tune.report({"done": 1, **summary})
+
+
+def online_trial(config: dict[str, Any]) -> None:
+    from ray import tune
+
+    sweep, root = _trial_setup(config)
+    cell = pipeline.Cell(config["cell"]["algorithm"], float(config["cell"]["density"]),
+                         int(config["cell"]["seed"]))
+    db = ResultsDB.at(root)
+
+    def save(progress: pipeline.Progress, algo, row: dict[str, float]) -> None:
+        with tempfile.TemporaryDirectory() as folder:
+            progress.save(Path(folder), algo)
+            tune.report({"episode": len(progress.rows), "aoi": row["aoi"], "done": 0},
+                        checkpoint=tune.Checkpoint.from_directory(folder))
+
+    checkpoint = tune.get_checkpoint()
+    if checkpoint is None:
+        summary = pipeline.online_run(sweep, cell, root, db, checkpoint_out=save, log=_quiet)
+    else:
+        with checkpoint.as_directory() as folder:
+            summary = pipeline.online_run(sweep, cell, root, db, checkpoint_in=Path(folder),
+                                          checkpoint_out=save, log=_quiet)
+    tune.report({"done": 1, **summary})
+
+
+def _quiet(line: str) -> None:
+    """Trial lines go to the trial's own log (Ray keeps them per trial), not to the driver."""
+    print(line, flush=True)
+
+
+def _progress_callback(stage: str, total: int, log):
+    from ray import tune
+
+    class ProgressLines(tune.Callback):
+        """One driver line per trial report: which cell, how far, its latest AoI."""
+
+        def __init__(self) -> None:
+            self.finished = 0
+
+        def on_trial_result(self, iteration, trials, trial, result, **info) -> None:
+            cell = ", ".join(f"{k}={v}" for k, v in trial.config["cell"].items())
+            if result.get("done"):
+                self.finished += 1
+                extra = (f" final_aoi {result['final_aoi']:.3f}" if "final_aoi" in result else "")
+                log(f"[{stage} {self.finished}/{total}] {cell} done{extra}")
+            elif "episode" in result:
+                log(f"[{stage}] {cell}: episode {result['episode']}, aoi {result['aoi']:.3f}")
+
+        def on_trial_error(self, iteration, trials, trial, **info) -> None:
+            log(f"[{stage}] {trial.config['cell']} failed")
+
+    return ProgressLines()
+
+
+def _grid(sweep: Sweep, stage: str) -> list[dict[str, Any]]:
+    if stage == "data":
+        return [{"users": n} for n in sweep.data.users]
+    if stage == "pretrain":
+        return [{"algorithm": a, "seed": s} for a in sweep.algorithms for s in sweep.seeds]
+    return [{"algorithm": a, "density": d, "seed": s} for a in sweep.algorithms for d in sweep.densities
+            for s in sweep.seeds]
+
+
+def init_ray() -> None:
+    """A local Ray on this machine's cores, or the cluster at RAY_ADDRESS (a bare init reads it)."""
+    import ray
+
+    if ray.is_initialized():
+        return
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    os.environ.setdefault("TUNE_WARN_EXCESSIVE_EXPERIMENT_CHECKPOINT_SYNC_THRESHOLD_S", "0")
+    # workers import this checkout (and any plugin folder on the driver's path) like the driver does
+    paths = [p for p in sys.path if p and Path(p).is_dir()]
+    env = {"PYTHONPATH": os.pathsep.join(paths)}
+    if os.environ.get("RAY_ADDRESS"):
+        ray.init(log_to_driver=False, runtime_env={"env_vars": env})
+    else:
+        ray.init(num_cpus=os.cpu_count() or 1, log_to_driver=False, include_dashboard=False,
+                 runtime_env={"env_vars": env})
+
+
+def run_sweep(sweep: Sweep, raw: dict[str, Any], root: Path, resume: bool = False,
+              log=print) -> dict[str, list[str]]:
+    """All three stages; returns the names of the trials that ended in error, per stage."""
+    from ray import tune
+
+    root = Path(root).resolve()
+    uri = tracking_uri(root)
+    check_cluster(uri, os.environ.get("RAY_ADDRESS"))
+    db = ResultsDB.at(root)
+    db.experiment_id(sweep.experiment)  # create the DB schema and the experiment before any trial
+    stale = db.mark_stale(sweep.experiment)
+    if stale:
+        log(f"{len(stale)} run(s) left RUNNING by an interrupted sweep marked KILLED")
+    init_ray()
+    storage = root / "ray"
+    common = {"sweep": raw, "source": sweep.source, "results": str(root), "tracking_uri": uri}
+    trainables = {"data": data_trial, "pretrain": pretrain_trial, "online": online_trial}
+    failed: dict[str, list[str]] = {}
+    for stage in STAGES:
+        grid = _grid(sweep, stage)
+        name = f"{sweep.experiment}-{stage}"
+        trainable = tune.with_resources(trainables[stage], {"cpu": 1})
+        log(f"[{stage}] {len(grid)} trial(s) on {int(_cpus())} CPU(s)")
+        path = storage / name
+        if resume and tune.Tuner.can_restore(str(path)):
+            tuner = tune.Tuner.restore(str(path), trainable, resume_errored=True)
+        else:
+            tuner = tune.Tuner(
+                trainable,
+                param_space={**common, "cell": tune.grid_search(grid)},
+                tune_config=tune.TuneConfig(reuse_actors=True),
+                run_config=tune.RunConfig(
+                    name=name, storage_path=str(storage), verbose=0,
+                    callbacks=[_progress_callback(stage, len(grid), log)],
+                    failure_config=tune.FailureConfig(max_failures=sweep.max_failures),
+                    checkpoint_config=tune.CheckpointConfig(num_to_keep=1)))
+        results = tuner.fit()
+        errors = [str(r.config.get("cell")) + f": {type(r.error).__name__}: {_first_line(r.error)}"
+                  for r in results if r.error is not None]
+        log(f"[{stage}] {len(results) - len(errors)} of {len(results)} trial(s) done"
+            + (f", {len(errors)} failed" if errors else ""))
+        for line in errors:
+            log(f"  failed {line}")
+        if errors:
+            failed[stage] = errors
+            if stage != "online":  # later stages need every dataset and model
+                break
+    return failed
+
+
+def _first_line(error: BaseException | None) -> str:
+    text = str(error).strip().splitlines()
+    return text[-1] if text else ""
+
+
+def _cpus() -> float:
+    import ray
+
+    return ray.cluster_resources().get("CPU", 0)

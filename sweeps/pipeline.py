@@ -1,0 +1,234 @@
+"""The three stages of an experiment, free of Ray so each can be called (and tested) directly:
+
+1. `collect_data`: one expert dataset per training scenario.
+2. `pretrained_model`: pre-training of one (algorithm, seed), cached by the content hash of
+   (algorithm, config, datasets, training scenarios, seed) and reused by every density.
+3. `online_run`: one (algorithm, density, seed) cell: deploy the pre-trained model for `online_episodes`
+   episodes, logging per-episode metrics to MLflow in batches and checkpointing every few episodes, so a
+   crashed or interrupted trial continues where it stopped; a finished run is never redone.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import shutil
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from apdt import registry
+from apdt.experts import dataset_digests, dataset_path, expert_dataset
+from apdt.metrics import run_summary
+from apdt.registry import Algorithm, PretrainSetup
+from apdt.results import (
+    ResultsDB,
+    config_hash,
+    flatten_params,
+    git_sha,
+    package_versions,
+)
+from apdt.rollout import run_episodes
+from apdt.seeding import seed_everything
+from sweeps.spec import Sweep
+
+Log = Callable[[str], None]
+
+
+class NonFiniteError(RuntimeError):
+    """A NaN or infinite loss or metric: the run fails loudly and never counts as a result."""
+
+
+def _check_finite(values: dict[str, float], where: str) -> None:
+    bad = [k for k, v in values.items() if isinstance(v, float) and not math.isfinite(v)]
+    if bad:
+        raise NonFiniteError(f"{where}: non-finite {', '.join(f'{k}={values[k]}' for k in bad)}")
+
+
+# ---------------------------------------------------------------------------------------------- data
+def data_paths(sweep: Sweep, root: Path) -> dict[str, Path]:
+    return {f"u{n}": dataset_path(root, sweep.preset, n, sweep.data.seed, sweep.data.expert_steps)
+            for n in sweep.data.users}
+
+
+def collect_data(sweep: Sweep, root: Path, num_users: int, log: Log = print) -> Path:
+    d = sweep.data
+    return expert_dataset(root, sweep.preset, num_users, expert=d.expert, expert_config=d.expert_config,
+                          steps=d.expert_steps, noise=d.noise, seed=d.seed, log=log)
+
+
+# ---------------------------------------------------------------------------------------------- pretraining
+def _build(sweep: Sweep, algorithm: str, seed: int, density: float | None = None) -> Algorithm:
+    density = sweep.fig3_density if density is None else density
+    return registry.make(algorithm, sweep.algorithm_config(algorithm) or None,
+                         scenario=sweep.scenario(density), seed=seed)
+
+
+def pretrain_key(sweep: Sweep, algorithm: str, seed: int, digests: dict[str, str]) -> str:
+    """Content hash of what pre-training depends on; the target density is not part of it."""
+    algo = _build(sweep, algorithm, seed)
+    return config_hash({"algorithm": algorithm, "config": dataclasses.asdict(algo.config), "seed": seed,
+                        "training": [s.config_hash() for s in sweep.training_scenarios()],
+                        "datasets": digests})
+
+
+def model_path(root: Path, algorithm: str, key: str) -> Path:
+    return Path(root) / "models" / f"{algorithm}-{key}.npz"
+
+
+def pretrained_model(sweep: Sweep, algorithm: str, seed: int, root: Path, log: Log = print
+                     ) -> tuple[Path, dict[str, float]]:
+    """The cached pre-trained model of (algorithm, seed), trained (resumably) if it is not there yet."""
+    paths = data_paths(sweep, root)
+    key = pretrain_key(sweep, algorithm, seed, dataset_digests(paths))
+    path = model_path(root, algorithm, key)
+    summary_file = path.with_suffix(".summary.json")
+    if path.exists() and summary_file.exists():
+        return path, json.loads(summary_file.read_text())
+    seed_everything(seed)
+    algo = _build(sweep, algorithm, seed)
+    start = time.perf_counter()
+    summary = algo.pretrain(PretrainSetup(sweep.training_scenarios(), seed=seed, datasets=paths,
+                                          checkpoint=path.with_suffix(".partial.npz"), log=log))
+    summary = {f"pretrain_{k}" if not k.startswith("pretrain") else k: float(v) for k, v in summary.items()}
+    summary["pretrain_wall_s"] = time.perf_counter() - start
+    _check_finite(summary, f"{algorithm} seed {seed} pre-training")
+    algo.save(path)
+    summary_file.write_text(json.dumps(summary, sort_keys=True))
+    return path, summary
+
+
+# ---------------------------------------------------------------------------------------------- online runs
+@dataclass(frozen=True)
+class Cell:
+    """One run of the grid."""
+
+    algorithm: str
+    density: float
+    seed: int
+
+    @property
+    def name(self) -> str:
+        return f"{self.algorithm}-rho{self.density:g}-s{self.seed}"
+
+
+def run_identity(sweep: Sweep, cell: Cell, root: Path) -> tuple[str, dict[str, Any], dict[str, str]]:
+    """(config_hash, tags, params) of a cell: the hash covers everything that determines its numbers."""
+    digests = dataset_digests(data_paths(sweep, root))
+    pre_key = pretrain_key(sweep, cell.algorithm, cell.seed, digests)
+    algo_config = dataclasses.asdict(_build(sweep, cell.algorithm, cell.seed).config)
+    config = {"experiment": sweep.experiment, "profile": sweep.profile, "preset": sweep.preset,
+              "algorithm": cell.algorithm, "density": cell.density, "seed": cell.seed,
+              "online_episodes": sweep.online_episodes, "pretrain_key": pre_key,
+              "data": dataclasses.asdict(sweep.data), "config": algo_config}
+    key = config_hash(config)
+    tags = {"algorithm": cell.algorithm, "density": f"{cell.density:g}", "seed": str(cell.seed),
+            "profile": sweep.profile, "git_sha": git_sha(), "config_hash": key,
+            "dataset_sha256": config_hash(digests), "preset": sweep.preset, "pretrain_key": pre_key,
+            "sweep_file": Path(sweep.source).name, **package_versions(),
+            **{f"dataset_sha256.{k}": v for k, v in digests.items()}}
+    return key, tags, {**flatten_params(config), "config_full": json.dumps(config, sort_keys=True)}
+
+
+@dataclass
+class Progress:
+    """What a trial checkpoint holds besides the model: the run id and the episodes so far."""
+
+    run_id: str
+    rows: list[dict[str, float]]
+
+    def save(self, folder: Path, algo: Algorithm) -> None:
+        folder.mkdir(parents=True, exist_ok=True)
+        algo.save(folder / "model.npz")
+        (folder / "progress.json").write_text(json.dumps(dataclasses.asdict(self)))
+
+    @classmethod
+    def load(cls, folder: Path, algo: Algorithm) -> Progress:
+        algo.load(folder / "model.npz")
+        return cls(**json.loads((folder / "progress.json").read_text()))
+
+
+def online_run(sweep: Sweep, cell: Cell, root: Path, db: ResultsDB, *,
+               checkpoint_in: Path | None = None,
+               checkpoint_out: Callable[[Progress, Algorithm, dict[str, float]], None] | None = None,
+               log: Log = print) -> dict[str, float]:
+    """Run one cell into the DB; returns its summary. `checkpoint_in` is the folder of a previous
+    attempt's last checkpoint; `checkpoint_out` is called every `sweep.checkpoint_every` episodes."""
+    key, tags, params = run_identity(sweep, cell, root)
+    done = db.finished_run(sweep.experiment, key)
+    if done is not None:
+        log(f"{cell.name}: finished before as run {done}, not redone")
+        return {"skipped": 1.0}
+    seed_everything(cell.seed)
+    model, pre_summary = pretrained_model(sweep, cell.algorithm, cell.seed, root, log)
+    algo = _build(sweep, cell.algorithm, cell.seed, cell.density)
+    if checkpoint_in is not None and (checkpoint_in / "progress.json").exists():
+        progress = Progress.load(checkpoint_in, algo)
+        db.reopen(progress.run_id)
+        log(f"{cell.name}: resumed at episode {len(progress.rows)} of run {progress.run_id}")
+    else:
+        algo.load(model)
+        progress = Progress(db.start_run(sweep.experiment, cell.name, tags, params), [])
+    run_id = progress.run_id
+    try:
+        logged = db.logged_steps(run_id)
+        db.log_rows(run_id, [(j, r) for j, r in enumerate(progress.rows) if j not in logged])
+        pending: list[tuple[int, dict[str, float]]] = []
+        start = time.perf_counter() - (progress.rows[-1]["wall_s"] if progress.rows else 0.0)
+
+        def on_episode(j: int, row: dict[str, float]) -> None:
+            row = {k: float(v) for k, v in row.items() if k != "env_seed"}
+            _check_finite(row, f"{cell.name} episode {j}")
+            row["wall_s"] = time.perf_counter() - start
+            progress.rows.append(row)
+            pending.append((j, row))
+            log(f"{cell.name} episode {j + 1}/{sweep.online_episodes}: aoi {row['aoi']:.3f} "
+                f"energy {row['energy_kj']:.2f} kJ violation {int(row['violation'])}")
+            if len(pending) == sweep.checkpoint_every or j + 1 == sweep.online_episodes:
+                db.log_rows(run_id, pending)
+                if checkpoint_out is not None:
+                    checkpoint_out(progress, algo, row)
+                pending.clear()
+
+        run_episodes(sweep.scenario(cell.density), algo, sweep.online_episodes, seed=cell.seed,
+                     on_episode=on_episode, first_episode=len(progress.rows))
+        summary = _finish(db, run_id, sweep, cell, progress.rows, pre_summary, algo, root)
+        log(f"{cell.name}: final aoi {summary['final_aoi']:.3f}, violation rate "
+            f"{summary['final_violation_rate']:.2f}")
+        return summary
+    except BaseException:
+        db.finish(run_id, "FAILED")  # never a result; a retry reopens it from its checkpoint
+        raise
+
+
+def _finish(db: ResultsDB, run_id: str, sweep: Sweep, cell: Cell, rows: list[dict[str, float]],
+            pre_summary: dict[str, float], algo: Algorithm, root: Path) -> dict[str, float]:
+    aoi = np.array([r["aoi"] for r in rows])
+    summary = {**run_summary(aoi, np.array([r["violation"] for r in rows])),
+               "wall_s": rows[-1]["wall_s"], **pre_summary}
+    _check_finite(summary, f"{cell.name} summary")
+    db.log_summary(run_id, summary)
+    folder = Path(root) / "runs" / run_id
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "config.json").write_text(json.dumps(
+        {"sweep": sweep.as_dict(), "cell": dataclasses.asdict(cell)}, sort_keys=True, indent=1, default=str))
+    keys = sorted({k for r in rows for k in r})
+    lines = [",".join(["episode", *keys])]
+    lines += [",".join([str(j), *(repr(r.get(k, float("nan"))) for k in keys)]) for j, r in enumerate(rows)]
+    (folder / "episodes.csv").write_text("\n".join(lines) + "\n")
+    algo.save(folder / "checkpoint.npz")
+    files = [folder / "config.json", folder / "episodes.csv", folder / "checkpoint.npz",
+             folder / "checkpoint.npz.json"]
+    export = getattr(algo, "export_attention", None)  # interpretability artifact, where a model has one
+    if callable(export):
+        export(folder / "attention.npz")
+        files += [folder / "attention.npz", folder / "attention.npz.json"]
+    db.log_artifacts(run_id, files)
+    db.finish(run_id, "FINISHED")
+    shutil.rmtree(folder, ignore_errors=True)
+    return summary

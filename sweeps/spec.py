@@ -1,0 +1,211 @@
+"""A sweep definition: one TOML file in `sweeps/` per experiment and profile (SPEC §5, §6).
+
+The file is the whole experiment: scenarios, the (algorithm, density, seed) grid, the budgets of the
+profile, the expert data, and per-algorithm config overrides (plus an optional file of tuned values).
+Everything is validated here, before any work starts, so bad input fails with one line naming the field.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from apdt import registry
+from apdt.scenario import PRESETS, Scenario
+
+SWEEPS_DIR = Path(__file__).resolve().parent
+PROFILES = ("smoke", "quick", "paper")
+
+
+class SweepError(ValueError):
+    """A sweep file that cannot run; the message names the file and the field."""
+
+
+@dataclass(frozen=True)
+class DataSpec:
+    users: tuple[int, ...] = (11, 13, 15)
+    """Fixed populations of the training scenarios (the paper's)."""
+    expert: str = "td3-lag"
+    """Algorithm trained per training scenario and rolled out to collect the datasets."""
+    expert_steps: int = 100_000
+    """Slots collected per training scenario (the paper: 100 000)."""
+    noise: float = 0.05
+    """Std of the Gaussian action noise while collecting."""
+    seed: int = 0
+    """Seed of the expert data; the same datasets serve every run seed."""
+    expert_config: dict[str, Any] = field(default_factory=dict)
+    """Config overrides of the expert (e.g. a smaller training budget in the quick profiles)."""
+
+
+@dataclass(frozen=True)
+class Sweep:
+    experiment: str
+    """MLflow experiment (and report folder) name."""
+    profile: str
+    """smoke | quick | paper: which `apdt reproduce --profile` runs this file."""
+    preset: str
+    """Scenario preset of training and target scenarios."""
+    algorithms: tuple[str, ...]
+    densities: tuple[float, ...]
+    seeds: tuple[int, ...]
+    online_episodes: int
+    """Online episodes per run (the x-axis of Fig. 3)."""
+    data: DataSpec = DataSpec()
+    config: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """Per-algorithm config overrides (tuned values merged in, file values win)."""
+    tuned: str | None = None
+    """TOML of tuned per-algorithm values, relative to `sweeps/` (written by `apdt tune`)."""
+    fig3_density: float = 20.0
+    """The density of Fig. 3 (the paper's rho = 20)."""
+    checkpoint_every: int = 10
+    """Online episodes between trial checkpoints (and metric batches)."""
+    max_failures: int = 2
+    """Retries of a crashed trial (from its last checkpoint)."""
+    plugins: dict[str, str] = field(default_factory=dict)
+    """Extra algorithms: name -> "module:Class", registered in the driver and in every trial."""
+    source: str = ""
+    """The file this came from."""
+
+    def scenario(self, density: float) -> Scenario:
+        return Scenario.preset(self.preset, density=density)
+
+    def training_scenarios(self) -> tuple[Scenario, ...]:
+        return tuple(Scenario.preset(self.preset, num_users=n) for n in self.data.users)
+
+    def algorithm_config(self, name: str) -> dict[str, Any]:
+        return dict(self.config.get(name, {}))
+
+    def as_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+def register_plugins(plugins: dict[str, str]) -> None:
+    for name, target in plugins.items():
+        registry.register(name, target)
+
+
+def profile_sweeps(profile: str) -> list[str]:
+    """The sweep files of a profile, by name, in file-name order."""
+    found = []
+    for path in sorted(SWEEPS_DIR.glob("*.toml")):
+        try:
+            if tomllib.loads(path.read_text()).get("profile") == profile:
+                found.append(path.stem)
+        except tomllib.TOMLDecodeError as error:
+            raise SweepError(f"{path}: not valid TOML ({error})") from None
+    return found
+
+
+def resolve(name_or_path: str | Path) -> Path:
+    """A path as given, else `sweeps/<name>.toml`."""
+    path = Path(name_or_path)
+    if path.is_file():
+        return path.resolve()
+    candidate = SWEEPS_DIR / f"{name_or_path}.toml"
+    if candidate.is_file():
+        return candidate
+    raise SweepError(f"{name_or_path}: no such sweep file (nor {candidate})")
+
+
+def load(name_or_path: str | Path) -> Sweep:
+    path = resolve(name_or_path)
+    try:
+        raw = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as error:
+        raise SweepError(f"{path}: not valid TOML ({error})") from None
+    return parse(raw, str(path))
+
+
+def _typed(raw: dict, key: str, kind: type | tuple[type, ...], where: str, default: Any = ...) -> Any:
+    if key not in raw:
+        if default is ...:
+            raise SweepError(f"{where}.{key}: missing")
+        return default
+    value = raw[key]
+    if not isinstance(value, kind) or isinstance(value, bool) and kind is not bool:
+        raise SweepError(f"{where}.{key}={value!r}: expected {getattr(kind, '__name__', kind)}")
+    return value
+
+
+def parse(raw: dict[str, Any], source: str = "<sweep>") -> Sweep:
+    """Validate a parsed TOML table; every error names `source` and the field."""
+    where = source
+    known = {f.name for f in dataclasses.fields(Sweep)} - {"source"}
+    for key in raw:
+        if key not in known:
+            raise SweepError(f"{where}: unknown field {key!r}")
+    plugins = {str(k): str(v) for k, v in _typed(raw, "plugins", dict, where, {}).items()}
+    register_plugins(plugins)
+    profile = _typed(raw, "profile", str, where)
+    if profile not in PROFILES:
+        raise SweepError(f"{where}.profile={profile!r}: choose one of {', '.join(PROFILES)}")
+    preset = _typed(raw, "preset", str, where)
+    if preset not in PRESETS:
+        raise SweepError(f"{where}.preset={preset!r}: unknown, choose one of {', '.join(PRESETS)}")
+    algorithms = tuple(_typed(raw, "algorithms", list, where))
+    for name in algorithms:
+        if name not in registry.names():
+            raise SweepError(f"{where}.algorithms: {name!r} unknown, "
+                             f"choose from {', '.join(registry.names())}")
+    if not algorithms or len(set(algorithms)) != len(algorithms):
+        raise SweepError(f"{where}.algorithms: give each algorithm once, at least one")
+    densities = tuple(float(d) for d in _typed(raw, "densities", list, where))
+    seeds = tuple(_typed(raw, "seeds", list, where))
+    if not densities or not seeds or not all(isinstance(s, int) and s >= 0 for s in seeds):
+        raise SweepError(f"{where}.seeds/densities: need at least one of each, seeds integers >= 0")
+    for density in densities:
+        try:
+            Scenario.preset(preset, density=density)
+        except ValueError as error:
+            raise SweepError(f"{where}.densities: {error}") from None
+    episodes = _typed(raw, "online_episodes", int, where)
+    if episodes < 1:
+        raise SweepError(f"{where}.online_episodes={episodes}: must be >= 1")
+    data = _data(_typed(raw, "data", dict, where, {}), f"{where}.data")
+    tuned = _typed(raw, "tuned", str, where, None)
+    config = _merged_config(raw, tuned, where)
+    sweep = Sweep(
+        experiment=_typed(raw, "experiment", str, where), profile=profile, preset=preset,
+        algorithms=algorithms, densities=densities, seeds=seeds, online_episodes=episodes, data=data,
+        config=config, tuned=tuned,
+        fig3_density=float(_typed(raw, "fig3_density", (int, float), where, 20.0)),
+        checkpoint_every=_typed(raw, "checkpoint_every", int, where, 10),
+        max_failures=_typed(raw, "max_failures", int, where, 2), plugins=plugins, source=source)
+    for name in {*algorithms, data.expert}:  # every config builds, or the sweep does not start
+        overrides = data.expert_config if name == data.expert and name not in algorithms else config.get(name)
+        try:
+            registry.build_config(registry.algorithm_class(name), overrides or None)
+        except (ValueError, TypeError) as error:
+            raise SweepError(f"{where}.config.{name}: {error}") from None
+    return sweep
+
+
+def _data(raw: dict[str, Any], where: str) -> DataSpec:
+    known = {f.name for f in dataclasses.fields(DataSpec)}
+    for key in raw:
+        if key not in known:
+            raise SweepError(f"{where}: unknown field {key!r}")
+    spec = DataSpec(**{**raw, "users": tuple(raw.get("users", DataSpec.users))})
+    if spec.expert not in registry.names():
+        raise SweepError(f"{where}.expert={spec.expert!r}: unknown algorithm")
+    if spec.expert_steps < 1 or spec.noise < 0 or not spec.users:
+        raise SweepError(f"{where}: expert_steps >= 1, noise >= 0 and at least one users entry required")
+    return spec
+
+
+def _merged_config(raw: dict[str, Any], tuned: str | None, where: str) -> dict[str, dict[str, Any]]:
+    merged: dict[str, dict[str, Any]] = {}
+    if tuned is not None:
+        path = SWEEPS_DIR / tuned
+        if not path.is_file():
+            raise SweepError(f"{where}.tuned={tuned!r}: no such file {path}")
+        for name, values in tomllib.loads(path.read_text()).items():
+            merged.setdefault(name, {}).update(values)
+    for name, values in _typed(raw, "config", dict, where, {}).items():
+        if not isinstance(values, dict):
+            raise SweepError(f"{where}.config.{name}: expected a table of field = value")
+        merged.setdefault(name, {}).update(values)
+    return merged
