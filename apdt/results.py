@@ -182,6 +182,7 @@ class ResultsDB:
         return sorted((m.step, m.value) for m in self.client.get_metric_history(run_id, key))
 
     def download(self, run_id: str, name: str, dst: Path) -> Path:
+        os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
         from mlflow.artifacts import download_artifacts
 
         dst.mkdir(parents=True, exist_ok=True)

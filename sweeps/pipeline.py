@@ -125,6 +125,8 @@ def run_identity(sweep: Sweep, cell: Cell, root: Path) -> tuple[str, dict[str, A
     config = {"experiment": sweep.experiment, "profile": sweep.profile, "preset": sweep.preset,
               "algorithm": cell.algorithm, "density": cell.density, "seed": cell.seed,
               "online_episodes": sweep.online_episodes, "pretrain_key": pre_key,
+              "energy_budget_kj": sweep.scenario(cell.density).energy_budget_j / 1e3,
+              "fig3_density": sweep.fig3_density,
               "data": dataclasses.asdict(sweep.data), "config": algo_config}
     key = config_hash(config)
     tags = {"algorithm": cell.algorithm, "density": f"{cell.density:g}", "seed": str(cell.seed),

@@ -1,0 +1,102 @@
+"""Everything the report shows, read from the results DB alone (SPEC §7): FINISHED runs only, so a
+failed, killed or still running run never counts. Params arrive as strings from MLflow; cast here.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from apdt.results import ResultsDB
+
+CURVES = ("aoi", "energy_kj", "lower_bound_aoi", "violation")
+ORDER = ("apdt", "dt", "sac-lag", "td3-lag", "ipo", "hover-oldest", "fly-oldest", "random")
+SUMMARIES = ("final_aoi", "final_violation_rate", "convergence_episode", "wall_s", "pretrain_wall_s")
+
+
+class ReportError(ValueError):
+    """Nothing (or something inconsistent) to report; the message says what."""
+
+
+@dataclass
+class Run:
+    run_id: str
+    algorithm: str
+    density: float
+    seed: int
+    config_hash: str
+    git_sha: str
+    summary: dict[str, float]
+    curves: dict[str, np.ndarray]
+    config: dict
+    tags: dict[str, str]
+
+
+@dataclass
+class Results:
+    experiment: str
+    runs: list[Run]
+    duplicates: list[str] = field(default_factory=list)
+
+    def algorithms(self) -> list[str]:
+        return list(dict.fromkeys(r.algorithm for r in self.runs))
+
+    def densities(self) -> list[float]:
+        return sorted({r.density for r in self.runs})
+
+    def select(self, algorithm: str, density: float) -> list[Run]:
+        return [r for r in self.runs if r.algorithm == algorithm and r.density == density]
+
+    def summary(self, key: str, algorithm: str, density: float) -> np.ndarray:
+        return np.array([r.summary.get(key, np.nan) for r in self.select(algorithm, density)], float)
+
+    def final_mean(self, key: str, algorithm: str, density: float) -> float:
+        """Mean of a per-episode metric over the runs' final windows (the last 10 % of episodes)."""
+        from apdt.metrics import final_window
+
+        runs = self.select(algorithm, density)
+        return float(np.mean([r.curves[key][-final_window(len(r.curves[key])):].mean() for r in runs]))
+
+    def budget_kj(self) -> float:
+        return float(self.runs[0].config["energy_budget_kj"])
+
+
+def load(db: ResultsDB, experiment: str) -> Results:
+    runs = db.runs(experiment)
+    if not runs:
+        raise ReportError(f"experiment {experiment!r}: no FINISHED runs in {db.uri}")
+    out, seen, duplicates = [], set(), []
+    order = {name: i for i, name in enumerate(ORDER)}
+    for run in runs:
+        tags, metrics = run.data.tags, run.data.metrics
+        key = tags["config_hash"]
+        if key in seen:  # the sweep never writes one twice; if someone did, the first one counts
+            duplicates.append(run.info.run_id)
+            continue
+        seen.add(key)
+        curves = {k: np.array([v for _, v in db.history(run.info.run_id, k)]) for k in CURVES}
+        out.append(Run(run.info.run_id, tags["algorithm"], float(tags["density"]), int(tags["seed"]), key,
+                       tags.get("git_sha", "unknown"), {k: float(metrics[k]) for k in SUMMARIES if k in metrics},
+                       curves, json.loads(run.data.params["config_full"]), dict(tags)))
+    out.sort(key=lambda r: (order.get(r.algorithm, len(order)), r.algorithm, r.density, r.seed))
+    return Results(experiment, out, duplicates)
+
+
+def attention(db: ResultsDB, results: Results, density: float, scratch: Path) -> tuple[np.ndarray, dict] | None:
+    """The pooling weights of one APDT episode (the first seed's run at `density`), if any run has them."""
+    from apdt.checkpoint import load_arrays
+
+    for run in results.runs:
+        if run.density != density:
+            continue
+        names = [a.path for a in db.client.list_artifacts(run.run_id)]
+        if "attention.npz" in names:
+            path = db.download(run.run_id, "attention.npz", scratch / run.run_id)
+            db.download(run.run_id, "attention.npz.json", scratch / run.run_id)
+            arrays, meta = load_arrays(path)
+            return arrays["weights"], {**meta, "run_id": run.run_id, "algorithm": run.algorithm,
+                                       "seed": run.seed}
+    return None
