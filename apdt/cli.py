@@ -178,10 +178,10 @@ def _report(args: argparse.Namespace) -> int:
 def _ui(args: argparse.Namespace) -> int:
     import subprocess
 
-    from apdt.results import tracking_uri
+    from apdt.results import ResultsDB, tracking_uri
 
     uri = tracking_uri(results_dir(args))
-    if uri.startswith("sqlite:") and not Path(uri.removeprefix("sqlite:///")).exists():
+    if not ResultsDB(uri).exists():
         raise UsageError(f"{uri}: no results DB yet (run `apdt reproduce` or `apdt sweep` first)")
     env = {**os.environ, "MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false"}
     command = [sys.executable, "-m", "mlflow", "ui", "--backend-store-uri", uri, "--host", args.host,

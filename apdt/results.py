@@ -89,6 +89,10 @@ class ResultsDB:
         uri = tracking_uri(results)
         return cls(uri, Path(results).resolve() / "artifacts" if uri.startswith("sqlite:") else None)
 
+    def exists(self) -> bool:
+        """False for an embedded DB that was never written (a server is assumed to be there)."""
+        return not self.uri.startswith("sqlite:") or Path(self.uri.removeprefix("sqlite:///")).exists()
+
     @property
     def client(self):
         if "_client" not in self.__dict__:

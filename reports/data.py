@@ -65,6 +65,8 @@ class Results:
 
 
 def load(db: ResultsDB, experiment: str) -> Results:
+    if not db.exists():
+        raise ReportError(f"{db.uri}: no results DB (run `apdt reproduce` or `apdt sweep` first)")
     runs = db.runs(experiment)
     if not runs:
         raise ReportError(f"experiment {experiment!r}: no FINISHED runs in {db.uri}")

@@ -66,12 +66,16 @@ def online_trial(config: dict[str, Any]) -> None:
                         checkpoint=tune.Checkpoint.from_directory(folder))
 
     checkpoint = tune.get_checkpoint()
-    if checkpoint is None:
-        summary = pipeline.online_run(sweep, cell, root, db, checkpoint_out=save, log=_quiet)
-    else:
-        with checkpoint.as_directory() as folder:
-            summary = pipeline.online_run(sweep, cell, root, db, checkpoint_in=Path(folder),
-                                          checkpoint_out=save, log=_quiet)
+    try:
+        if checkpoint is None:
+            summary = pipeline.online_run(sweep, cell, root, db, checkpoint_out=save, log=_quiet)
+        else:
+            with checkpoint.as_directory() as folder:
+                summary = pipeline.online_run(sweep, cell, root, db, checkpoint_in=Path(folder),
+                                              checkpoint_out=save, log=_quiet)
+    except pipeline.NonFiniteError as error:  # deterministic: a retry would fail the same way
+        tune.report({"done": 1, "non_finite": str(error)})
+        return
     tune.report({"done": 1, **summary})
 
 
@@ -91,7 +95,10 @@ def _progress_callback(stage: str, total: int, log):
 
         def on_trial_result(self, iteration, trials, trial, result, **info) -> None:
             cell = ", ".join(f"{k}={v}" for k, v in trial.config["cell"].items())
-            if result.get("done"):
+            if "non_finite" in result:
+                self.finished += 1
+                log(f"[{stage} {self.finished}/{total}] {cell} FAILED: {result['non_finite']}")
+            elif result.get("done"):
                 self.finished += 1
                 extra = (f" final_aoi {result['final_aoi']:.3f}" if "final_aoi" in result else "")
                 log(f"[{stage} {self.finished}/{total}] {cell} done{extra}")
@@ -170,6 +177,13 @@ def run_sweep(sweep: Sweep, raw: dict[str, Any], root: Path, resume: bool = Fals
         results = tuner.fit()
         errors = [str(r.config.get("cell")) + f": {type(r.error).__name__}: {_first_line(r.error)}"
                   for r in results if r.error is not None]
+        errors += [f"{r.config.get('cell')}: NonFiniteError: {r.metrics['non_finite']}"
+                   for r in results if r.error is None and "non_finite" in (r.metrics or {})]
+        unfinished = [r for r in results if r.error is None and not (r.metrics or {}).get("done")]
+        if unfinished:  # Tune stopped early (Ctrl-C): the next stage must not start
+            log(f"[{stage}] interrupted with {len(unfinished)} trial(s) unfinished; "
+                "continue with `apdt sweep FILE --resume`")
+            raise KeyboardInterrupt
         log(f"[{stage}] {len(results) - len(errors)} of {len(results)} trial(s) done"
             + (f", {len(errors)} failed" if errors else ""))
         for line in errors:

@@ -1,0 +1,125 @@
+"""Sweeps through Ray Tune: retries, failures, interruption and resume, and the CLI's refusals."""
+
+from __future__ import annotations
+
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from apdt.cli import main
+from apdt.results import ResultsDB
+from sweeps.launcher import run_sweep
+from sweeps.spec import load
+from tests.test_harness import tiny_sweep
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def ray_session():
+    import ray
+
+    os.environ["RAY_USAGE_STATS_ENABLED"] = "0"
+    os.environ["PYTHONPATH"] = os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])
+    ray.init(num_cpus=2, log_to_driver=False, include_dashboard=False)
+    yield
+    ray.shutdown()
+
+
+def finished_count(path: Path) -> int:
+    """FINISHED runs, read with sqlite3 so that polling never races the sweep's schema creation."""
+    try:
+        with sqlite3.connect(f"file:{path}?mode=ro", uri=True) as connection:
+            return connection.execute("SELECT count(*) FROM runs WHERE status = 'FINISHED'").fetchone()[0]
+    except sqlite3.Error:
+        return 0
+
+
+def finished_steps(db: ResultsDB, experiment: str) -> dict[str, list[int]]:
+    """cell name -> logged episode steps of its FINISHED run; fails on a duplicated cell."""
+    out: dict[str, list[int]] = {}
+    for run in db.runs(experiment):
+        name = run.info.run_name
+        assert name not in out, f"{name} finished twice"
+        out[name] = [s for s, _ in db.history(run.info.run_id, "aoi")]
+    return out
+
+
+def test_a_crashing_trial_is_retried_and_a_nan_trial_fails(tmp_path, ray_session, monkeypatch):
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    marker = tmp_path / "crashed"
+    path = tiny_sweep(tmp_path, algorithms=("crash-once", "nan-loss", "hover-oldest"), episodes=6,
+                      extra=f'[config.crash-once]\nmarker = "{marker}"\ncrash_at = 3\n')
+    sweep = load(path)
+    root = tmp_path / "results"
+    failed = run_sweep(sweep, tomllib.loads(path.read_text()), root, log=lambda line: None)
+    assert marker.exists()  # the first attempt did crash
+    assert list(failed) == ["online"] and len(failed["online"]) == 1 and "nan-loss" in failed["online"][0]
+    db = ResultsDB.at(root)
+    assert finished_steps(db, "tiny") == {"crash-once-rho4-s0": list(range(6)),
+                                          "hover-oldest-rho4-s0": list(range(6))}
+    assert [r.info.run_name for r in db.runs("tiny", "FAILED")] == ["nan-loss-rho4-s0"]
+
+
+def test_an_interrupted_sweep_resumes_with_no_run_lost_or_duplicated(tmp_path):
+    path = tiny_sweep(tmp_path, algorithms=("slow",), episodes=6,
+                      extra="[config.slow]\nsleep_s = 0.4\n")
+    text = path.read_text().replace("seeds = [0]", "seeds = [0, 1, 2, 3, 4, 5]")
+    path.write_text(text)
+    root = tmp_path / "results"
+    env = {**os.environ, "PYTHONPATH": str(REPO), "RAY_USAGE_STATS_ENABLED": "0"}
+    env.pop("MLFLOW_TRACKING_URI", None)
+    command = [sys.executable, "-m", "apdt.cli", "--results", str(root), "sweep", str(path)]
+    first = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                             start_new_session=True)
+    deadline = time.monotonic() + 240
+    while time.monotonic() < deadline and first.poll() is None and finished_count(root / "mlflow.db") < 1:
+        time.sleep(0.5)
+    os.killpg(first.pid, signal.SIGINT)  # Ctrl-C mid-sweep
+    first.wait(timeout=120)
+    db = ResultsDB.at(root)
+    before = finished_steps(db, "tiny")
+    assert 0 < len(before) < 6, f"the interruption came too late or too early: {len(before)} finished"
+    second = subprocess.run([*command, "--resume"], env=env, capture_output=True, text=True, timeout=300)
+    assert second.returncode == 0, second.stdout[-2000:] + second.stderr[-2000:]
+    after = finished_steps(db, "tiny")
+    assert after == {f"slow-rho4-s{s}": list(range(6)) for s in range(6)}
+    for name, steps in before.items():  # finished runs were kept, not redone
+        assert after[name] == steps
+    assert len(db.runs("tiny")) == 6
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["sweep", "no-such-sweep"], "no-such-sweep: no such sweep file"),
+    (["report", "--experiment", "nothing"], "no results DB"),
+    (["ui"], "no results DB yet"),
+    (["reproduce", "--profile", "huge"], "invalid choice: 'huge'"),
+    (["sweep", "smoke", "--colour"], "unrecognized arguments: --colour"),
+])
+def test_bad_harness_input_exits_2_with_one_line_and_writes_nothing(tmp_path, capsys, argv, message,
+                                                                      monkeypatch):
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    root = tmp_path / "results"
+    try:
+        code = main(["--results", str(root), *argv])
+    except SystemExit as exit_:  # argparse's own errors
+        code = exit_.code
+    err = capsys.readouterr().err
+    assert code == 2 and message in err and err.count("\n") == 1
+    assert not root.exists()
+
+
+def test_a_sqlite_db_with_a_remote_cluster_is_refused(tmp_path, capsys, monkeypatch):
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    monkeypatch.setenv("RAY_ADDRESS", "ray://head.example:10001")
+    assert main(["--results", str(tmp_path / "r"), "sweep", "smoke"]) == 2
+    assert "a SQLite DB cannot be shared with the Ray cluster" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()
+
