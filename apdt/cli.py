@@ -151,7 +151,6 @@ def _sweep(args: argparse.Namespace) -> int:
 
 def _reproduce(args: argparse.Namespace) -> int:
     from reports.build import build_report
-
     from sweeps.spec import profile_sweeps
 
     root = results_dir(args)
@@ -172,6 +171,24 @@ def _report(args: argparse.Namespace) -> int:
     except ReportError as error:
         raise UsageError(str(error)) from None
     print(f"report: {pdf}")
+    return 0
+
+
+def _tune(args: argparse.Namespace) -> int:
+    from sweeps.spec import SWEEPS_DIR
+    from sweeps.tuning import SPACES, run_tuning
+
+    sweep, raw = _load_sweep(args.sweep)
+    algorithms = [a for a in args.algorithms.split(",") if a]
+    for name in algorithms:
+        if name not in SPACES:
+            raise UsageError(f"--algorithms: {name!r} has no search space (tunable: {', '.join(SPACES)})")
+    if args.trials < 1:
+        raise UsageError(f"--trials={args.trials}: must be >= 1")
+    output = Path(args.output) if args.output else SWEEPS_DIR / "tuned" / f"{sweep.preset}.toml"
+    run_tuning(sweep, raw, results_dir(args), algorithms, args.trials, output,
+               log=lambda line: print(line, flush=True))
+    print(f"tuned values: {output}")
     return 0
 
 
@@ -258,6 +275,18 @@ def build_parser() -> argparse.ArgumentParser:
                                        "under <results>/reports/<experiment>/.")
     rpt.add_argument("--experiment", default="quick", help="MLflow experiment (default: quick)")
     rpt.set_defaults(run=_report)
+
+    tun = verbs.add_parser("tune", help="Optuna search, the same trial budget for every learned algorithm",
+                           description="Tune each learned algorithm with the same number of trials (one "
+                                       "online run at the Fig. 3 density with the base sweep's budgets, on a "
+                                       "seed no sweep uses); writes the best values to sweeps/tuned/.")
+    tun.add_argument("--sweep", default="quick",
+                     help="base sweep whose budgets a trial uses (default: quick)")
+    tun.add_argument("--trials", type=int, default=4, help="trials per algorithm (default: 4)")
+    tun.add_argument("--algorithms", default="apdt,dt,td3-lag,sac-lag,ipo",
+                     help="comma-separated (default: all five learned algorithms)")
+    tun.add_argument("--output", help="TOML to write (default: sweeps/tuned/<preset>.toml)")
+    tun.set_defaults(run=_tune)
 
     ui = verbs.add_parser("ui", help="the MLflow UI over the results DB",
                           description="Serve the MLflow UI over the same DB (127.0.0.1 unless told).")

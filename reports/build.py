@@ -170,13 +170,16 @@ def provenance(results: Results, uri: str) -> list[str]:
     lines = [f"experiment: {results.experiment}", f"results DB: {uri}",
              f"runs: {len(results.runs)} FINISHED (failed, killed and running runs are left out)",
              f"git sha(s): {', '.join(sorted({r.git_sha for r in results.runs}))}",
-             "versions: " + ", ".join(f"{k[8:]} {v}" for k, v in sorted(tags.items()) if k.startswith("version.")),
+             "versions: " + ", ".join(f"{k[8:]} {v}" for k, v in sorted(tags.items())
+                                      if k.startswith("version.")),
              "datasets: " + ", ".join(f"{k[15:]} {v[:16]}" for k, v in sorted(tags.items())
                                       if k.startswith("dataset_sha256.")),
-             f"profile: {tags.get('profile')}, preset: {tags.get('preset')}, sweep file: {tags.get('sweep_file')}"]
+             f"profile: {tags.get('profile')}, preset: {tags.get('preset')}, "
+             f"sweep file: {tags.get('sweep_file')}"]
     if results.duplicates:
         lines.append(f"WARNING: {len(results.duplicates)} duplicate run(s) ignored: {results.duplicates}")
-    lines += ["", "run id                            algorithm     rho    seed  config_hash       pretrain_key"]
+    header = f"{'run id':<32}  {'algorithm':<12} {'rho':>5} {'seed':>6}  {'config_hash':<16}  pretrain_key"
+    lines += ["", header]
     lines += [f"{r.run_id}  {r.algorithm:<12} {r.density:>5g} {r.seed:>6}  {r.config_hash}  "
               f"{r.tags.get('pretrain_key', '')}" for r in results.runs]
     return lines
@@ -202,7 +205,8 @@ def build_report(root: Path, experiment: str, log: Callable[[str], None] = print
              ("fig3", figure_curves(results, d3, "aoi", "episode mean AoI (mean over seeds, 95 % band)",
                                     f"Fig. 3: AoI per online episode at rho = {d3:g}")),
              ("energy", figure_curves(results, d3, "energy_kj", "episode energy (kJ)",
-                                      f"Energy per online episode at rho = {d3:g}", budget=results.budget_kj())),
+                                      f"Energy per online episode at rho = {d3:g}",
+                                      budget=results.budget_kj())),
              ("fig4", figure_density(results)),
              ("claims", text_page("Claims of the paper (C1-C6), 95 % stratified bootstrap CIs over seeds",
                                   _aligned(CLAIM_HEADER, rows, limit=58) + ["", *_claims_footer()])),

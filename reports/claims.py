@@ -46,7 +46,8 @@ def _verdict(low: float, high: float, holds: Callable[[float], bool], fails: Cal
 
 
 def best_drl(results: Results, density: float) -> str | None:
-    scores = {a: point(lambda s, a=a: s[(a, density)], {(a, density): results.summary("final_aoi", a, density)})
+    scores = {a: point(lambda s, a=a: s[(a, density)],
+                       {(a, density): results.summary("final_aoi", a, density)})
               for a in DRL if results.select(a, density)}
     return min(scores, key=scores.get) if scores else None
 

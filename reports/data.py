@@ -80,14 +80,16 @@ def load(db: ResultsDB, experiment: str) -> Results:
             continue
         seen.add(key)
         curves = {k: np.array([v for _, v in db.history(run.info.run_id, k)]) for k in CURVES}
+        summary = {k: float(metrics[k]) for k in SUMMARIES if k in metrics}
         out.append(Run(run.info.run_id, tags["algorithm"], float(tags["density"]), int(tags["seed"]), key,
-                       tags.get("git_sha", "unknown"), {k: float(metrics[k]) for k in SUMMARIES if k in metrics},
-                       curves, json.loads(run.data.params["config_full"]), dict(tags)))
+                       tags.get("git_sha", "unknown"), summary, curves,
+                       json.loads(run.data.params["config_full"]), dict(tags)))
     out.sort(key=lambda r: (order.get(r.algorithm, len(order)), r.algorithm, r.density, r.seed))
     return Results(experiment, out, duplicates)
 
 
-def attention(db: ResultsDB, results: Results, density: float, scratch: Path) -> tuple[np.ndarray, dict] | None:
+def attention(db: ResultsDB, results: Results, density: float, scratch: Path
+              ) -> tuple[np.ndarray, dict] | None:
     """The pooling weights of one APDT episode (the first seed's run at `density`), if any run has them."""
     from apdt.checkpoint import load_arrays
 

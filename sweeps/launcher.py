@@ -140,59 +140,67 @@ def init_ray() -> None:
 
 def run_sweep(sweep: Sweep, raw: dict[str, Any], root: Path, resume: bool = False,
               log=print) -> dict[str, list[str]]:
-    """All three stages; returns the names of the trials that ended in error, per stage."""
-    from ray import tune
-
+    """All three stages; returns the failed trials, per stage (a failed data or pre-training trial stops
+    the sweep: later stages need every dataset and model)."""
     root = Path(root).resolve()
-    uri = tracking_uri(root)
-    check_cluster(uri, os.environ.get("RAY_ADDRESS"))
+    check_cluster(tracking_uri(root), os.environ.get("RAY_ADDRESS"))
     db = ResultsDB.at(root)
     db.experiment_id(sweep.experiment)  # create the DB schema and the experiment before any trial
     stale = db.mark_stale(sweep.experiment)
     if stale:
         log(f"{len(stale)} run(s) left RUNNING by an interrupted sweep marked KILLED")
     init_ray()
-    storage = root / "ray"
-    common = {"sweep": raw, "source": sweep.source, "results": str(root), "tracking_uri": uri}
-    trainables = {"data": data_trial, "pretrain": pretrain_trial, "online": online_trial}
     failed: dict[str, list[str]] = {}
     for stage in STAGES:
-        grid = _grid(sweep, stage)
-        name = f"{sweep.experiment}-{stage}"
-        trainable = tune.with_resources(trainables[stage], {"cpu": 1})
-        log(f"[{stage}] {len(grid)} trial(s) on {int(_cpus())} CPU(s)")
-        path = storage / name
-        if resume and tune.Tuner.can_restore(str(path)):
-            tuner = tune.Tuner.restore(str(path), trainable, resume_errored=True)
-        else:
-            tuner = tune.Tuner(
-                trainable,
-                param_space={**common, "cell": tune.grid_search(grid)},
-                tune_config=tune.TuneConfig(reuse_actors=True),
-                run_config=tune.RunConfig(
-                    name=name, storage_path=str(storage), verbose=0,
-                    callbacks=[_progress_callback(stage, len(grid), log)],
-                    failure_config=tune.FailureConfig(max_failures=sweep.max_failures),
-                    checkpoint_config=tune.CheckpointConfig(num_to_keep=1)))
-        results = tuner.fit()
-        errors = [str(r.config.get("cell")) + f": {type(r.error).__name__}: {_first_line(r.error)}"
-                  for r in results if r.error is not None]
-        errors += [f"{r.config.get('cell')}: NonFiniteError: {r.metrics['non_finite']}"
-                   for r in results if r.error is None and "non_finite" in (r.metrics or {})]
-        unfinished = [r for r in results if r.error is None and not (r.metrics or {}).get("done")]
-        if unfinished:  # Tune stopped early (Ctrl-C): the next stage must not start
-            log(f"[{stage}] interrupted with {len(unfinished)} trial(s) unfinished; "
-                "continue with `apdt sweep FILE --resume`")
-            raise KeyboardInterrupt
-        log(f"[{stage}] {len(results) - len(errors)} of {len(results)} trial(s) done"
-            + (f", {len(errors)} failed" if errors else ""))
-        for line in errors:
-            log(f"  failed {line}")
+        errors = run_stage(sweep, raw, root, stage, resume, log)
         if errors:
             failed[stage] = errors
-            if stage != "online":  # later stages need every dataset and model
+            if stage != "online":
                 break
     return failed
+
+
+def run_stage(sweep: Sweep, raw: dict[str, Any], root: Path, stage: str, resume: bool = False,
+              log=print) -> list[str]:
+    """One grid through Tune; returns its failed trials. Raises KeyboardInterrupt if Tune was stopped."""
+    from ray import tune
+
+    grid = _grid(sweep, stage)
+    name = f"{sweep.experiment}-{stage}"
+    storage = Path(root) / "ray"
+    trainable = tune.with_resources({"data": data_trial, "pretrain": pretrain_trial,
+                                     "online": online_trial}[stage], {"cpu": 1})
+    log(f"[{stage}] {len(grid)} trial(s) on {int(_cpus())} CPU(s)")
+    path = storage / name
+    if resume and tune.Tuner.can_restore(str(path)):
+        tuner = tune.Tuner.restore(str(path), trainable, resume_errored=True)
+    else:
+        common = {"sweep": raw, "source": sweep.source, "results": str(root),
+                  "tracking_uri": tracking_uri(root)}
+        tuner = tune.Tuner(
+            trainable,
+            param_space={**common, "cell": tune.grid_search(grid)},
+            tune_config=tune.TuneConfig(reuse_actors=True),
+            run_config=tune.RunConfig(
+                name=name, storage_path=str(storage), verbose=0,
+                callbacks=[_progress_callback(stage, len(grid), log)],
+                failure_config=tune.FailureConfig(max_failures=sweep.max_failures),
+                checkpoint_config=tune.CheckpointConfig(num_to_keep=1)))
+    results = tuner.fit()
+    errors = [str(r.config.get("cell")) + f": {type(r.error).__name__}: {_first_line(r.error)}"
+              for r in results if r.error is not None]
+    errors += [f"{r.config.get('cell')}: NonFiniteError: {r.metrics['non_finite']}"
+               for r in results if r.error is None and "non_finite" in (r.metrics or {})]
+    unfinished = [r for r in results if r.error is None and not (r.metrics or {}).get("done")]
+    if unfinished:  # Tune stopped early (Ctrl-C): the next stage must not start
+        log(f"[{stage}] interrupted with {len(unfinished)} trial(s) unfinished; "
+            "continue with `apdt sweep FILE --resume`")
+        raise KeyboardInterrupt
+    log(f"[{stage}] {len(results) - len(errors)} of {len(results)} trial(s) done"
+        + (f", {len(errors)} failed" if errors else ""))
+    for line in errors:
+        log(f"  failed {line}")
+    return errors
 
 
 def _first_line(error: BaseException | None) -> str:

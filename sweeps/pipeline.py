@@ -165,7 +165,7 @@ def online_run(sweep: Sweep, cell: Cell, root: Path, db: ResultsDB, *,
     done = db.finished_run(sweep.experiment, key)
     if done is not None:
         log(f"{cell.name}: finished before as run {done}, not redone")
-        return {"skipped": 1.0}
+        return {**db.client.get_run(done).data.metrics, "skipped": 1.0}
     seed_everything(cell.seed)
     model, pre_summary = pretrained_model(sweep, cell.algorithm, cell.seed, root, log)
     algo = _build(sweep, cell.algorithm, cell.seed, cell.density)

@@ -27,7 +27,10 @@ densities = [4.0]
 seeds = [0]
 online_episodes = {episodes}
 checkpoint_every = 2
-plugins = {{ crash-once = "tests.plugins:CrashOnce", nan-loss = "tests.plugins:NanLoss", slow = "tests.plugins:Slow" }}
+[plugins]
+crash-once = "tests.plugins:CrashOnce"
+nan-loss = "tests.plugins:NanLoss"
+slow = "tests.plugins:Slow"
 
 [data]
 users = [3, 4]
@@ -41,7 +44,8 @@ expert_steps = 200
 def tiny_sweep(tmp_path: Path, algorithms=("hover-oldest", "random"), episodes=6, extra="") -> Path:
     tmp_path.mkdir(parents=True, exist_ok=True)
     path = tmp_path / "tiny.toml"
-    path.write_text(TINY.format(algorithms=list(algorithms), episodes=episodes, extra=extra).replace("'", '"'))
+    text = TINY.format(algorithms=list(algorithms), episodes=episodes, extra=extra)
+    path.write_text(text.replace("'", '"'))
     return path
 
 
@@ -166,7 +170,7 @@ def test_pretrained_models_are_cached_by_content_and_shared_by_densities(tmp_pat
     assert a[1]["pretrain_key"] == b[1]["pretrain_key"] and a[0] != b[0]
 
 
-class Crash(RuntimeError):
+class CrashError(RuntimeError):
     pass
 
 
@@ -183,9 +187,9 @@ def test_an_interrupted_run_resumes_from_its_checkpoint_to_the_same_numbers(tmp_
 
     def crash_after_first_checkpoint(progress, algo, row):
         progress.save(saved, algo)
-        raise Crash
+        raise CrashError
 
-    with pytest.raises(Crash):
+    with pytest.raises(CrashError):
         pipeline.online_run(sweep, cell, root, db, checkpoint_out=crash_after_first_checkpoint, log=quiet)
     assert [r.info.status for r in db.client.search_runs([db.experiment_id("tiny")])] == ["FAILED"]
     resumed = pipeline.online_run(sweep, cell, root, db, checkpoint_in=saved, log=quiet)
@@ -214,7 +218,8 @@ def test_a_corrupted_dataset_is_refused_with_path_and_both_hashes(tmp_path):
     raw[len(raw) // 2] ^= 1
     path.write_bytes(bytes(raw))
     found = hashlib.sha256(bytes(raw)).hexdigest()
-    with pytest.raises(IntegrityError, match=rf"{path}: corrupted, expected sha256 [0-9a-f]{{64}}, found {found}"):
+    expected = rf"{path}: corrupted, expected sha256 [0-9a-f]{{64}}, found {found}"
+    with pytest.raises(IntegrityError, match=expected):
         pipeline.online_run(sweep, pipeline.Cell("random", 4.0, 0), root, db, log=quiet)
     assert db.runs("tiny") == [] and db.runs("tiny", "FAILED") == []
 

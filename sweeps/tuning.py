@@ -1,0 +1,122 @@
+"""`apdt tune`: Optuna (TPE, through Ray Tune's OptunaSearch) over a few settings of every learned
+algorithm, with the same trial budget for each (SPEC §6). A trial is one online run at the Fig. 3 density
+with the base sweep's budgets (pre-training included), on a seed no sweep uses, so the tuned values are
+not fitted to the evaluation seeds. The best values go to a TOML file in `sweeps/tuned/` that sweep files
+name with `tuned = ...` (the `paper` profile does).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from pathlib import Path
+from typing import Any
+
+from apdt.results import ResultsDB, git_sha, tracking_uri
+from sweeps import pipeline
+from sweeps.spec import Sweep
+
+TUNING_SEED = 1000
+"""The seed of every tuning trial (sweeps use 0-4)."""
+VIOLATION_OK = 0.10
+
+#: name -> field -> (kind, low, high); kinds: "log" (log-uniform) or "float" (uniform).
+SPACES: dict[str, dict[str, tuple[str, float, float]]] = {
+    "td3-lag": {"actor_lr": ("log", 1e-4, 1e-3), "critic_lr": ("log", 3e-4, 3e-3),
+                "exploration_noise": ("float", 0.1, 0.4)},
+    "sac-lag": {"actor_lr": ("log", 1e-4, 1e-3), "critic_lr": ("log", 3e-4, 3e-3),
+                "alpha_init": ("log", 0.05, 0.5)},
+    "ipo": {"lr": ("log", 1e-4, 1e-3), "clip": ("float", 0.1, 0.3), "barrier_t": ("log", 0.3, 3.0)},
+    "dt": {"lr": ("log", 3e-5, 3e-4), "target_quantile": ("float", 0.5, 0.99),
+           "dropout": ("float", 0.0, 0.2)},
+    "apdt": {"lr": ("log", 3e-5, 3e-4), "target_quantile": ("float", 0.5, 0.99),
+             "dropout": ("float", 0.0, 0.2)},
+}
+
+
+def objective(summary: dict[str, float]) -> float:
+    """Final AoI, inflated tenfold per unit of violation rate above 10 % (an infeasible policy never wins)."""
+    excess = max(0.0, summary["final_violation_rate"] - VIOLATION_OK)
+    return summary["final_aoi"] * (1.0 + 10.0 * excess)
+
+
+def trial_sweep(base: Sweep, algorithm: str, values: dict[str, Any]) -> Sweep:
+    config = {**base.config, algorithm: {**base.config.get(algorithm, {}), **values}}
+    return dataclasses.replace(base, experiment=f"{base.experiment}-tuning", algorithms=(algorithm,),
+                               densities=(base.fig3_density,), seeds=(TUNING_SEED,), config=config)
+
+
+def tune_trial(config: dict[str, Any]) -> None:
+    from ray import tune
+
+    from sweeps.launcher import _trial_setup
+
+    base, root = _trial_setup(config)
+    algorithm = config["algorithm"]
+    values = {k: config[k] for k in SPACES[algorithm]}
+    sweep = trial_sweep(base, algorithm, values)
+    summary = pipeline.online_run(sweep, pipeline.Cell(algorithm, sweep.fig3_density, TUNING_SEED), root,
+                                  ResultsDB.at(root), log=print)
+    tune.report({"objective": objective(summary), **summary})
+
+
+def _space(algorithm: str) -> dict[str, Any]:
+    from ray import tune
+
+    return {k: (tune.loguniform(lo, hi) if kind == "log" else tune.uniform(lo, hi))
+            for k, (kind, lo, hi) in SPACES[algorithm].items()}
+
+
+def run_tuning(base: Sweep, raw: dict[str, Any], root: Path, algorithms: list[str], trials: int,
+               output: Path, log=print) -> dict[str, dict[str, Any]]:
+    """Tune each algorithm with `trials` trials; writes and returns the best values per algorithm."""
+    from ray import tune
+    from ray.tune.search.optuna import OptunaSearch
+
+    from sweeps.launcher import init_ray, run_stage
+
+    root = Path(root).resolve()
+    uri = tracking_uri(root)
+    ResultsDB.at(root).experiment_id(f"{base.experiment}-tuning")  # DB and experiment before any trial
+    init_ray()
+    run_stage(base, raw, root, "data", log=log)  # the datasets the sequence models need
+    best: dict[str, dict[str, Any]] = {}
+    scores: dict[str, float] = {}
+    for algorithm in algorithms:
+        log(f"[tune] {algorithm}: {trials} trials over {', '.join(SPACES[algorithm])}")
+        search = OptunaSearch(metric="objective", mode="min", seed=TUNING_SEED)
+        tuner = tune.Tuner(
+            tune.with_resources(tune_trial, {"cpu": 1}),
+            param_space={"sweep": raw, "source": base.source, "results": str(root), "tracking_uri": uri,
+                         "algorithm": algorithm, **_space(algorithm)},
+            tune_config=tune.TuneConfig(search_alg=search, num_samples=trials,
+                                        max_concurrent_trials=max(1, int(os.cpu_count() or 1))),
+            run_config=tune.RunConfig(name=f"{base.experiment}-tune-{algorithm}",
+                                      storage_path=str(root / "ray"), verbose=0))
+        results = tuner.fit()
+        top = results.get_best_result(metric="objective", mode="min")
+        best[algorithm] = {k: float(top.config[k]) for k in SPACES[algorithm]}
+        scores[algorithm] = float(top.metrics["objective"])
+        log(f"[tune] {algorithm}: best objective {scores[algorithm]:.3f} with "
+            + ", ".join(f"{k}={v:.4g}" for k, v in best[algorithm].items()))
+    write_tuned(output, best, scores, base, trials)
+    return best
+
+
+def write_tuned(path: Path, best: dict[str, dict[str, Any]], scores: dict[str, float], base: Sweep,
+                trials: int) -> None:
+    name = Path(base.source).stem
+    lines = [f"# Written by `apdt tune --sweep {name} --trials {trials}` at git {git_sha()[:12]}:",
+             f"# {trials} Optuna (TPE) trials per algorithm, each one online run at "
+             f"rho = {base.fig3_density:g}",
+             f"# (seed {TUNING_SEED}) with the `{name}` budgets; objective = final AoI x "
+             "(1 + 10 x violation rate above 10 %).", ""]
+    for algorithm, values in best.items():
+        lines.append(f"[{algorithm}]  # objective {scores[algorithm]:.4f}")
+        lines += [f"{k} = {v:.6g}" for k, v in values.items()]
+        lines.append("")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text("\n".join(lines))
+    os.replace(tmp, path)
+
