@@ -106,6 +106,7 @@ class DecisionAgent(Algorithm):
 
     config: SequenceConfig
     uses_prompt = False
+    uses_datasets = True
 
     def __init__(self, config: SequenceConfig, scenario: Scenario, seed: int) -> None:
         super().__init__(config, scenario, seed)

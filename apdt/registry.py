@@ -73,6 +73,9 @@ class Algorithm(abc.ABC):
     learning: bool = False
     """Whether episodes update the method; learners start True, the harness turns it off to evaluate
     or to collect data."""
+    uses_datasets: ClassVar[bool] = False
+    """Whether `pretrain` reads `PretrainSetup.datasets` (the harness then waits for the expert data and
+    keys the cached model by the datasets' hashes)."""
 
     def __init__(self, config: Any, scenario: Scenario, seed: int) -> None:
         self.config = config

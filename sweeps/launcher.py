@@ -1,7 +1,8 @@
 """Runs a sweep through Ray Tune (SPEC §6): three grids, one CPU per trial, into one MLflow DB.
 
-    data      one trial per training scenario (expert training and collection)
-    pretrain  one trial per (algorithm, seed), cached by content hash
+    prepare   one trial per training scenario (expert training and collection), and one per (algorithm,
+              seed) for the methods that pre-train without the datasets (cached by content hash)
+    pretrain  one trial per (algorithm, seed) of the methods that learn from the datasets
     online    one trial per (algorithm, density, seed), checkpointed, retried, resumable
 
 The DB and the experiment are created here in the driver before any trial starts. `RAY_ADDRESS` set:
@@ -21,7 +22,9 @@ from apdt.results import ResultsDB, check_cluster, tracking_uri
 from sweeps import pipeline
 from sweeps.spec import Sweep, parse, register_plugins
 
-STAGES = ("data", "pretrain", "online")
+STAGES = ("prepare", "pretrain", "online")
+"""prepare: the expert data and the pre-training of every method that needs no data, side by side;
+pretrain: the methods that learn from the datasets; online: the grid of runs."""
 
 
 def _trial_setup(config: dict[str, Any]) -> tuple[Sweep, Path]:
@@ -34,21 +37,18 @@ def _trial_setup(config: dict[str, Any]) -> tuple[Sweep, Path]:
     return parse(config["sweep"], config["source"]), Path(config["results"])
 
 
-def data_trial(config: dict[str, Any]) -> None:
-    from ray import tune
-
-    sweep, root = _trial_setup(config)
-    path = pipeline.collect_data(sweep, root, config["cell"]["users"], log=_quiet)
-    tune.report({"done": 1, "path": str(path)})
-
-
-def pretrain_trial(config: dict[str, Any]) -> None:
+def prepare_trial(config: dict[str, Any]) -> None:
+    """One expert dataset, or one cached pre-trained model."""
     from ray import tune
 
     sweep, root = _trial_setup(config)
     cell = config["cell"]
-    _, summary = pipeline.pretrained_model(sweep, cell["algorithm"], cell["seed"], root, log=_quiet)
-    tune.report({"done": 1, **summary})
+    if "users" in cell:
+        pipeline.collect_data(sweep, root, cell["users"], log=_quiet)
+        tune.report({"done": 1})
+    else:
+        _, summary = pipeline.pretrained_model(sweep, cell["algorithm"], cell["seed"], root, log=_quiet)
+        tune.report({"done": 1, **summary})
 
 
 def online_trial(config: dict[str, Any]) -> None:
@@ -112,10 +112,12 @@ def _progress_callback(stage: str, total: int, log):
 
 
 def _grid(sweep: Sweep, stage: str) -> list[dict[str, Any]]:
-    if stage == "data":
-        return [{"users": n} for n in sweep.data.users]
+    pretraining = [{"algorithm": a, "seed": s} for a in sweep.algorithms for s in sweep.seeds]
+    if stage == "prepare":  # the data first: the longest trials start first
+        return [{"users": n} for n in sweep.data.users] + [
+            c for c in pretraining if not pipeline.needs_datasets(c["algorithm"])]
     if stage == "pretrain":
-        return [{"algorithm": a, "seed": s} for a in sweep.algorithms for s in sweep.seeds]
+        return [c for c in pretraining if pipeline.needs_datasets(c["algorithm"])]
     return [{"algorithm": a, "density": d, "seed": s} for a in sweep.algorithms for d in sweep.densities
             for s in sweep.seeds]
 
@@ -166,10 +168,11 @@ def run_stage(sweep: Sweep, raw: dict[str, Any], root: Path, stage: str, resume:
     from ray import tune
 
     grid = _grid(sweep, stage)
+    if not grid:
+        return []
     name = f"{sweep.experiment}-{stage}"
     storage = Path(root) / "ray"
-    trainable = tune.with_resources({"data": data_trial, "pretrain": pretrain_trial,
-                                     "online": online_trial}[stage], {"cpu": 1})
+    trainable = tune.with_resources(online_trial if stage == "online" else prepare_trial, {"cpu": 1})
     log(f"[{stage}] {len(grid)} trial(s) on {int(_cpus())} CPU(s)")
     path = storage / name
     if resume and tune.Tuner.can_restore(str(path)):

@@ -74,7 +74,11 @@ def pretrain_key(sweep: Sweep, algorithm: str, seed: int, digests: dict[str, str
     algo = _build(sweep, algorithm, seed)
     return config_hash({"algorithm": algorithm, "config": dataclasses.asdict(algo.config), "seed": seed,
                         "training": [s.config_hash() for s in sweep.training_scenarios()],
-                        "datasets": digests})
+                        "datasets": digests if algo.uses_datasets else {}})
+
+
+def needs_datasets(algorithm: str) -> bool:
+    return registry.algorithm_class(algorithm).uses_datasets
 
 
 def model_path(root: Path, algorithm: str, key: str) -> Path:
@@ -84,7 +88,7 @@ def model_path(root: Path, algorithm: str, key: str) -> Path:
 def pretrained_model(sweep: Sweep, algorithm: str, seed: int, root: Path, log: Log = print
                      ) -> tuple[Path, dict[str, float]]:
     """The cached pre-trained model of (algorithm, seed), trained (resumably) if it is not there yet."""
-    paths = data_paths(sweep, root)
+    paths = data_paths(sweep, root) if needs_datasets(algorithm) else {}
     key = pretrain_key(sweep, algorithm, seed, dataset_digests(paths))
     path = model_path(root, algorithm, key)
     summary_file = path.with_suffix(".summary.json")

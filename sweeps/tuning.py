@@ -79,7 +79,7 @@ def run_tuning(base: Sweep, raw: dict[str, Any], root: Path, algorithms: list[st
     uri = tracking_uri(root)
     ResultsDB.at(root).experiment_id(f"{base.experiment}-tuning")  # DB and experiment before any trial
     init_ray()
-    run_stage(base, raw, root, "data", log=log)  # the datasets the sequence models need
+    run_stage(dataclasses.replace(base, algorithms=()), raw, root, "prepare", log=log)  # datasets only
     best: dict[str, dict[str, Any]] = {}
     scores: dict[str, float] = {}
     for algorithm in algorithms:

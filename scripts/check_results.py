@@ -1,0 +1,58 @@
+"""Check what `apdt reproduce` left in a results folder: every grid cell FINISHED exactly once with every
+episode logged once, the SPEC §6 tags, and the report's files with the six claims. Used by CI after the
+smoke profile. Usage: python scripts/check_results.py RESULTS SWEEP (exit 1 with the reasons).
+"""
+
+from __future__ import annotations
+
+import csv
+import sys
+from pathlib import Path
+
+from apdt.results import RUN_TAGS, ResultsDB
+from sweeps.spec import load
+
+
+def problems(root: Path, sweep_name: str) -> list[str]:
+    sweep = load(sweep_name)
+    db = ResultsDB.at(root)
+    found: list[str] = []
+    runs = db.runs(sweep.experiment)
+    expected = {f"{a}-rho{d:g}-s{s}" for a in sweep.algorithms for d in sweep.densities for s in sweep.seeds}
+    names = [r.info.run_name for r in runs]
+    if sorted(names) != sorted(expected):
+        found.append(f"FINISHED runs {sorted(names)} != grid {sorted(expected)}")
+    for run in runs:
+        missing = [t for t in RUN_TAGS if t not in run.data.tags]
+        if missing:
+            found.append(f"{run.info.run_name}: tags missing {missing}")
+        steps = [s for s, _ in db.history(run.info.run_id, "aoi")]
+        if steps != list(range(sweep.online_episodes)):
+            found.append(f"{run.info.run_name}: aoi logged at steps {steps}")
+        for key in ("final_aoi", "final_violation_rate", "convergence_episode", "wall_s"):
+            if key not in run.data.metrics:
+                found.append(f"{run.info.run_name}: summary {key} missing")
+    folder = root / "reports" / sweep.experiment
+    for name in ("report.pdf", "claims.csv", "claims.md", "fig3.png", "fig4.png", "energy.png"):
+        if not (folder / name).is_file() or (folder / name).stat().st_size == 0:
+            found.append(f"{folder / name}: missing or empty")
+    if (folder / "claims.csv").is_file():
+        with open(folder / "claims.csv") as handle:
+            ids = [row["id"] for row in csv.DictReader(handle)]
+        if ids != ["C1", "C2", "C3", "C4", "C5", "C6"]:
+            found.append(f"claims.csv ids {ids}")
+    return found
+
+
+def main() -> int:
+    root, sweep_name = Path(sys.argv[1]).resolve(), sys.argv[2]
+    found = problems(root, sweep_name)
+    for line in found:
+        print(f"check_results: {line}", file=sys.stderr)
+    if not found:
+        print(f"check_results: {sweep_name} in {root}: every run FINISHED once, episodes complete, report OK")
+    return 1 if found else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
