@@ -8,7 +8,7 @@
 2. IPO's rollout: env-steps/s through the batched simulator with one batched policy call per slot,
    against a loop over gymnasium envs with one policy call per env.
 3. From the measured rates: the time of one pre-training and one online run at the budgets of
-   `apdt.profiles.PROFILES["paper"]`, and what the three leave of the paper profile's 3 hours.
+   `sweeps/paper.toml`, and what the three leave of the paper profile's 3 hours.
 """
 
 from __future__ import annotations
@@ -23,10 +23,10 @@ import torch.nn.functional as F
 from apdt import registry
 from apdt.env import BatchedUavAoi, UavAoiEnv
 from apdt.features import flatten
-from apdt.profiles import PROFILES
 from apdt.rollout import rollout, run_episodes
 from apdt.scenario import Scenario
 from baselines.common.nets import DeterministicActor, TwinQ, mlp
+from sweeps.spec import load as load_sweep
 
 TRAIN = tuple(Scenario.preset("binding", num_users=n) for n in (11, 13, 15))
 TARGET = Scenario.preset("binding", density=20)
@@ -163,15 +163,15 @@ def main() -> None:
     batched, looped = ipo_rollout_rates(args.seconds)
     print(f"IPO rollout: batched {batched:,.0f} env-steps/s, gymnasium loop {looped:,.0f} env-steps/s, "
           f"ratio {batched / looped:.1f}x")
-    paper = PROFILES["paper"]
+    paper = load_sweep("paper")
     print(f"\nat the paper profile's budgets ({paper.online_episodes} online episodes per run, "
-          f"{len(paper.densities)} densities x {paper.seeds} seeds):")
+          f"{len(paper.densities)} densities x {len(paper.seeds)} seeds):")
     total = 0.0
     for name in ("td3-lag", "sac-lag", "ipo"):
         algo = registry.make(name, scenario=TRAIN[0])
         pre = episode_seconds(name, False, args.seconds) * algo.config.pretrain_episodes
         run = episode_seconds(name, True, args.seconds) * paper.online_episodes
-        runs = run * len(paper.densities) * paper.seeds + pre * paper.seeds
+        runs = run * len(paper.densities) * len(paper.seeds) + pre * len(paper.seeds)
         total += runs
         print(f"  {name:<9} pre-training {pre / 60:6.1f} min, one online run {run / 60:6.1f} min, "
               f"all its runs {runs / 3600:5.2f} h on one core")
