@@ -151,7 +151,8 @@ def test_online_run_logs_one_run_with_tags_params_metrics_and_is_never_redone(tm
     assert summary["final_aoi"] == pytest.approx(run.data.metrics["final_aoi"])
     artifacts = {a.path for a in db.client.list_artifacts(run.info.run_id)}
     assert {"config.json", "episodes.csv", "checkpoint.npz"} <= artifacts
-    assert pipeline.online_run(sweep, cell, root, db, log=quiet) == {"skipped": 1.0}
+    again = pipeline.online_run(sweep, cell, root, db, log=quiet)
+    assert again["skipped"] == 1.0 and again["final_aoi"] == summary["final_aoi"]
     assert len(db.runs("tiny")) == 1
 
 
