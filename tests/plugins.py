@@ -19,10 +19,9 @@ class FaultConfig:
     """Seconds per episode, so a sweep lasts long enough to be interrupted."""
 
 
-class CrashOnce(RandomPolicy):
-    """`random`, except that the first attempt raises at the end of episode `crash_at`."""
+class _Faulty(RandomPolicy):
+    """`random` that counts its episodes in this attempt and asks `fault` what to report."""
 
-    name = "crash-once"
     config_cls = FaultConfig
 
     def __init__(self, config: FaultConfig, scenario, seed: int) -> None:
@@ -31,26 +30,32 @@ class CrashOnce(RandomPolicy):
 
     def end_episode(self) -> dict[str, float]:
         self.episodes += 1
+        return self.fault(self.episodes - 1)
+
+    def fault(self, episode: int) -> dict[str, float]:
+        return {}
+
+
+class CrashOnce(_Faulty):
+    """The first attempt raises at the end of episode `crash_at` (and leaves the marker file)."""
+
+    name = "crash-once"
+
+    def fault(self, episode: int) -> dict[str, float]:
         marker = Path(self.config.marker)
-        if self.episodes == self.config.crash_at + 1 and self.config.marker and not marker.exists():
+        if episode == self.config.crash_at and self.config.marker and not marker.exists():
             marker.write_text("crashed once")
             raise RuntimeError("injected crash")
         return {}
 
 
-class NanLoss(RandomPolicy):
-    """`random` whose second episode reports a NaN loss."""
+class NanLoss(_Faulty):
+    """Its second episode reports a NaN loss."""
 
     name = "nan-loss"
-    config_cls = FaultConfig
 
-    def __init__(self, config: FaultConfig, scenario, seed: int) -> None:
-        super().__init__(config, scenario, seed)
-        self.episodes = 0
-
-    def end_episode(self) -> dict[str, float]:
-        self.episodes += 1
-        return {"loss": float("nan") if self.episodes == 2 else 0.5}
+    def fault(self, episode: int) -> dict[str, float]:
+        return {"loss": float("nan") if episode == 1 else 0.5}
 
 
 class Slow(RandomPolicy):
