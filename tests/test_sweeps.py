@@ -123,3 +123,29 @@ def test_a_sqlite_db_with_a_remote_cluster_is_refused(tmp_path, capsys, monkeypa
     assert "a SQLite DB cannot be shared with the Ray cluster" in capsys.readouterr().err
     assert not (tmp_path / "r").exists()
 
+
+
+def test_apdt_ui_serves_the_db_on_localhost(tmp_path):
+    import socket
+    import urllib.request
+
+    ResultsDB.at(tmp_path).experiment_id("seen-in-the-ui")
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    ui = subprocess.Popen([sys.executable, "-m", "apdt.cli", "--results", str(tmp_path), "ui", "--port",
+                           str(port)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                          start_new_session=True)
+    try:
+        deadline, body = time.monotonic() + 90, ""
+        while time.monotonic() < deadline and not body:
+            time.sleep(1.0)
+            try:
+                url = f"http://127.0.0.1:{port}/api/2.0/mlflow/experiments/search?max_results=5"
+                body = urllib.request.urlopen(url, timeout=5).read().decode()
+            except OSError:
+                pass
+        assert "seen-in-the-ui" in body
+    finally:
+        os.killpg(ui.pid, signal.SIGTERM)
+        ui.wait(timeout=30)
