@@ -5,6 +5,7 @@ roll it out with small noise, keep the in-budget episodes. Used by `apdt collect
 from __future__ import annotations
 
 import dataclasses
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -34,6 +35,7 @@ def expert_dataset(root: Path, preset: str, num_users: int, *, expert: str = "td
             return path
         except IntegrityError as error:
             log(f"{error}; collecting again")
+    start = time.perf_counter()
     scenario = Scenario.preset(preset, num_users=num_users)
     policy = registry.make(expert, expert_config or None, scenario=scenario, seed=seed)
     # the expert's checkpoint is named by its config too: another budget never resumes from it
@@ -46,6 +48,7 @@ def expert_dataset(root: Path, preset: str, num_users: int, *, expert: str = "td
         log(f"{expert} on {num_users} users: " + ", ".join(f"{k} {v:.4g}" for k, v in summary.items()))
     policy.learning = False
     data = collect(policy, scenario, steps, seed=seed, noise_std=noise, num_envs=num_envs)
+    data.meta["wall_s"] = time.perf_counter() - start  # training and collection (benchmarks read it)
     digest = data.save(path)
     log(f"{path}: {data.num_episodes}/{data.meta['collected_episodes']} episodes kept "
         f"({data.meta['kept_fraction']:.0%} within the budget), mean aoi {data.meta['mean_aoi_kept']:.3f}, "
