@@ -2,10 +2,11 @@
 
 Reads the trial times Ray Tune recorded for a finished sweep
 (`<results>/ray/<experiment>-<stage>/*/result.json`, `time_total_s` per trial), prints them per stage,
-and scales them to another sweep file: online runs by the number of episodes (and DT's fine-tuning steps), pre-training by the budget fields
-(`pretrain_episodes`, `pretrain_steps`, `helper_pretrain_episodes`, the largest ratio: an upper bound, as the
-learners' convergence rule may stop them earlier), expert data by the larger of its training and collection
-ratios; densities between the measured ones are interpolated. The total assumes every core busy.
+and scales them to another sweep file: online runs by the number of episodes (and DT's fine-tuning
+steps), pre-training by the budget fields (`pretrain_episodes`, `pretrain_steps`,
+`helper_pretrain_episodes`, the largest ratio: an upper bound, as the learners' convergence rule may stop
+them earlier), expert data by the larger of its training and collection ratios; densities between the
+measured ones are interpolated. The total assumes every core busy.
 Usage: python benchmarks/estimate_profile.py RESULTS [--sweep quick] [--to paper] [--cores 2]
 """
 
