@@ -225,3 +225,8 @@ class APDT(DecisionAgent):
         keys = [k[8:] for k in arrays if k.startswith("prompts.")]
         for i, ret in enumerate(values["prompt_returns"]):
             self.prompts.append({k: arrays[f"prompts.{k}"][i] for k in keys} | {"return": ret})
+
+    def artifacts(self, folder: Path) -> list[Path]:
+        """A finished run keeps the pooling weights of its last episode (the report draws them)."""
+        self.export_attention(folder / "attention.npz")
+        return [folder / "attention.npz", folder / "attention.npz.json"]

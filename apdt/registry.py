@@ -100,6 +100,10 @@ class Algorithm(abc.ABC):
         """Called when the episode is truncated; returns per-episode metrics (e.g. `lambda`, `loss`)."""
         return {}
 
+    def artifacts(self, folder: Path) -> list[Path]:
+        """Extra files a finished run keeps beside its checkpoint (e.g. APDT's attention weights)."""
+        return []
+
     # ------------------------------------------------------------------ persistence
     def state(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         """Arrays and JSON-able values that `restore` needs; stateless methods keep the default."""

@@ -230,10 +230,7 @@ def _finish(db: ResultsDB, run_id: str, sweep: Sweep, cell: Cell, rows: list[dic
     algo.save(folder / "checkpoint.npz")
     files = [folder / "config.json", folder / "episodes.csv", folder / "checkpoint.npz",
              folder / "checkpoint.npz.json"]
-    export = getattr(algo, "export_attention", None)  # interpretability artifact, where a model has one
-    if callable(export):
-        export(folder / "attention.npz")
-        files += [folder / "attention.npz", folder / "attention.npz.json"]
+    files += algo.artifacts(folder)
     db.log_artifacts(run_id, files)
     db.finish(run_id, "FINISHED")
     shutil.rmtree(folder, ignore_errors=True)
