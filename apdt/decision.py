@@ -9,6 +9,7 @@ return-to-go R-hat / (10 T), cost-to-go C-hat / E_max.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -93,12 +94,64 @@ def to_torch(batch: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
     return out
 
 
+def bin_centres(mask: torch.Tensor) -> torch.Tensor:
+    """(..., K_max): the user component a3 that selects each row, 2(i + 1/2)/K - 1 for the K present
+    users in arrival order (SPEC §3.2), zero for absent rows."""
+    count = mask.sum(-1, keepdim=True).clamp(min=1).float()
+    rows = torch.arange(mask.shape[-1], dtype=torch.float32)
+    return torch.where(mask, 2.0 * (rows + 0.5) / count - 1.0, 0.0)
+
+
+class UserPointer(nn.Module):
+    """Which user to serve, as attention over the users' rows: a query from the transformer's output at
+    the state token against keys from each row's (x, y, AoI). APDT's pooled state token cannot tell
+    which row holds which user, yet a3 selects by row (SPEC §3.2), so the choice is made where the rows
+    are. The scores depend on what a row holds, not on where it is (no per-row parameters)."""
+
+    def __init__(self, d_model: int, d_k: int) -> None:
+        super().__init__()
+        self.w_q = nn.Linear(d_model, d_k)
+        self.w_k = nn.Linear(3, d_k)
+        self.scale = 1.0 / math.sqrt(d_k)
+
+    def forward(self, state: torch.Tensor, users: torch.Tensor) -> torch.Tensor:
+        """Scores (B, W, K_max), one per row; the caller masks absent rows."""
+        return torch.einsum("bwd,bwkd->bwk", self.w_q(state), self.w_k(users)) * self.scale
+
+
 class SequenceModel(nn.Module):
-    """Maps a window batch (and an optional prompt batch) to actions (B, context, 3) in [-1, 1]."""
+    """Maps a window batch (and an optional prompt batch) to actions (B, context, 3) in [-1, 1].
+
+    A model may predict the user component a3 as weights over the user rows (`user_component`, from
+    a `UserPointer`'s scores): a3 is then the weighted mean of the rows' bin centres (trained by the
+    action MSE like the rest), and acting with `act_argmax` takes the bin centre of the
+    highest-weighted row instead."""
+
+    act_argmax = True
+    last_rows: torch.Tensor | None = None
+    """Log-weights over user rows (B, W, K_max) of the latest call, if the model predicts a3 that way."""
 
     def forward(self, batch: dict[str, torch.Tensor], prompt: dict[str, torch.Tensor] | None = None
                 ) -> torch.Tensor:
         raise NotImplementedError
+
+    def user_component(self, scores: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """a3 (B, W, 1) from scores over the rows: a softmax over the present rows only (absent rows
+        get weight exactly 0; with nobody present a3 = 0), then the mean of their bin centres."""
+        log_w = torch.log_softmax(scores.masked_fill(~mask, float("-inf")), dim=-1)
+        self.last_rows = torch.where(mask, log_w, float("-inf"))
+        return (self.last_rows.exp() * bin_centres(mask)).sum(-1, keepdim=True)
+
+    def act(self, batch: dict[str, torch.Tensor], prompt: dict[str, torch.Tensor] | None = None
+            ) -> torch.Tensor:
+        """The actions to take: the prediction, with a3 at the most weighted row's bin centre if the
+        model predicts a3 over rows and `act_argmax` is set (nobody present: a3 stays 0)."""
+        self.last_rows = None
+        action = self(batch, prompt)
+        if self.last_rows is None or not self.act_argmax:
+            return action
+        a3 = bin_centres(batch["mask"]).gather(-1, self.last_rows.argmax(-1, keepdim=True))
+        return torch.cat([action[..., :2], a3], dim=-1)
 
 
 class DecisionAgent(Algorithm):
@@ -250,7 +303,7 @@ class DecisionAgent(Algorithm):
     def act(self, obs: Observation) -> np.ndarray:
         self._push_state(obs)
         with torch.no_grad():
-            predicted = self.model(to_torch(self.context), self.prompt_batch())
+            predicted = self.model.act(to_torch(self.context), self.prompt_batch())
         action = predicted[:, -1].numpy().astype(np.float64)
         self.context["actions"][:, -1] = action
         return action

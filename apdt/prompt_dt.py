@@ -3,7 +3,9 @@
 Tokens per slot (R-hat, C-hat, s, a), each kind with its own embedding. The state token pools the
 present users' (x, y, AoI) by attention with the UAV position as the query,
     w = softmax_u((W_Q q)^T (W_K x_u) / sqrt(d_k)) over present users u,  pooled = sum_u w_u W_V x_u,
-so the state has the same width for any number of users and absent rows get no weight. A K = 5 slot
+so the state has the same width for any number of users and absent rows get no weight. The user
+component a3 comes from a pointer head over the users' rows (`apdt.decision.UserPointer`): the pooled
+state cannot say which row holds which user, and a3 selects by row. A K = 5 slot
 prompt of demonstration tokens, embedded by its own layers, is prepended. Offline: Algorithm 1 (a batch
 from D_n and a prompt from P_n per training scenario). Online: prompts from a FIFO buffer P' of its own
 recent K-slot segments (O = 500), starting from the pre-training prompts; no gradient updates.
@@ -22,7 +24,7 @@ from torch import nn
 
 from apdt.checkpoint import save_arrays
 from apdt.datasets import PROMPT_LEN, Dataset
-from apdt.decision import DecisionAgent, SequenceConfig, SequenceModel, to_torch, windows
+from apdt.decision import DecisionAgent, SequenceConfig, SequenceModel, UserPointer, to_torch, windows
 from apdt.registry import Transition
 from apdt.scenario import Scenario
 from apdt.transformer import CausalTransformer, TransformerConfig
@@ -36,6 +38,9 @@ class APDTConfig(SequenceConfig):
     """O: capacity of the online FIFO prompt buffer P'."""
     prompt_selection: str = "uniform"
     """'uniform' (the paper) or 'return' (variant: the segment with the highest return)."""
+    pointer_act: str = "argmax"
+    """How a3 is acted on: 'argmax' (the bin centre of the row the pointer weights most) or
+    'expectation' (the weighted mean of the bin centres that the MSE trains)."""
     online_finetune_steps: int = 0
     """Variant, off by default (the paper makes no online updates): gradient steps after each online
     episode on its own last 20 episodes, prompted from P'."""
@@ -86,7 +91,9 @@ class APDTModel(SequenceModel):
         self.embed_prompt = SlotEmbedding(config.d_model, config.d_k, horizon)
         self.ln = nn.LayerNorm(config.d_model)
         self.transformer = CausalTransformer(transformer)
-        self.head = nn.Linear(config.d_model, 3)
+        self.head = nn.Linear(config.d_model, 2)
+        self.pointer = UserPointer(config.d_model, config.d_k)
+        self.act_argmax = config.pointer_act == "argmax"
         self.last_weights: torch.Tensor | None = None
         """The window's pooling weights of the latest call, (B, W, K_max), for interpretability."""
 
@@ -102,8 +109,9 @@ class APDTModel(SequenceModel):
             tokens = torch.cat([prompt_tokens, tokens], dim=1)
             padding = torch.cat([torch.zeros(prompt_tokens.shape[:2], dtype=torch.bool), padding], 1)
         hidden = self.transformer(self.ln(tokens), padding)
-        window = hidden[:, -batch["rtg"].shape[1] * 4:].unflatten(1, (-1, 4))
-        return torch.tanh(self.head(window[:, :, 2]))  # predict a from the state token
+        state = hidden[:, -batch["rtg"].shape[1] * 4:].unflatten(1, (-1, 4))[:, :, 2]
+        a3 = self.user_component(self.pointer(state, batch["users"]), batch["mask"])
+        return torch.cat([torch.tanh(self.head(state)), a3], dim=-1)  # predict a from the state token
 
 
 class APDT(DecisionAgent):
@@ -117,6 +125,9 @@ class APDT(DecisionAgent):
         if config.prompt_selection not in ("uniform", "return"):
             raise ValueError(f"apdt.config.prompt_selection={config.prompt_selection!r}: "
                              "must be 'uniform' or 'return'")
+        if config.pointer_act not in ("argmax", "expectation"):
+            raise ValueError(f"apdt.config.pointer_act={config.pointer_act!r}: "
+                             "must be 'argmax' or 'expectation'")
         super().__init__(config, scenario, seed)
         self.prompts: collections.deque = collections.deque(maxlen=config.prompt_buffer)
         self.recording: list[dict[str, np.ndarray]] = []

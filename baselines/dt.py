@@ -16,7 +16,7 @@ from torch import nn
 
 from apdt import registry
 from apdt.datasets import Dataset, collect
-from apdt.decision import DecisionAgent, SequenceConfig, SequenceModel, to_torch, windows
+from apdt.decision import DecisionAgent, SequenceConfig, SequenceModel, UserPointer, to_torch, windows
 from apdt.features import flat_dim
 from apdt.registry import PretrainSetup
 from apdt.scenario import Scenario
@@ -30,20 +30,24 @@ class DTConfig(SequenceConfig):
     """Gradient steps on the TD3-Lag episodes after each online episode (0: no fine-tuning)."""
     finetune_episodes: int = 20
     """FIFO of the most recent TD3-Lag episodes that fine-tuning samples from."""
+    pointer: bool = False
+    """Variant, off by default (the conventional DT has one tanh output for a3): choose the user with
+    APDT's pointer head over the rows (`apdt.decision.UserPointer`) and act on its top row."""
     helper_pretrain_episodes: int = 960
     """Pre-training budget of the TD3-Lag agent that generates the fine-tuning episodes."""
 
 
 class DTModel(SequenceModel):
-    def __init__(self, obs_dim: int, config: SequenceConfig, transformer: TransformerConfig,
-                 horizon: int) -> None:
+    def __init__(self, obs_dim: int, config: DTConfig, transformer: TransformerConfig, horizon: int
+                 ) -> None:
         super().__init__()
         d = config.d_model
         self.rtg, self.state, self.action = nn.Linear(1, d), nn.Linear(obs_dim, d), nn.Linear(3, d)
         self.time = nn.Embedding(horizon + 1, d)
         self.ln = nn.LayerNorm(d)
         self.transformer = CausalTransformer(transformer)
-        self.head = nn.Linear(d, 3)
+        self.pointer = UserPointer(d, d_k=32) if config.pointer else None
+        self.head = nn.Linear(d, 3 if self.pointer is None else 2)
 
     def forward(self, batch, prompt=None):
         flat = torch.cat([batch["uav"], batch["users"].flatten(2)], dim=2)  # zero-padded flat state
@@ -51,7 +55,11 @@ class DTModel(SequenceModel):
         tokens = torch.stack([self.rtg(batch["rtg"][..., None]) + t, self.state(flat) + t,
                               self.action(batch["actions"]) + t], dim=2).flatten(1, 2)
         hidden = self.transformer(self.ln(tokens), batch["padding"].repeat_interleave(3, dim=1))
-        return torch.tanh(self.head(hidden.unflatten(1, (-1, 3))[:, :, 1]))
+        state = hidden.unflatten(1, (-1, 3))[:, :, 1]
+        if self.pointer is None:
+            return torch.tanh(self.head(state))
+        return torch.cat([torch.tanh(self.head(state)),
+                          self.user_component(self.pointer(state, batch["users"]), batch["mask"])], dim=-1)
 
 
 class DT(DecisionAgent):

@@ -93,6 +93,49 @@ def test_padded_users_leave_apdt_action_unchanged(datasets):
     np.testing.assert_allclose(algo.act(junk), first, rtol=1e-6)
 
 
+@pytest.mark.parametrize("name, variant", [("apdt", {}), ("dt", {"pointer": True})])
+def test_user_component_is_a_row_choice_at_a_bin_centre(name, variant, datasets):
+    """APDT (and DT's pointer variant): a3 is trained as the weighted mean of the rows' bin centres and
+    acted on at the top row's centre; absent rows get no weight. The conventional DT regresses a3."""
+    algo, _ = trained(name, datasets, **variant)
+    obs = BatchedUavAoi(TARGET, 4, seed=5).reset()
+    state = algo.rng.bit_generator.state  # the same prompt for both ways of acting
+    algo.begin_episode(obs)
+    action = algo.act(obs)
+    count = np.maximum(obs["mask"].sum(1), 1)[:, None]
+    centres = np.where(obs["mask"], 2 * (np.arange(TARGET.max_users) + 0.5) / count - 1, 0)
+    rows = algo.model.last_rows.exp()[:, -1].numpy()
+    assert (rows[~obs["mask"]] == 0).all()
+    np.testing.assert_allclose(action[:, 2], centres[np.arange(4), rows.argmax(1)], rtol=1e-6, atol=1e-7)
+    algo.model.act_argmax = False  # the expectation, which the action MSE trains
+    algo.rng.bit_generator.state = state
+    algo.begin_episode(obs)
+    np.testing.assert_allclose(algo.act(obs)[:, 2], (rows * centres).sum(1), rtol=1e-5, atol=1e-6)
+    conventional, _ = trained("dt", datasets)
+    conventional.begin_episode(obs)
+    conventional.act(obs)
+    assert conventional.model.last_rows is None
+
+
+def test_apdt_pointer_chooses_a_user_not_a_row(datasets):
+    """At an episode's first slot the state token is order-invariant, so reordering the present users
+    moves the pointer's choice with the user it chose."""
+    algo, _ = trained("apdt", datasets)
+    obs = BatchedUavAoi(TARGET, 1, seed=3).reset()
+    count = int(obs["mask"][0].sum())
+    assert count >= 3
+    order = np.r_[np.roll(np.arange(count), 1), np.arange(count, TARGET.max_users)]
+    shuffled = {**obs, "users": obs["users"][:, order]}
+    chosen = []
+    state = algo.rng.bit_generator.state  # the same prompt for both orders
+    for o in (obs, shuffled):
+        algo.rng.bit_generator.state = state
+        algo.begin_episode(o)
+        row = min(int((algo.act(o)[0, 2] + 1) / 2 * count), count - 1)
+        chosen.append(tuple(o["users"][0, row]))
+    assert chosen[0] == chosen[1]
+
+
 def test_loss_ignores_padded_slots(datasets):
     algo, _ = trained("apdt", datasets)
     data = Dataset.load(datasets["u3"])
@@ -176,3 +219,51 @@ def test_apdt_variants_are_off_by_default_and_run_when_asked(datasets):
     assert tuned.learning and all(np.isfinite(r["loss"]) for r in rows)
     with pytest.raises(ValueError, match="prompt_selection='best'"):
         registry.make("apdt", {**TINY, "prompt_selection": "best"}, scenario=TARGET)
+
+
+@pytest.fixture(scope="module")
+def weak_expert(tmp_path_factory):
+    """Issue 4's evidence at small scale: datasets of a weak expert on fixed 5, 6, 7 users (`binding`,
+    40 slots), deployment at rho = 9. The expert is `hover-oldest` with action noise 1.2, which makes
+    its user choice nearly random (its AoI is about the number of users, like the TD3-Lag expert at
+    full scale) with the oldest user still its most likely choice."""
+    root = tmp_path_factory.mktemp("weak")
+    paths, train = {}, []
+    for n in (5, 6, 7):
+        scenario = Scenario.preset("binding", num_users=n, horizon=40)
+        data = collect(registry.make("hover-oldest", scenario=scenario), scenario, 1600, seed=n,
+                       noise_std=1.2, num_envs=8)
+        paths[f"u{n}"] = root / f"u{n}.npz"
+        data.save(paths[f"u{n}"])
+        train.append(scenario)
+    target = Scenario.preset("binding", density=9, horizon=40)
+    random = run_episodes(target, registry.make("random", scenario=target), 20, seed=1)
+    return paths, tuple(train), target, float(np.mean([r["aoi"] for r in random]))
+
+
+def deployed(name, weak_expert, config):
+    paths, train, target, _ = weak_expert
+    algo = registry.make(name, {"pretrain_steps": 300, "context": 4, "d_model": 32, "layers": 1,
+                                "batch_size": 16, **config}, scenario=target, seed=0)
+    algo.pretrain(PretrainSetup(train, seed=0, datasets=paths, log=lambda _: None))
+    rows = run_episodes(target, algo, 20, seed=1)
+    return float(np.mean([r["aoi"] for r in rows])), 1 - float(np.mean([r["violation"] for r in rows]))
+
+
+def test_small_scale_evidence_apdt_reaches_the_bar(weak_expert):
+    """APDT pre-trained on the fixed populations and deployed at a higher density: AoI at least 30 %
+    below `random`, in budget in at least 90 % of episodes. Acting on the pointer's expectation
+    instead of its top row misses the bar (measured: about 13 against random's 10)."""
+    random_aoi = weak_expert[3]
+    aoi, in_budget = deployed("apdt", weak_expert, {})
+    assert aoi <= 0.7 * random_aoi and in_budget >= 0.9, (aoi, in_budget, random_aoi)
+    expectation, _ = deployed("apdt", weak_expert, {"pointer_act": "expectation"})
+    assert expectation > 0.7 * random_aoi, (expectation, random_aoi)
+
+
+@pytest.mark.xfail(strict=True, reason="issue 4: conventional DT misses the bar (docs/sequence_models.md)")
+def test_small_scale_evidence_dt_reaches_the_bar(weak_expert):
+    """The same bar for DT's pre-trained policy (no online fine-tuning here: its TD3-Lag helper is too
+    slow to train in a test). Measured: about 12 against random's 10."""
+    aoi, in_budget = deployed("dt", weak_expert, {"finetune_steps": 0, "helper_pretrain_episodes": 4})
+    assert aoi <= 0.7 * weak_expert[3] and in_budget >= 0.9, (aoi, in_budget)
