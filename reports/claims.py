@@ -4,12 +4,16 @@ stratified bootstrap CI over seeds and a verdict.
 Verdict rule [decided], the same for every claim: each claim is a one-sided threshold on its statistic.
 It holds when the whole CI is on the claimed side, does not hold when the whole CI is on the other side,
 and is inconclusive otherwise, or when there are fewer than 2 seeds or a needed algorithm is missing.
-"About x" (C3) is read as "at least x / 2"; "meets the budget" (C5) as a violation rate of at most 10 %.
+"About x" (C3) is read as "at least x / 2"; "meets the budget" (C5) as a final violation rate of at most
+10 % for APDT and each DRL method (the paper's methods; the heuristics are context, and `random` is not
+meant to meet anything). A convergence ratio (C1, C4) is inconclusive when either method's median run
+settles only in the last 10 % of its episodes: "not within the run" gives no ratio.
 "Best DRL" is the one of sac-lag, td3-lag, ipo with the lowest final AoI (IQM) at the Fig. 3 density.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -20,6 +24,7 @@ from reports.stats import bootstrap_ci, point, slope
 
 DRL = ("sac-lag", "td3-lag", "ipo")
 VIOLATION_OK = 0.10
+SETTLE_TAIL = 0.10
 
 
 @dataclass(frozen=True)
@@ -43,6 +48,14 @@ def _verdict(low: float, high: float, holds: Callable[[float], bool], fails: Cal
     if fails(low) and fails(high):
         return "does not hold"
     return "inconclusive"
+
+
+def _never_settles(results: Results, algorithm: str, density: float) -> bool:
+    """Its median run's convergence episode falls in the run's last SETTLE_TAIL (it never settled)."""
+    runs = results.select(algorithm, density)
+    episodes = min(len(r.curves["aoi"]) for r in runs)
+    return float(np.median(results.summary("convergence_episode", algorithm, density))) > (
+        1.0 - SETTLE_TAIL) * episodes
 
 
 def best_drl(results: Results, density: float) -> str | None:
@@ -84,7 +97,7 @@ def claims(results: Results, fig3_density: float) -> list[Claim]:
         "C3": ("APDT's average AoI is ~ 8 % lower than DT", "1 - final_aoi APDT / DT", ">= 0.04"),
         "C4": ("APDT converges 2x faster than DT", "convergence_episode DT / APDT", ">= 2"),
         "C5": ("after convergence every method but DT meets the energy budget",
-               "max final_violation_rate over all but DT", "<= 0.10"),
+               "max final_violation_rate of APDT and the DRL methods", "<= 0.10"),
         "C6": ("APDT's advantage over DRL and DT grows with density",
                "min slope over (best DRL, DT) of (final_aoi other - APDT) vs rho", "> 0"),
     }
@@ -106,16 +119,21 @@ def claims(results: Results, fig3_density: float) -> list[Claim]:
         strata, statistic = (ratio("convergence_episode", other, "apdt") if kind == "ratio"
                              else reduction(other))
         strict = cid == "C2"
-        out.append(_claim(cid, text, measured + (f" ({other})" if cid in ("C1", "C2") else ""), statistic,
-                          strata, threshold, (lambda v, b=bar, s=strict: v > b if s else v >= b),
-                          (lambda v, b=bar, s=strict: v <= b if s else v < b), seeds))
+        claim = _claim(cid, text, measured + (f" ({other})" if cid in ("C1", "C2") else ""), statistic,
+                       strata, threshold, (lambda v, b=bar, s=strict: v > b if s else v >= b),
+                       (lambda v, b=bar, s=strict: v <= b if s else v < b), seeds)
+        unsettled = [a for a in (other, "apdt") if kind == "ratio" and _never_settles(results, a, d)]
+        if unsettled:  # a ratio of "not within the run" says nothing about speed
+            claim = dataclasses.replace(claim, verdict="inconclusive", note=(
+                f"{' and '.join(unsettled)} did not settle before the last {SETTLE_TAIL:.0%} of the run"))
+        out.append(claim)
 
     text, measured, threshold = texts["C5"]
-    others = [a for a in results.algorithms() if a != "dt"]
-    strata = _strata(results, "final_violation_rate", others, results.densities())
+    methods = [a for a in ("apdt", *DRL) if a in have]
+    strata = _strata(results, "final_violation_rate", methods, results.densities())
     out.append(_claim("C5", text, measured, lambda s: max(s.values()), strata, threshold,
                       lambda v: v <= VIOLATION_OK, lambda v: v > VIOLATION_OK, seeds,
-                      note=f"over {len(others)} methods and {len(results.densities())} densities"))
+                      note=f"{', '.join(methods)} over {len(results.densities())} densities"))
 
     text, measured, threshold = texts["C6"]
     densities = results.densities()

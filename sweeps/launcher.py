@@ -13,6 +13,7 @@ server). Ray, not the trial, decides where a trial runs; a trial only needs the 
 from __future__ import annotations
 
 import os
+import shutil
 import sys
 import tempfile
 from pathlib import Path
@@ -203,6 +204,9 @@ def run_stage(sweep: Sweep, raw: dict[str, Any], root: Path, stage: str, resume:
         + (f", {len(errors)} failed" if errors else ""))
     for line in errors:
         log(f"  failed {line}")
+    for result in results:  # a finished trial's checkpoint is superseded by its run's artifacts
+        if result.error is None and result.checkpoint is not None:
+            shutil.rmtree(result.checkpoint.path, ignore_errors=True)
     return errors
 
 

@@ -104,6 +104,8 @@ def pretrained_model(sweep: Sweep, algorithm: str, seed: int, root: Path, log: L
     _check_finite(summary, f"{algorithm} seed {seed} pre-training")
     algo.save(path)
     summary_file.write_text(json.dumps(summary, sort_keys=True))
+    for partial in path.parent.glob(f"{path.stem}.partial*"):  # progress checkpoints, now superseded
+        partial.unlink()
     return path, summary
 
 

@@ -241,3 +241,48 @@ def test_the_report_is_built_from_the_db_and_byte_identical_when_rebuilt(tmp_pat
     claims = (folder / "claims.csv").read_text().splitlines()
     assert [line.split(",")[0] for line in claims[1:]] == ["C1", "C2", "C3", "C4", "C5", "C6"]
     assert "no runs of apdt" in claims[1]
+
+
+def _synthetic(final: dict[str, tuple[float, float]], convergence: dict[str, float], episodes: int = 50):
+    """Results with 2 seeds per (algorithm, density in {15, 20}): final_aoi per seed as given at rho 20
+    and 2 more at rho 15."""
+    from reports.data import Results, Run
+
+    runs = []
+    for algorithm, values in final.items():
+        for density, shift in ((15.0, -2.0), (20.0, 0.0)):
+            for seed, value in enumerate(values):
+                summary = {"final_aoi": value + shift, "final_violation_rate": 0.0,
+                           "convergence_episode": convergence[algorithm]}
+                curves = {k: np.zeros(episodes) for k in ("aoi", "energy_kj", "lower_bound_aoi", "violation")}
+                runs.append(Run(f"{algorithm}{density}{seed}", algorithm, density, seed, "h", "sha", summary,
+                                curves, {"energy_budget_kj": 46.75}, {}))
+    return Results("synthetic", runs)
+
+
+def test_claims_against_hand_values():
+    from reports.claims import claims
+
+    results = _synthetic({"apdt": (8.0, 8.0), "dt": (10.0, 10.0), "td3-lag": (12.0, 12.0),
+                          "sac-lag": (11.0, 11.0), "ipo": (14.0, 14.0)},
+                         {"apdt": 5.0, "dt": 20.0, "td3-lag": 30.0, "sac-lag": 25.0, "ipo": 49.0})
+    table = {c.id: c for c in claims(results, 20.0)}
+    assert "sac-lag" in table["C1"].measured_as  # best DRL: the lowest final AoI at rho = 20
+    assert table["C1"].value == pytest.approx(25.0 / 5.0) and table["C1"].verdict == "holds"
+    assert table["C2"].value == pytest.approx(1 - 8.0 / 11.0) and table["C2"].verdict == "holds"
+    assert table["C3"].value == pytest.approx(0.2) and table["C3"].verdict == "holds"
+    assert table["C4"].value == pytest.approx(4.0) and table["C4"].verdict == "holds"
+    assert table["C5"].value == 0.0 and table["C5"].verdict == "holds"
+    # the gap is the same at both densities: slope 0, "grows" does not hold
+    assert table["C6"].value == pytest.approx(0.0) and table["C6"].verdict == "does not hold"
+
+
+def test_a_method_that_never_settles_makes_the_speed_claims_inconclusive():
+    from reports.claims import claims
+
+    results = _synthetic({"apdt": (8.0, 8.0), "dt": (10.0, 10.0), "td3-lag": (12.0, 12.0),
+                          "sac-lag": (11.0, 11.0), "ipo": (14.0, 14.0)},
+                         {"apdt": 48.0, "dt": 49.0, "td3-lag": 30.0, "sac-lag": 25.0, "ipo": 49.0})
+    table = {c.id: c for c in claims(results, 20.0)}
+    assert table["C1"].verdict == table["C4"].verdict == "inconclusive"
+    assert "did not settle" in table["C4"].note
