@@ -31,8 +31,14 @@ PDF_METADATA = {"CreationDate": None, "ModDate": None, "Producer": "apdt-bench",
 PNG_METADATA = {"Software": None}
 
 
+COLORS = {"apdt": "tab:blue", "dt": "tab:orange", "sac-lag": "tab:green", "td3-lag": "tab:red",
+          "ipo": "tab:purple", "hover-oldest": "tab:brown", "fly-oldest": "tab:pink", "random": "tab:gray"}
+
+
 def _style(algorithm: str) -> dict:
-    return {"linestyle": "--", "linewidth": 1.0} if algorithm in HEURISTICS else {"linewidth": 1.6}
+    """The same colour for a method on every figure; heuristics dashed."""
+    style = {"linestyle": "--", "linewidth": 1.0} if algorithm in HEURISTICS else {"linewidth": 1.6}
+    return {**style, "color": COLORS.get(algorithm, "tab:olive")}
 
 
 def _fig3_density(results: Results) -> float:
