@@ -8,7 +8,7 @@
 2. IPO's rollout: env-steps/s through the batched simulator with one batched policy call per slot,
    against a loop over gymnasium envs with one policy call per env.
 3. From the measured rates: the time of one pre-training and one online run at the budgets of
-   `sweeps/paper.toml`, and what the three leave of the paper profile's 3 hours.
+   `sweeps/paper.toml` (the whole profile: `benchmarks/estimate_profile.py`).
 """
 
 from __future__ import annotations
@@ -175,8 +175,7 @@ def main() -> None:
         total += runs
         print(f"  {name:<9} pre-training {pre / 60:6.1f} min, one online run {run / 60:6.1f} min, "
               f"all its runs {runs / 3600:5.2f} h on one core")
-    print(f"  the three together: {total / 3600:.2f} core-hours = {total / 7200:.2f} h on 2 cores "
-          f"of the paper profile's ~3 h")
+    print(f"  the three together: {total / 3600:.2f} core-hours = {total / 7200:.2f} h on 2 cores")
 
 
 if __name__ == "__main__":
