@@ -90,7 +90,8 @@ def run_tuning(base: Sweep, raw: dict[str, Any], root: Path, algorithms: list[st
             param_space={"sweep": raw, "source": base.source, "results": str(root), "tracking_uri": uri,
                          "algorithm": algorithm, **_space(algorithm)},
             tune_config=tune.TuneConfig(search_alg=search, num_samples=trials,
-                                        max_concurrent_trials=max(1, int(os.cpu_count() or 1))),
+                                        max_concurrent_trials=max(1, int(os.cpu_count() or 1)),
+                                        trial_dirname_creator=lambda trial: f"tune_{trial.trial_id}"),
             run_config=tune.RunConfig(name=f"{base.experiment}-tune-{algorithm}",
                                       storage_path=str(root / "ray"), verbose=0))
         results = tuner.fit()
