@@ -286,3 +286,25 @@ def test_a_method_that_never_settles_makes_the_speed_claims_inconclusive():
     table = {c.id: c for c in claims(results, 20.0)}
     assert table["C1"].verdict == table["C4"].verdict == "inconclusive"
     assert "did not settle" in table["C4"].note
+
+
+def test_tuning_objective_and_tuned_values_reach_the_sweep(tmp_path, monkeypatch):
+    from sweeps import spec, tuning
+
+    assert tuning.objective({"final_aoi": 10.0, "final_violation_rate": 0.05}) == 10.0
+    assert tuning.objective({"final_aoi": 10.0, "final_violation_rate": 0.30}) == pytest.approx(30.0)
+    assert set(tuning.SPACES) == {"apdt", "dt", "td3-lag", "sac-lag", "ipo"}
+    base = load("quick")
+    tuned = tmp_path / "tuned" / "t.toml"
+    tuning.write_tuned(tuned, {"td3-lag": {"actor_lr": 2e-4}, "apdt": {"lr": 5e-5}},
+                       {"td3-lag": 12.0, "apdt": 9.0}, base, 3)
+    monkeypatch.setattr(spec, "SWEEPS_DIR", tmp_path)
+    raw = {"experiment": "x", "profile": "paper", "preset": "binding", "algorithms": ["td3-lag", "apdt"],
+           "densities": [20.0], "seeds": [0], "online_episodes": 2, "tuned": "tuned/t.toml",
+           "config": {"apdt": {"lr": 7e-5}}}
+    sweep = parse(raw, "f.toml")
+    assert sweep.config["td3-lag"] == {"actor_lr": 2e-4}
+    assert sweep.config["apdt"] == {"lr": 7e-5}  # the sweep's own value wins over the tuned one
+    trial = tuning.trial_sweep(base, "ipo", {"lr": 1e-4})
+    assert trial.seeds == (tuning.TUNING_SEED,) and trial.densities == (20.0,) and trial.algorithms == ("ipo",)
+    assert trial.config["ipo"]["lr"] == 1e-4 and trial.experiment == "quick-tuning"
