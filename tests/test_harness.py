@@ -306,5 +306,6 @@ def test_tuning_objective_and_tuned_values_reach_the_sweep(tmp_path, monkeypatch
     assert sweep.config["td3-lag"] == {"actor_lr": 2e-4}
     assert sweep.config["apdt"] == {"lr": 7e-5}  # the sweep's own value wins over the tuned one
     trial = tuning.trial_sweep(base, "ipo", {"lr": 1e-4})
-    assert trial.seeds == (tuning.TUNING_SEED,) and trial.densities == (20.0,) and trial.algorithms == ("ipo",)
+    assert trial.seeds == (tuning.TUNING_SEED,) and trial.densities == (20.0,)
+    assert trial.algorithms == ("ipo",)
     assert trial.config["ipo"]["lr"] == 1e-4 and trial.experiment == "quick-tuning"
