@@ -130,10 +130,13 @@ def claims(results: Results, fig3_density: float) -> list[Claim]:
 
     text, measured, threshold = texts["C5"]
     methods = [a for a in ("apdt", *DRL) if a in have]
-    strata = _strata(results, "final_violation_rate", methods, results.densities())
-    out.append(_claim("C5", text, measured, lambda s: max(s.values()), strata, threshold,
-                      lambda v: v <= VIOLATION_OK, lambda v: v > VIOLATION_OK, seeds,
-                      note=f"{', '.join(methods)} over {len(results.densities())} densities"))
+    if not methods:
+        out.append(_missing("C5", text, measured, threshold, "apdt or a DRL method"))
+    else:
+        strata = _strata(results, "final_violation_rate", methods, results.densities())
+        out.append(_claim("C5", text, measured, lambda s: max(s.values()), strata, threshold,
+                          lambda v: v <= VIOLATION_OK, lambda v: v > VIOLATION_OK, seeds,
+                          note=f"{', '.join(methods)} over {len(results.densities())} densities"))
 
     text, measured, threshold = texts["C6"]
     densities = results.densities()
