@@ -150,15 +150,23 @@ def _sweep(args: argparse.Namespace) -> int:
 
 
 def _reproduce(args: argparse.Namespace) -> int:
-    from reports.build import build_report
-    from sweeps.spec import profile_sweeps
+    from reports.build import ReportError, build_report
+    from sweeps.spec import SweepError, profile_sweeps
 
     root = results_dir(args)
-    names = profile_sweeps(args.profile)
+    try:
+        names = profile_sweeps(args.profile)
+    except SweepError as error:
+        raise UsageError(str(error)) from None
     status = _run_sweeps(names, root, resume=True)
     for name in names:
         sweep, _ = _load_sweep(name)
-        pdf = build_report(root, sweep.experiment, log=lambda line: print(line, flush=True))
+        try:
+            pdf = build_report(root, sweep.experiment, log=lambda line: print(line, flush=True))
+        except ReportError as error:  # e.g. every run of the experiment failed
+            print(f"apdt reproduce: no report for {sweep.experiment}: {error}", file=sys.stderr)
+            status = 1
+            continue
         print(f"report: {pdf}")
     return status
 

@@ -183,7 +183,7 @@ def provenance(results: Results, uri: str) -> list[str]:
              f"profile: {tags.get('profile')}, preset: {tags.get('preset')}, "
              f"sweep file: {tags.get('sweep_file')}"]
     if results.duplicates:
-        lines.append(f"WARNING: {len(results.duplicates)} duplicate run(s) ignored: {results.duplicates}")
+        lines.append(f"superseded by a newer run of the same cell, left out: {', '.join(results.duplicates)}")
     header = f"{'run id':<32}  {'algorithm':<12} {'rho':>5} {'seed':>6}  {'config_hash':<16}  pretrain_key"
     lines += ["", header]
     lines += [f"{r.run_id}  {r.algorithm:<12} {r.density:>5g} {r.seed:>6}  {r.config_hash}  "

@@ -4,6 +4,8 @@ stratified bootstrap CI over seeds and a verdict.
 Verdict rule [decided], the same for every claim: each claim is a one-sided threshold on its statistic.
 It holds when the whole CI is on the claimed side, does not hold when the whole CI is on the other side,
 and is inconclusive otherwise, or when there are fewer than 2 seeds or a needed algorithm is missing.
+Convergence ratios (C1, C4) compare episodes to settle counting the first, convergence_episode + 1, so a
+run settled from its first episode gives a finite ratio.
 "About x" (C3) is read as "at least x / 2"; "meets the budget" (C5) as a final violation rate of at most
 10 % for APDT and each DRL method (the paper's methods; the heuristics are context, and `random` is not
 meant to meet anything). A convergence ratio (C1, C4) is inconclusive when either method's median run
@@ -53,6 +55,8 @@ def _verdict(low: float, high: float, holds: Callable[[float], bool], fails: Cal
 def _never_settles(results: Results, algorithm: str, density: float) -> bool:
     """Its median run's convergence episode falls in the run's last SETTLE_TAIL (it never settled)."""
     runs = results.select(algorithm, density)
+    if not runs:
+        return False
     episodes = min(len(r.curves["aoi"]) for r in runs)
     return float(np.median(results.summary("convergence_episode", algorithm, density))) > (
         1.0 - SETTLE_TAIL) * episodes
@@ -69,7 +73,12 @@ def _strata(results: Results, key: str, algorithms: list[str], densities: list[f
     return {(a, d): results.summary(key, a, d) for a in algorithms for d in densities}
 
 
-def _claim(cid, text, measured, statistic, strata, threshold, holds, fails, seeds: int, note="") -> Claim:
+def _claim(cid, text, measured, statistic, strata, threshold, holds, fails, note="") -> Claim:
+    seeds = min(len(v) for v in strata.values())  # the seeds of the strata this claim reads
+    if seeds == 0:  # some cell it needs has no finished run
+        nan = float("nan")
+        return Claim(cid, text, measured, nan, nan, nan, threshold, "inconclusive",
+                     (note + "; " if note else "") + "a needed cell has no finished run")
     value = point(statistic, strata)
     low, high = bootstrap_ci(statistic, strata)
     verdict = _verdict(low, high, holds, fails)
@@ -86,7 +95,6 @@ def _missing(cid: str, text: str, measured: str, threshold: str, what: str) -> C
 def claims(results: Results, fig3_density: float) -> list[Claim]:
     d = fig3_density
     have = set(results.algorithms())
-    seeds = min((len(results.select(a, dd)) for a in have for dd in results.densities()), default=0)
     drl = best_drl(results, d)
     out: list[Claim] = []
     texts = {
@@ -103,8 +111,9 @@ def claims(results: Results, fig3_density: float) -> list[Claim]:
     }
 
     def ratio(key, num, den):
-        strata = _strata(results, key, [num, den], [d])
-        return strata, lambda s: s[(num, d)] / s[(den, d)] if s[(den, d)] > 0 else np.nan
+        # episodes to settle, counting the first: a run settled from its first episode takes 1, not 0
+        strata = {k: v + 1.0 for k, v in _strata(results, key, [num, den], [d]).items()}
+        return strata, lambda s: s[(num, d)] / s[(den, d)]
 
     def reduction(other):
         strata = _strata(results, "final_aoi", ["apdt", other], [d])
@@ -113,7 +122,7 @@ def claims(results: Results, fig3_density: float) -> list[Claim]:
     for cid, other, kind, bar in (("C1", drl, "ratio", 4.5), ("C2", drl, "reduction", 0.15),
                                   ("C3", "dt", "reduction", 0.04), ("C4", "dt", "ratio", 2.0)):
         text, measured, threshold = texts[cid]
-        if "apdt" not in have or other is None or other not in have:
+        if other is None or not results.select("apdt", d) or not results.select(other, d):
             out.append(_missing(cid, text, measured, threshold, "apdt and " + (other or "a DRL method")))
             continue
         strata, statistic = (ratio("convergence_episode", other, "apdt") if kind == "ratio"
@@ -121,7 +130,7 @@ def claims(results: Results, fig3_density: float) -> list[Claim]:
         strict = cid == "C2"
         claim = _claim(cid, text, measured + (f" ({other})" if cid in ("C1", "C2") else ""), statistic,
                        strata, threshold, (lambda v, b=bar, s=strict: v > b if s else v >= b),
-                       (lambda v, b=bar, s=strict: v <= b if s else v < b), seeds)
+                       (lambda v, b=bar, s=strict: v <= b if s else v < b))
         unsettled = [a for a in (other, "apdt") if kind == "ratio" and _never_settles(results, a, d)]
         if unsettled:  # a ratio of "not within the run" says nothing about speed
             claim = dataclasses.replace(claim, verdict="inconclusive", note=(
@@ -135,7 +144,7 @@ def claims(results: Results, fig3_density: float) -> list[Claim]:
     else:
         strata = _strata(results, "final_violation_rate", methods, results.densities())
         out.append(_claim("C5", text, measured, lambda s: max(s.values()), strata, threshold,
-                          lambda v: v <= VIOLATION_OK, lambda v: v > VIOLATION_OK, seeds,
+                          lambda v: v <= VIOLATION_OK, lambda v: v > VIOLATION_OK,
                           note=f"{', '.join(methods)} over {len(results.densities())} densities"))
 
     text, measured, threshold = texts["C6"]
@@ -149,5 +158,5 @@ def claims(results: Results, fig3_density: float) -> list[Claim]:
             return min(slope(densities, [s[(o, x)] - s[("apdt", x)] for x in densities]) for o in (drl, "dt"))
 
         out.append(_claim("C6", text, measured + f" ({drl}, dt)", growth, strata, threshold,
-                          lambda v: v > 0, lambda v: v <= 0, seeds, note="AoI per user per unit of rho"))
+                          lambda v: v > 0, lambda v: v <= 0, note="AoI per user per unit of rho"))
     return out

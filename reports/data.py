@@ -70,15 +70,17 @@ def load(db: ResultsDB, experiment: str) -> Results:
     runs = db.runs(experiment)
     if not runs:
         raise ReportError(f"experiment {experiment!r}: no FINISHED runs in {db.uri}")
-    out, seen, duplicates = [], set(), []
+    out, duplicates = [], []
     order = {name: i for i, name in enumerate(ORDER)}
-    for run in runs:
+    newest: dict[tuple[str, str, str], object] = {}
+    for run in runs:  # oldest first: a cell re-run with another config supersedes the older run
+        cell = (run.data.tags["algorithm"], run.data.tags["density"], run.data.tags["seed"])
+        if cell in newest:
+            duplicates.append(newest[cell].info.run_id)
+        newest[cell] = run
+    for run in newest.values():
         tags, metrics = run.data.tags, run.data.metrics
         key = tags["config_hash"]
-        if key in seen:  # the sweep never writes one twice; if someone did, the first one counts
-            duplicates.append(run.info.run_id)
-            continue
-        seen.add(key)
         curves = {k: np.array([v for _, v in db.history(run.info.run_id, k)]) for k in CURVES}
         summary = {k: float(metrics[k]) for k in SUMMARIES if k in metrics}
         out.append(Run(run.info.run_id, tags["algorithm"], float(tags["density"]), int(tags["seed"]), key,

@@ -12,6 +12,7 @@ server). Ray, not the trial, decides where a trial runs; a trial only needs the 
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import sys
@@ -176,9 +177,13 @@ def run_stage(sweep: Sweep, raw: dict[str, Any], root: Path, stage: str, resume:
     trainable = tune.with_resources(online_trial if stage == "online" else prepare_trial, {"cpu": 1})
     log(f"[{stage}] {len(grid)} trial(s) on {int(_cpus())} CPU(s)")
     path = storage / name
-    if resume and tune.Tuner.can_restore(str(path)):
+    fingerprint = storage / f"{name}.sweep.json"  # what the stored Tune experiment was started with
+    same = fingerprint.exists() and json.loads(fingerprint.read_text()) == json.loads(json.dumps(raw))
+    if resume and same and tune.Tuner.can_restore(str(path)):
         tuner = tune.Tuner.restore(str(path), trainable, resume_errored=True)
-    else:
+    else:  # a fresh grid (a changed sweep file too); FINISHED runs of unchanged cells are skipped
+        storage.mkdir(parents=True, exist_ok=True)
+        fingerprint.write_text(json.dumps(raw, sort_keys=True))
         common = {"sweep": raw, "source": sweep.source, "results": str(root),
                   "tracking_uri": tracking_uri(root)}
         tuner = tune.Tuner(

@@ -186,6 +186,7 @@ def online_run(sweep: Sweep, cell: Cell, root: Path, db: ResultsDB, *,
     try:
         logged = db.logged_steps(run_id)
         db.log_rows(run_id, [(j, r) for j, r in enumerate(progress.rows) if j not in logged])
+        logged.update(range(len(progress.rows)))
         pending: list[tuple[int, dict[str, float]]] = []
         start = time.perf_counter() - (progress.rows[-1]["wall_s"] if progress.rows else 0.0)
 
@@ -198,7 +199,9 @@ def online_run(sweep: Sweep, cell: Cell, root: Path, db: ResultsDB, *,
             log(f"{cell.name} episode {j + 1}/{sweep.online_episodes}: aoi {row['aoi']:.3f} "
                 f"energy {row['energy_kj']:.2f} kJ violation {int(row['violation'])}")
             if len(pending) == sweep.checkpoint_every or j + 1 == sweep.online_episodes:
-                db.log_rows(run_id, pending)
+                # a retry replays the episodes after its checkpoint: steps already in MLflow stay single
+                db.log_rows(run_id, [(k, r) for k, r in pending if k not in logged])
+                logged.update(k for k, _ in pending)
                 if checkpoint_out is not None:
                     checkpoint_out(progress, algo, row)
                 pending.clear()

@@ -8,6 +8,8 @@ Everything is validated here, before any work starts, so bad input fails with on
 from __future__ import annotations
 
 import dataclasses
+import importlib
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -137,7 +139,16 @@ def parse(raw: dict[str, Any], source: str = "<sweep>") -> Sweep:
     for key in raw:
         if key not in known:
             raise SweepError(f"{where}: unknown field {key!r}")
+    experiment = _typed(raw, "experiment", str, where)
+    if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]*", experiment):
+        raise SweepError(f"{where}.experiment={experiment!r}: use letters, digits, '_', '.', '-' only")
     plugins = {str(k): str(v) for k, v in _typed(raw, "plugins", dict, where, {}).items()}
+    for name, target in plugins.items():  # importable before anything is registered
+        module, _, attr = target.partition(":")
+        try:
+            getattr(importlib.import_module(module), attr)
+        except (ImportError, AttributeError, ValueError) as error:
+            raise SweepError(f"{where}.plugins.{name}: cannot import {target!r} ({error})") from None
     register_plugins(plugins)
     profile = _typed(raw, "profile", str, where)
     if profile not in PROFILES:
@@ -152,10 +163,14 @@ def parse(raw: dict[str, Any], source: str = "<sweep>") -> Sweep:
                              f"choose from {', '.join(registry.names())}")
     if not algorithms or len(set(algorithms)) != len(algorithms):
         raise SweepError(f"{where}.algorithms: give each algorithm once, at least one")
-    densities = tuple(float(d) for d in _typed(raw, "densities", list, where))
+    densities = _typed(raw, "densities", list, where)
+    if not densities or not all(isinstance(d, (int, float)) and not isinstance(d, bool) for d in densities):
+        raise SweepError(f"{where}.densities={densities!r}: expected a non-empty list of numbers")
+    densities = tuple(float(d) for d in densities)
     seeds = tuple(_typed(raw, "seeds", list, where))
-    if not densities or not seeds or not all(isinstance(s, int) and s >= 0 for s in seeds):
-        raise SweepError(f"{where}.seeds/densities: need at least one of each, seeds integers >= 0")
+    if (not seeds or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in seeds)
+            or len(set(seeds)) != len(seeds) or len(set(densities)) != len(densities)):
+        raise SweepError(f"{where}.seeds={list(seeds)!r}, densities: distinct values, seeds integers >= 0")
     for density in densities:
         try:
             Scenario.preset(preset, density=density)
@@ -167,11 +182,16 @@ def parse(raw: dict[str, Any], source: str = "<sweep>") -> Sweep:
     data = _data(_typed(raw, "data", dict, where, {}), f"{where}.data")
     tuned = _typed(raw, "tuned", str, where, None)
     config = _merged_config(raw, tuned, where)
+    for key, low in (("checkpoint_every", 1), ("max_failures", 0)):
+        if key in raw and (not isinstance(raw[key], int) or isinstance(raw[key], bool) or raw[key] < low):
+            raise SweepError(f"{where}.{key}={raw[key]!r}: must be an integer >= {low}")
+    fig3 = float(_typed(raw, "fig3_density", (int, float), where, 20.0))
+    if fig3 not in densities:
+        raise SweepError(f"{where}.fig3_density={fig3:g}: must be one of the densities {list(densities)}")
     sweep = Sweep(
-        experiment=_typed(raw, "experiment", str, where), profile=profile, preset=preset,
+        experiment=experiment, profile=profile, preset=preset,
         algorithms=algorithms, densities=densities, seeds=seeds, online_episodes=episodes, data=data,
-        config=config, tuned=tuned,
-        fig3_density=float(_typed(raw, "fig3_density", (int, float), where, 20.0)),
+        config=config, tuned=tuned, fig3_density=fig3,
         checkpoint_every=_typed(raw, "checkpoint_every", int, where, 10),
         max_failures=_typed(raw, "max_failures", int, where, 2), plugins=plugins, source=source)
     for name in {*algorithms, data.expert}:  # every config builds, or the sweep does not start
@@ -188,11 +208,21 @@ def _data(raw: dict[str, Any], where: str) -> DataSpec:
     for key in raw:
         if key not in known:
             raise SweepError(f"{where}: unknown field {key!r}")
-    spec = DataSpec(**{**raw, "users": tuple(raw.get("users", DataSpec.users))})
+    users = raw.get("users", list(DataSpec.users))
+    if (not isinstance(users, list) or not users
+            or not all(isinstance(n, int) and not isinstance(n, bool) and n >= 1 for n in users)):
+        raise SweepError(f"{where}.users={users!r}: expected a non-empty list of integers >= 1")
+    steps, noise = raw.get("expert_steps", DataSpec.expert_steps), raw.get("noise", DataSpec.noise)
+    if not isinstance(steps, int) or isinstance(steps, bool) or steps < 1:
+        raise SweepError(f"{where}.expert_steps={steps!r}: must be an integer >= 1")
+    if not isinstance(noise, (int, float)) or isinstance(noise, bool) or noise < 0:
+        raise SweepError(f"{where}.noise={noise!r}: must be a number >= 0")
+    for key, kind in (("expert", str), ("seed", int), ("expert_config", dict)):
+        if key in raw:
+            _typed(raw, key, kind, where)
+    spec = DataSpec(**{**raw, "users": tuple(users)})
     if spec.expert not in registry.names():
         raise SweepError(f"{where}.expert={spec.expert!r}: unknown algorithm")
-    if spec.expert_steps < 1 or spec.noise < 0 or not spec.users:
-        raise SweepError(f"{where}: expert_steps >= 1, noise >= 0 and at least one users entry required")
     return spec
 
 
@@ -202,7 +232,13 @@ def _merged_config(raw: dict[str, Any], tuned: str | None, where: str) -> dict[s
         path = SWEEPS_DIR / tuned
         if not path.is_file():
             raise SweepError(f"{where}.tuned={tuned!r}: no such file {path}")
-        for name, values in tomllib.loads(path.read_text()).items():
+        try:
+            table = tomllib.loads(path.read_text())
+        except tomllib.TOMLDecodeError as error:
+            raise SweepError(f"{where}.tuned: {path} is not valid TOML ({error})") from None
+        for name, values in table.items():
+            if not isinstance(values, dict):
+                raise SweepError(f"{where}.tuned: {path}: {name!r} is not a table")
             merged.setdefault(name, {}).update(values)
     for name, values in _typed(raw, "config", dict, where, {}).items():
         if not isinstance(values, dict):

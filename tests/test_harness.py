@@ -24,6 +24,7 @@ profile = "smoke"
 preset = "binding"
 algorithms = {algorithms}
 densities = [4.0]
+fig3_density = 4.0
 seeds = [0]
 online_episodes = {episodes}
 checkpoint_every = 2
@@ -92,6 +93,15 @@ def test_sqlite_with_a_remote_cluster_is_refused():
     ({"config": {"td3-lag": {"gama": 0.9}}}, "config.td3-lag: td3-lag.config.gama: unknown field"),
     ({"colour": "red"}, "unknown field 'colour'"),
     ({"profile": "huge"}, "profile='huge'"),
+    ({"seeds": [0, 0]}, "seeds=\\[0, 0\\], densities: distinct values"),
+    ({"densities": ["a"]}, "densities=\\['a'\\]: expected a non-empty list of numbers"),
+    ({"checkpoint_every": 0}, "checkpoint_every=0: must be an integer >= 1"),
+    ({"max_failures": -1}, "max_failures=-1: must be an integer >= 0"),
+    ({"fig3_density": 15.0}, "fig3_density=15: must be one of the densities"),
+    ({"experiment": "../x"}, "experiment='../x': use letters"),
+    ({"data": {"users": [0]}}, "data.users=\\[0\\]: expected a non-empty list of integers >= 1"),
+    ({"data": {"expert_steps": "5"}}, "data.expert_steps='5': must be an integer >= 1"),
+    ({"plugins": {"x": "no_such_module:X"}}, "plugins.x: cannot import 'no_such_module:X'"),
 ])
 def test_bad_sweep_fields_are_named(change, message):
     raw = {"experiment": "x", "profile": "smoke", "preset": "binding", "algorithms": ["td3-lag"],
@@ -265,13 +275,14 @@ def test_claims_against_hand_values():
 
     results = _synthetic({"apdt": (8.0, 8.0), "dt": (10.0, 10.0), "td3-lag": (12.0, 12.0),
                           "sac-lag": (11.0, 11.0), "ipo": (14.0, 14.0)},
-                         {"apdt": 5.0, "dt": 20.0, "td3-lag": 30.0, "sac-lag": 25.0, "ipo": 49.0})
+                         {"apdt": 4.0, "dt": 20.0, "td3-lag": 30.0, "sac-lag": 25.0, "ipo": 49.0})
     table = {c.id: c for c in claims(results, 20.0)}
     assert "sac-lag" in table["C1"].measured_as  # best DRL: the lowest final AoI at rho = 20
-    assert table["C1"].value == pytest.approx(25.0 / 5.0) and table["C1"].verdict == "holds"
+    # episodes to settle counting the first: (25 + 1) / (4 + 1)
+    assert table["C1"].value == pytest.approx(26.0 / 5.0) and table["C1"].verdict == "holds"
     assert table["C2"].value == pytest.approx(1 - 8.0 / 11.0) and table["C2"].verdict == "holds"
     assert table["C3"].value == pytest.approx(0.2) and table["C3"].verdict == "holds"
-    assert table["C4"].value == pytest.approx(4.0) and table["C4"].verdict == "holds"
+    assert table["C4"].value == pytest.approx(21.0 / 5.0) and table["C4"].verdict == "holds"
     assert table["C5"].value == 0.0 and table["C5"].verdict == "holds"
     # the gap is the same at both densities: slope 0, "grows" does not hold
     assert table["C6"].value == pytest.approx(0.0) and table["C6"].verdict == "does not hold"
