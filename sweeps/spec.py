@@ -121,6 +121,11 @@ def load(name_or_path: str | Path) -> Sweep:
     return parse(raw, str(path))
 
 
+def _int_at_least(value: Any, low: int) -> bool:
+    """TOML integers only (a bool is an int to Python, not to a sweep file)."""
+    return isinstance(value, int) and not isinstance(value, bool) and value >= low
+
+
 def _typed(raw: dict, key: str, kind: type | tuple[type, ...], where: str, default: Any = ...) -> Any:
     if key not in raw:
         if default is ...:
@@ -168,7 +173,7 @@ def parse(raw: dict[str, Any], source: str = "<sweep>") -> Sweep:
         raise SweepError(f"{where}.densities={densities!r}: expected a non-empty list of numbers")
     densities = tuple(float(d) for d in densities)
     seeds = tuple(_typed(raw, "seeds", list, where))
-    if (not seeds or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in seeds)
+    if (not seeds or not all(_int_at_least(s, 0) for s in seeds)
             or len(set(seeds)) != len(seeds) or len(set(densities)) != len(densities)):
         raise SweepError(f"{where}.seeds={list(seeds)!r}, densities: distinct values, seeds integers >= 0")
     for density in densities:
@@ -183,7 +188,7 @@ def parse(raw: dict[str, Any], source: str = "<sweep>") -> Sweep:
     tuned = _typed(raw, "tuned", str, where, None)
     config = _merged_config(raw, tuned, where)
     for key, low in (("checkpoint_every", 1), ("max_failures", 0)):
-        if key in raw and (not isinstance(raw[key], int) or isinstance(raw[key], bool) or raw[key] < low):
+        if key in raw and not _int_at_least(raw[key], low):
             raise SweepError(f"{where}.{key}={raw[key]!r}: must be an integer >= {low}")
     fig3 = float(_typed(raw, "fig3_density", (int, float), where, 20.0))
     if fig3 not in densities:
@@ -210,10 +215,10 @@ def _data(raw: dict[str, Any], where: str) -> DataSpec:
             raise SweepError(f"{where}: unknown field {key!r}")
     users = raw.get("users", list(DataSpec.users))
     if (not isinstance(users, list) or not users
-            or not all(isinstance(n, int) and not isinstance(n, bool) and n >= 1 for n in users)):
+            or not all(_int_at_least(n, 1) for n in users)):
         raise SweepError(f"{where}.users={users!r}: expected a non-empty list of integers >= 1")
     steps, noise = raw.get("expert_steps", DataSpec.expert_steps), raw.get("noise", DataSpec.noise)
-    if not isinstance(steps, int) or isinstance(steps, bool) or steps < 1:
+    if not _int_at_least(steps, 1):
         raise SweepError(f"{where}.expert_steps={steps!r}: must be an integer >= 1")
     if not isinstance(noise, (int, float)) or isinstance(noise, bool) or noise < 0:
         raise SweepError(f"{where}.noise={noise!r}: must be a number >= 0")
