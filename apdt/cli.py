@@ -95,7 +95,9 @@ def _collect(args: argparse.Namespace) -> int:
         raise UsageError(f"--noise={args.noise}: must be >= 0")
     if args.pretrain_episodes is not None and args.pretrain_episodes < 1:
         raise UsageError(f"--pretrain-episodes={args.pretrain_episodes}: must be >= 1")
-    overrides = {} if args.pretrain_episodes is None else {"pretrain_episodes": args.pretrain_episodes}
+    overrides = {} if args.pretrain_episodes is None else {
+        "pretrain_episodes": args.pretrain_episodes,
+        "pretrain_min_episodes": args.pretrain_episodes}
     try:
         scenarios = [Scenario.preset(args.preset, num_users=n) for n in users]
         if args.expert_steps < scenarios[0].horizon:
@@ -257,7 +259,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="std of the Gaussian action noise while collecting (default: 0.05)")
     col.add_argument("--expert", default="td3-lag", metavar="NAME",
                      help="the expert policy (default: td3-lag, the paper's); any registered algorithm")
-    col.add_argument("--pretrain-episodes", type=int, help="cap on the expert's training episodes")
+    col.add_argument("--pretrain-episodes", type=int,
+                     help="the expert's training episodes (default for td3-lag: 1920)")
     col.add_argument("--seed", type=int, default=0, help="run seed (default: 0)")
     col.add_argument("--num-envs", type=int, default=16, help="episodes collected side by side")
     col.set_defaults(run=_collect)

@@ -5,20 +5,34 @@ from __future__ import annotations
 import numpy as np
 
 EPISODE_KEYS = ("aoi", "energy_kj", "violation", "energy_excess_kj", "served_fraction",
-                "lower_bound_aoi", "num_users_mean")
+                "lower_bound_aoi", "num_users_mean", "oldest_choice_fraction", "repeat_choice_fraction")
 SUMMARY_KEYS = ("final_aoi", "final_violation_rate", "convergence_episode")
 
 
 def episode_metrics(mean_aoi: np.ndarray, energy_j: np.ndarray, served: np.ndarray,
-                    num_users: np.ndarray, lower_bound_aoi: np.ndarray,
-                    budget_j: float) -> list[dict[str, float]]:
+                    num_users: np.ndarray, lower_bound_aoi: np.ndarray, budget_j: float,
+                    target: np.ndarray, target_oldest: np.ndarray) -> list[dict[str, float]]:
     """Metrics of each env's episode from per-slot arrays of shape (num_envs, T).
 
     `served_fraction` counts served slots among the slots with at least one user present.
+    Beyond SPEC §5.1, two keys say how a policy chooses whom to serve, the part of the action that the
+    AoI depends on most (docs/model.md): `oldest_choice_fraction`, the share of occupied slots whose
+    chosen user had the largest AoI present, and `repeat_choice_fraction`, the share of slots after a
+    served slot that choose the user just served (whose AoI is then 1: a wasted slot).
     """
     total_j = energy_j.sum(axis=1)
     occupied = (num_users > 0).sum(axis=1)
+
+    def share(hits: np.ndarray, slots: np.ndarray) -> np.ndarray:
+        count = slots.sum(axis=1)
+        return np.where(count > 0, (hits & slots).sum(axis=1) / np.maximum(count, 1), 0.0)
+
     served_fraction = np.where(occupied > 0, served.sum(axis=1) / np.maximum(occupied, 1), 0.0)
+    served = served.astype(bool)
+    after_served = np.zeros_like(served)
+    after_served[:, 1:] = served[:, :-1]
+    repeat = np.zeros_like(served)
+    repeat[:, 1:] = (target[:, 1:] == target[:, :-1]) & (target[:, 1:] >= 0)
     rows = {
         "aoi": mean_aoi.mean(axis=1),
         "energy_kj": total_j / 1e3,
@@ -27,6 +41,8 @@ def episode_metrics(mean_aoi: np.ndarray, energy_j: np.ndarray, served: np.ndarr
         "served_fraction": served_fraction,
         "lower_bound_aoi": lower_bound_aoi.mean(axis=1),
         "num_users_mean": num_users.mean(axis=1),
+        "oldest_choice_fraction": share(target_oldest.astype(bool), num_users > 0),
+        "repeat_choice_fraction": share(repeat, after_served),
     }
     return [{k: float(v[i]) for k, v in rows.items()} for i in range(len(total_j))]
 

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from apdt import registry
+from apdt.experts import expert_settings
 from sweeps.spec import Sweep, load
 
 BUDGETS = ("pretrain_episodes", "pretrain_steps", "helper_pretrain_episodes")
@@ -36,13 +37,15 @@ def trial_times(root: Path, experiment: str) -> dict[str, list[tuple[dict, float
     return out
 
 
-def resolved(sweep: Sweep, name: str) -> dict:
+def resolved(sweep: Sweep, name: str, expert: bool = False) -> dict:
+    """The algorithm's full config in `sweep` (as its expert with `expert`: the [data] budgets)."""
     cls = registry.algorithm_class(name)
-    return vars(registry.build_config(cls, sweep.algorithm_config(name) or None))
+    given = expert_settings(name, sweep.data.expert_config) if expert else sweep.algorithm_config(name)
+    return vars(registry.build_config(cls, given or None))
 
 
-def ratio(source: Sweep, target: Sweep, name: str, fields=BUDGETS) -> float:
-    a, b = resolved(source, name), resolved(target, name)
+def ratio(source: Sweep, target: Sweep, name: str, fields=BUDGETS, expert: bool = False) -> float:
+    a, b = resolved(source, name, expert), resolved(target, name, expert)
     ratios = [b[f] / a[f] for f in fields if f in a and a[f]]
     return max(ratios, default=1.0)
 
@@ -74,8 +77,9 @@ def main() -> None:
           f"{args.cores} cores if every core is busy")
 
     d = target.data
+    same_expert = d.expert == source.data.expert
     expert_ratio = max(d.expert_steps / source.data.expert_steps,
-                       ratio(source, target, d.expert) if d.expert == source.data.expert else 1.0)
+                       ratio(source, target, d.expert, expert=True) if same_expert else 1.0)
     estimate = {"expert data": np.mean(data) * expert_ratio * len(d.users) if data else 0.0}
     for name in target.algorithms:
         budget = ratio(source, target, name)

@@ -141,6 +141,8 @@ def density_rows(results: Results) -> list[list[str]]:
                 cells.append(f"{_fmt(float(iqm(values)))} [{_fmt(low)}, {_fmt(high)}]")
             cells += [_fmt(results.final_mean("lower_bound_aoi", algorithm, d)),
                       _fmt(results.final_mean("energy_kj", algorithm, d), 2),
+                      _fmt(results.final_mean("oldest_choice_fraction", algorithm, d), 2),
+                      _fmt(results.final_mean("repeat_choice_fraction", algorithm, d), 2),
                       _fmt(np.mean([r.summary.get("wall_s", np.nan) for r in runs]), 1)]
             rows.append(cells)
     return rows
@@ -148,7 +150,8 @@ def density_rows(results: Results) -> list[list[str]]:
 
 CLAIM_HEADER = ["id", "claim", "measured as", "value", "95% CI", "threshold", "verdict", "note"]
 DENSITY_HEADER = ["rho", "algorithm", "seeds", "final_aoi IQM [CI]", "final_violation_rate [CI]",
-                  "convergence_episode [CI]", "final lower bound", "final energy kJ", "wall s"]
+                  "convergence_episode [CI]", "final lower bound", "final energy kJ", "oldest chosen",
+                  "just-served chosen", "wall s"]
 
 
 def _csv(path: Path, header: list[str], rows: list[list[str]]) -> None:

@@ -12,7 +12,8 @@ import numpy as np
 
 from apdt.results import ResultsDB
 
-CURVES = ("aoi", "energy_kj", "lower_bound_aoi", "violation")
+CURVES = ("aoi", "energy_kj", "lower_bound_aoi", "violation", "oldest_choice_fraction",
+          "repeat_choice_fraction")
 ORDER = ("apdt", "dt", "sac-lag", "td3-lag", "ipo", "hover-oldest", "fly-oldest", "random")
 SUMMARIES = ("final_aoi", "final_violation_rate", "convergence_episode", "wall_s", "pretrain_wall_s")
 
@@ -57,7 +58,9 @@ class Results:
         """Mean of a per-episode metric over the runs' final windows (the last 10 % of episodes)."""
         from apdt.metrics import final_window
 
-        runs = self.select(algorithm, density)
+        runs = [r for r in self.select(algorithm, density) if len(r.curves.get(key, ()))]
+        if not runs:  # a run logged before the key existed
+            return float("nan")
         return float(np.mean([r.curves[key][-final_window(len(r.curves[key])):].mean() for r in runs]))
 
     def budget_kj(self) -> float:

@@ -28,7 +28,13 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--attention", type=Path, help="export APDT's attention weights here")
     args = parser.parse_args()
-    paths = {f"u{n}": args.datasets / f"{args.preset}-u{n}-s{args.seed}.npz" for n in (11, 13, 15)}
+    paths = {}
+    for n in (11, 13, 15):
+        found = sorted(args.datasets.glob(f"{args.preset}-u{n}-s{args.seed}-*.npz"))
+        if len(found) != 1:
+            raise SystemExit(f"{args.datasets}: need exactly one {args.preset}-u{n}-s{args.seed}-*.npz "
+                             f"(apdt collect), found {[p.name for p in found]}")
+        paths[f"u{n}"] = found[0]
     train = tuple(Dataset.load(p).scenario() for p in paths.values())
     target = Scenario.preset(args.preset, density=args.density)
     results = heuristics(target, args.seed)

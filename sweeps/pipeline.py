@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from apdt import registry
-from apdt.experts import dataset_digests, dataset_path, expert_dataset
+from apdt.experts import dataset_digests, dataset_path, expert_dataset, expert_settings
 from apdt.metrics import run_summary
 from apdt.registry import Algorithm, PretrainSetup
 from apdt.results import (
@@ -52,8 +52,10 @@ def _check_finite(values: dict[str, float], where: str) -> None:
 
 # ---------------------------------------------------------------------------------------------- data
 def data_paths(sweep: Sweep, root: Path) -> dict[str, Path]:
-    return {f"u{n}": dataset_path(root, sweep.preset, n, sweep.data.seed, sweep.data.expert_steps)
-            for n in sweep.data.users}
+    d = sweep.data
+    settings = expert_settings(d.expert, d.expert_config)
+    return {f"u{n}": dataset_path(root, sweep.preset, n, expert=d.expert, expert_config=settings,
+                                  steps=d.expert_steps, noise=d.noise, seed=d.seed) for n in d.users}
 
 
 def collect_data(sweep: Sweep, root: Path, num_users: int, log: Log = print) -> Path:

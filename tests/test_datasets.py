@@ -71,7 +71,8 @@ def test_cli_collect_writes_datasets_and_keeps_them(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "3/3 episodes kept (100% within the budget)" in out
     for n in (3, 4):
-        assert Dataset.load(tmp_path / "datasets" / f"binding-u{n}-s0-300.npz").num_episodes == 3
+        (path,) = (tmp_path / "datasets").glob(f"binding-u{n}-s0-300-*.npz")
+        assert Dataset.load(path).num_episodes == 3 and Dataset.load(path).meta["policy"] == "hover-oldest"
     assert main(argv) == 0
     assert capsys.readouterr().out.count("exists (3 episodes), kept") == 2
 

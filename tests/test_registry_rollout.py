@@ -31,7 +31,10 @@ def test_episode_metrics_by_hand():
     served = np.array([[1, 0], [0, 0], [1, 1]])
     users = np.array([[2, 0], [2, 3], [0, 3]])
     bound = np.array([[1.0, 0.0], [1.5, 2.0], [0.0, 2.0]])
-    a, b = episode_metrics(mean_aoi.T, energy.T, served.T, users.T, bound.T, budget_j=1500.0)
+    target = np.array([[0, -1], [0, 2], [-1, 2]])
+    oldest = np.array([[1, 0], [0, 1], [0, 1]])
+    a, b = episode_metrics(mean_aoi.T, energy.T, served.T, users.T, bound.T, budget_j=1500.0,
+                           target=target.T, target_oldest=oldest.T)
     assert a["aoi"] == pytest.approx(2.0) and b["aoi"] == pytest.approx(3.0)
     assert a["energy_kj"] == pytest.approx(1.2) and b["energy_kj"] == pytest.approx(1.605)
     assert (a["violation"], b["violation"]) == (0.0, 1.0)
@@ -39,6 +42,10 @@ def test_episode_metrics_by_hand():
     assert a["served_fraction"] == pytest.approx(2 / 2)  # env a had users in 2 slots, served both
     assert b["served_fraction"] == pytest.approx(1 / 2)
     assert a["lower_bound_aoi"] == pytest.approx(2.5 / 3) and b["num_users_mean"] == pytest.approx(2.0)
+    # a: the oldest chosen in 1 of its 2 occupied slots; slot 1 re-chose user 0, served in slot 0
+    assert (a["oldest_choice_fraction"], a["repeat_choice_fraction"]) == (0.5, 1.0)
+    # b: slot 2 chose user 2 again, but slot 1 had not served it (a retry, not a repeat)
+    assert (b["oldest_choice_fraction"], b["repeat_choice_fraction"]) == (1.0, 0.0)
 
 
 def test_convergence_episode_and_final_window():
@@ -58,6 +65,7 @@ def test_hover_oldest_is_round_robin_at_the_floor_under_paper_physics():
     for row in rows:
         assert row["aoi"] == pytest.approx(row["lower_bound_aoi"])
         assert row["energy_kj"] == pytest.approx(40.0) and row["served_fraction"] == 1.0
+        assert row["oldest_choice_fraction"] == 1.0 and row["repeat_choice_fraction"] == 0.0
 
 
 def test_every_policy_meets_the_same_users():

@@ -13,8 +13,8 @@ from apdt.env.population import PopulationBuffers, carry_aoi, generate
 from apdt.scenario import Scenario
 
 INFO_KEYS = ("cost", "energy_j", "energy_used_j", "energy_left_j", "flight_s", "hover_s", "target",
-             "served", "rate_bps", "required_bps", "mean_aoi", "num_users", "arrivals", "departures",
-             "dropped_arrivals", "lower_bound_aoi")
+             "target_oldest", "served", "rate_bps", "required_bps", "mean_aoi", "num_users", "arrivals",
+             "departures", "dropped_arrivals", "lower_bound_aoi")
 
 
 @njit(cache=True)
@@ -23,7 +23,7 @@ def _step(t, actions, phys, uav, aoi, pos, count, uid, prev_row, out_f, out_i, u
     observation's users and mask (so the step reads the population buffers once).
 
     out_f columns: reward, energy, flight, hover, rate, required, mean_aoi
-    out_i columns: target id, served, num_users
+    out_i columns: target id, served, num_users, target was the oldest present user
     """
     half = phys[HALF]
     carried = np.empty(aoi.shape[1])
@@ -36,9 +36,13 @@ def _step(t, actions, phys, uav, aoi, pos, count, uid, prev_row, out_f, out_i, u
         flight = flight_time(distance, phys)
         hover = phys[SLOT] - flight
         required = phys[PACKET] / hover
-        rate, served, target = 0.0, False, -1
+        rate, served, target, oldest = 0.0, False, -1, False
         if row >= 0:
             target = uid[e, t, row]
+            oldest = True
+            for k in range(n):
+                if aoi[e, k] > aoi[e, row]:
+                    oldest = False
             rate = achievable_rate(math.hypot(pos[e, t, row, 0] - qx, pos[e, t, row, 1] - qy), phys)
             served = required <= rate
         total = 0.0
@@ -56,6 +60,7 @@ def _step(t, actions, phys, uav, aoi, pos, count, uid, prev_row, out_f, out_i, u
         out_i[e, 0] = target
         out_i[e, 1] = served
         out_i[e, 2] = n
+        out_i[e, 3] = oldest
         carry_aoi(aoi[e], count[e, t + 1], prev_row[e, t + 1], carried)
         n_next = count[e, t + 1]
         for k in range(aoi.shape[1]):
@@ -87,7 +92,7 @@ class BatchedUavAoi:
         self.t = 0
         self._resets = 0
         self._out_f = np.zeros((num_envs, 7))
-        self._out_i = np.zeros((num_envs, 3), np.int64)
+        self._out_i = np.zeros((num_envs, 4), np.int64)
 
     def reset(self, seed: int | None = None) -> dict[str, np.ndarray]:
         """Start a new episode in every env; `seed` restarts the seed sequence from that value."""
@@ -134,7 +139,7 @@ class BatchedUavAoi:
             "cost": energy, "energy_j": energy.copy(), "energy_used_j": self.energy_used.copy(),
             "energy_left_j": self.scenario.energy_budget_j - self.energy_used,
             "flight_s": f[:, 2].copy(), "hover_s": f[:, 3].copy(), "target": i[:, 0].copy(),
-            "served": i[:, 1].astype(bool), "rate_bps": f[:, 4].copy(),
+            "target_oldest": i[:, 3].astype(bool), "served": i[:, 1].astype(bool), "rate_bps": f[:, 4].copy(),
             "required_bps": f[:, 5].copy(), "mean_aoi": f[:, 6].copy(), "num_users": i[:, 2].copy(),
             "arrivals": pop.arrivals[:, self.t].copy(), "departures": pop.departures[:, self.t].copy(),
             "dropped_arrivals": pop.dropped[:, self.t].copy(),
