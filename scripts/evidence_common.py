@@ -15,8 +15,9 @@ HEURISTICS = ("random", "hover-oldest", "fly-oldest")
 def summary(rows: list[dict[str, float]]) -> dict[str, float]:
     """Means over the last LAST online episodes."""
     last = rows[-LAST:]
-    return {k: float(np.mean([r[k] for r in last])) for k in ("aoi", "violation", "energy_kj",
-                                                                "lower_bound_aoi")}
+    keys = ("aoi", "violation", "energy_kj", "lower_bound_aoi", "oldest_choice_fraction",
+            "repeat_choice_fraction")
+    return {k: float(np.mean([r[k] for r in last])) for k in keys}
 
 
 def heuristics(target: Scenario, seed: int) -> dict[str, dict[str, float]]:
@@ -29,9 +30,10 @@ def print_table(title: str, results: dict[str, dict[str, float]], last_column: s
                 last_value) -> None:
     """Markdown table; `last_value(row)` fills the last column."""
     print(f"\n{title}; bar = 0.7 x random = {0.7 * results['random']['aoi']:.2f}")
-    print(f"| method | final AoI | vs random | AoI / lower bound | in budget | energy kJ | {last_column} |")
-    print("|---|---|---|---|---|---|---|")
+    print(f"| method | final AoI | vs random | AoI / lower bound | in budget | energy kJ | oldest chosen "
+          f"| just-served chosen | {last_column} |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for name, r in results.items():
         print(f"| {name} | {r['aoi']:.2f} | {r['aoi'] / results['random']['aoi'] - 1:+.0%} "
               f"| {r['aoi'] / r['lower_bound_aoi']:.2f} | {1 - r['violation']:.0%} | {r['energy_kj']:.2f} "
-              f"| {last_value(r)} |")
+              f"| {r['oldest_choice_fraction']:.0%} | {r['repeat_choice_fraction']:.0%} | {last_value(r)} |")

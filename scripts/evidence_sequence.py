@@ -7,6 +7,7 @@ Usage: python scripts/evidence_sequence.py --datasets RESULTS/datasets [--preset
 from __future__ import annotations
 
 import argparse
+import json
 import time
 from pathlib import Path
 
@@ -27,6 +28,8 @@ def main() -> None:
     parser.add_argument("--algorithms", default="apdt,dt,td3-lag")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--attention", type=Path, help="export APDT's attention weights here")
+    parser.add_argument("--set", action="append", default=[], metavar="ALG.FIELD=JSON",
+                        help="config override, e.g. dt.pointer=true (repeatable)")
     args = parser.parse_args()
     paths = {}
     for n in (11, 13, 15):
@@ -38,9 +41,14 @@ def main() -> None:
     train = tuple(Dataset.load(p).scenario() for p in paths.values())
     target = Scenario.preset(args.preset, density=args.density)
     results = heuristics(target, args.seed)
+    overrides: dict[str, dict] = {}
+    for item in args.set:
+        key, _, value = item.partition("=")
+        name, _, field = key.partition(".")
+        overrides.setdefault(name, {})[field] = json.loads(value)
     for name in args.algorithms.split(","):
         start = time.perf_counter()
-        algo = registry.make(name, scenario=target, seed=args.seed)
+        algo = registry.make(name, overrides.get(name), scenario=target, seed=args.seed)
         pre = algo.pretrain(PretrainSetup(train, seed=args.seed, datasets=paths,
                                           log=lambda line: print(line, flush=True)
                                           if line.endswith("000") or "step" not in line else None))

@@ -11,6 +11,7 @@ from apdt.cli import main
 from apdt.datasets import PROMPT_LEN, Dataset, collect
 from apdt.env.actions import decode_action
 from apdt.env.physics import physics_vector
+from apdt.experts import dataset_path, expert_settings
 from apdt.scenario import Scenario
 
 SMALL = Scenario.preset("binding", num_users=4, horizon=20)
@@ -91,3 +92,16 @@ def test_cli_collect_bad_input(argv, message, tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and message in err[0]
     assert not (tmp_path / "r").exists()
+
+
+def test_dataset_names_tell_experts_apart(tmp_path):
+    """Data from another expert budget or noise is never taken for this one's (same preset, users, steps)."""
+    assert expert_settings("td3-lag") == {"pretrain_episodes": 1920, "pretrain_min_episodes": 1920}
+    assert expert_settings("td3-lag", {"pretrain_episodes": 240})["pretrain_episodes"] == 240
+    assert expert_settings("hover-oldest") == {}
+    names = {dataset_path(tmp_path, "binding", 11, expert_config=config, noise=noise).name
+             for config, noise in [(expert_settings("td3-lag"), 0.05), (None, 0.05),
+                                   (expert_settings("td3-lag"), 0.1)]}
+    assert len(names) == 3 and all(n.startswith("binding-u11-s0-100000-") for n in names)
+    same = dataset_path(tmp_path, "binding", 11, expert_config=expert_settings("td3-lag"))
+    assert same.name in names
