@@ -29,12 +29,11 @@ def expert_settings(expert: str, overrides: dict[str, Any] | None = None) -> dic
     return {**EXPERT_DEFAULTS.get(expert, {}), **(overrides or {})}
 
 
-def expert_tag(preset: str, num_users: int, *, expert: str, expert_config: dict[str, Any], noise: float,
-               seed: int) -> str:
-    """Hash of what makes an expert and its data differ (its full config, the noise)."""
-    policy = registry.make(expert, expert_config or None,
-                           scenario=Scenario.preset(preset, num_users=num_users), seed=seed)
-    return config_hash({"expert": expert, "config": dataclasses.asdict(policy.config), "noise": noise})
+def expert_tag(expert: str, expert_config: dict[str, Any] | None, noise: float) -> str:
+    """Hash of what makes an expert and its data differ (its full config, the noise); builds only the
+    config, not the policy, as every run's identity asks for it."""
+    config = registry.build_config(registry.algorithm_class(expert), expert_config or None)
+    return config_hash({"expert": expert, "config": dataclasses.asdict(config), "noise": noise})
 
 
 def dataset_path(root: Path, preset: str, num_users: int, *, expert: str = "td3-lag",
@@ -42,8 +41,7 @@ def dataset_path(root: Path, preset: str, num_users: int, *, expert: str = "td3-
                  seed: int = 0) -> Path:
     """Named by what makes it differ (budgets and the expert's tag), so data from another profile or
     expert is never taken for this one's."""
-    tag = expert_tag(preset, num_users, expert=expert, expert_config=expert_config or {}, noise=noise,
-                     seed=seed)
+    tag = expert_tag(expert, expert_config, noise)
     return Path(root) / "datasets" / f"{preset}-u{num_users}-s{seed}-{steps}-{tag}.npz"
 
 
@@ -66,7 +64,7 @@ def expert_dataset(root: Path, preset: str, num_users: int, *, expert: str = "td
     scenario = Scenario.preset(preset, num_users=num_users)
     policy = registry.make(expert, settings or None, scenario=scenario, seed=seed)
     # the expert's checkpoint is named by its tag too: another budget never resumes from it
-    tag = expert_tag(preset, num_users, expert=expert, expert_config=settings, noise=noise, seed=seed)
+    tag = expert_tag(expert, settings, noise)
     summary = policy.pretrain(PretrainSetup(
         (scenario,), seed=seed, log=log,
         checkpoint=Path(root) / "checkpoints" / f"{expert}-expert"
