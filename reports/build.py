@@ -114,7 +114,9 @@ def figure_attention(weights: np.ndarray, meta: dict):
 def text_page(title: str, lines: list[str]):
     fig = plt.figure(figsize=(11, 8.5))
     fig.text(0.04, 0.96, title, fontsize=14, weight="bold", va="top")
-    fig.text(0.04, 0.91, "\n".join(lines), fontsize=7, family="monospace", va="top")
+    # a monospace glyph takes up to ~0.75 em here: shrink wide tables to fit the ~10.4 in of the page
+    size = min(7.0, 10.4 * 72 / (0.75 * max((len(line) for line in lines), default=1)))
+    fig.text(0.04, 0.91, "\n".join(lines), fontsize=size, family="monospace", va="top")
     return fig
 
 
