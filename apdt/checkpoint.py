@@ -11,6 +11,12 @@ from typing import Any
 import numpy as np
 
 
+def config_hash(payload: Any) -> str:
+    """A short content hash of a JSON-able value (keys sorted): run identity, cache keys, scenario hashes."""
+    text = json.dumps(payload, sort_keys=True, default=str, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
 class IntegrityError(ValueError):
     """A file is missing or its content does not match the hash it was recorded with."""
 

@@ -1,5 +1,5 @@
-"""Expert datasets (SPEC §5): trajectories of a trained policy, in-budget episodes only, stored as a
-numpy archive without pickle and a SHA-256 manifest, with K-step prompt segments drawn from them.
+"""Expert datasets (docs/protocol.md §5): trajectories of a trained policy, in-budget episodes only,
+stored as a numpy archive without pickle and a SHA-256 manifest, with K-step prompt segments drawn from them.
 """
 
 from __future__ import annotations
@@ -11,14 +11,14 @@ from typing import Any
 import numpy as np
 
 from apdt.checkpoint import load_arrays, save_arrays
-from apdt.env.actions import encode_action
+from apdt.env.actions import snap_user_component
 from apdt.registry import Algorithm, Observation, Transition
 from apdt.rollout import run_episodes
 from apdt.scenario import Scenario
 from apdt.seeding import derive_seed
 
 PROMPT_LEN = 5
-"""K of the prompts (SPEC §4: K = 5)."""
+"""K of the prompts (docs/protocol.md §4: K = 5)."""
 
 
 @dataclass
@@ -97,11 +97,8 @@ class _Recorder(Algorithm):
     def observe(self, transition: Transition) -> None:
         self.policy.observe(transition)
         obs, info = transition.obs, transition.info
-        count = obs["mask"].sum(axis=1)
         action = np.array(transition.action, float)
-        row = np.minimum(np.floor((action[:, 2] + 1.0) / 2.0 * count), np.maximum(count - 1, 0))
-        snapped = encode_action(np.zeros(len(count)), np.zeros(len(count)), row, count, 1.0)[:, 2]
-        action[:, 2] = np.where(count > 0, snapped, action[:, 2])  # the chosen row at its bin centre
+        action[:, 2] = snap_user_component(action[:, 2], obs["mask"].sum(axis=1))  # the chosen row's centre
         self._slots.append({"uav": obs["uav"], "users": obs["users"], "mask": obs["mask"],
                             "actions": action, "rewards": transition.reward, "costs": info["cost"]})
 

@@ -1,15 +1,13 @@
-"""What DT and APDT share: context windows of (return-to-go, cost-to-go, state, action) slots, the
-offline pre-training loop on the expert datasets, the deployment-time targets and their decrement.
+"""What DT and APDT share as agents: the offline pre-training loop on the expert datasets (Algorithm 1,
+offline), the deployment-time targets R-hat and C-hat and their decrement, and acting from a context
+window. The models are in apdt/model.py; the windows they read in apdt/windows.py.
 
-A model (`SequenceModel`) maps a window batch to predicted actions; an agent (`DecisionAgent`) owns one,
-keeps every env's context during an episode, and says how to build prompts (APDT) or not (DT).
-Normalisation, all from `apdt.features`: states (positions / half width, AoI / 10, absent rows zero),
-return-to-go R-hat / (10 T), cost-to-go C-hat / E_max.
+Subclasses build their model (`build_model`) and say whether a batch comes with a prompt
+(`sample_batch`, `prompt_batch`).
 """
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -20,6 +18,7 @@ from torch import nn
 
 from apdt.datasets import PROMPT_LEN, Dataset
 from apdt.features import cost_to_go_units, normalised_users, return_to_go_units
+from apdt.model import USER_HEADS, ModelOutput
 from apdt.registry import Algorithm, Observation, PretrainSetup, Transition
 from apdt.scenario import Scenario
 from apdt.seeding import derive_seed
@@ -32,6 +31,9 @@ from apdt.torch_state import (
     optimizer_state,
 )
 from apdt.transformer import TransformerConfig
+from apdt.windows import Window, sample_windows
+
+POINTER_ACTS = ("argmax", "expectation")
 
 
 @dataclass(frozen=True)
@@ -64,104 +66,31 @@ class SequenceConfig:
     """Target-return rule: this quantile of the datasets' per-user episode returns (docs)."""
     torch_threads: int = 1
     """torch intra-op threads."""
-
-
-def windows(data: Dataset, episodes: np.ndarray, ends: np.ndarray, context: int, scenario: Scenario
-            ) -> dict[str, np.ndarray]:
-    """Normalised windows of `context` slots ending at `ends`, left-padded (`padding` True)."""
-    offsets = np.arange(context) - context + 1
-    slots = ends[:, None] + offsets[None, :]
-    padding = slots < 0
-    slots = np.maximum(slots, 0)
-    e = episodes[:, None]
-    return {
-        "rtg": return_to_go_units(data.returns_to_go()[e, slots], scenario),
-        "ctg": cost_to_go_units(data.costs_to_go()[e, slots], scenario),
-        "uav": data.uav[e, slots] / scenario.half_width_m,
-        "users": normalised_users(data.users[e, slots], data.mask[e, slots], scenario),
-        "mask": data.mask[e, slots],
-        "actions": data.actions[e, slots],
-        "timesteps": slots,
-        "padding": padding,
-    }
-
-
-def to_torch(batch: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
-    out = {}
-    for k, v in batch.items():
-        v = np.ascontiguousarray(v)
-        out[k] = torch.from_numpy(v.astype(np.float32) if v.dtype.kind == "f" else v)
-    return out
-
-
-def bin_centres(mask: torch.Tensor) -> torch.Tensor:
-    """(..., K_max): the user component a3 that selects each row, 2(i + 1/2)/K - 1 for the K present
-    users in arrival order (SPEC §3.2), zero for absent rows."""
-    count = mask.sum(-1, keepdim=True).clamp(min=1).float()
-    rows = torch.arange(mask.shape[-1], dtype=torch.float32)
-    return torch.where(mask, 2.0 * (rows + 0.5) / count - 1.0, 0.0)
-
-
-class UserPointer(nn.Module):
-    """Which user to serve, as attention over the users' rows: a query from the transformer's output at
-    the state token against keys from each row's (x, y, AoI). APDT's pooled state token cannot tell
-    which row holds which user, yet a3 selects by row (SPEC §3.2), so the choice is made where the rows
-    are. The scores depend on what a row holds, not on where it is (no per-row parameters)."""
-
-    def __init__(self, d_model: int, d_k: int) -> None:
-        super().__init__()
-        self.w_q = nn.Linear(d_model, d_k)
-        self.w_k = nn.Linear(3, d_k)
-        self.scale = 1.0 / math.sqrt(d_k)
-
-    def forward(self, state: torch.Tensor, users: torch.Tensor) -> torch.Tensor:
-        """Scores (B, W, K_max), one per row; the caller masks absent rows."""
-        return torch.einsum("bwd,bwkd->bwk", self.w_q(state), self.w_k(users)) * self.scale
-
-
-class SequenceModel(nn.Module):
-    """Maps a window batch (and an optional prompt batch) to actions (B, context, 3) in [-1, 1].
-
-    A model may predict the user component a3 as weights over the user rows (`user_component`, from
-    a `UserPointer`'s scores): a3 is then the weighted mean of the rows' bin centres (trained by the
-    action MSE like the rest), and acting with `act_argmax` takes the bin centre of the
-    highest-weighted row instead."""
-
-    act_argmax = True
-    last_rows: torch.Tensor | None = None
-    """Log-weights over user rows (B, W, K_max) of the latest call, if the model predicts a3 that way."""
-
-    def forward(self, batch: dict[str, torch.Tensor], prompt: dict[str, torch.Tensor] | None = None
-                ) -> torch.Tensor:
-        raise NotImplementedError
-
-    def user_component(self, scores: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        """a3 (B, W, 1) from scores over the rows: a softmax over the present rows only (absent rows
-        get weight exactly 0; with nobody present a3 = 0), then the mean of their bin centres."""
-        log_w = torch.log_softmax(scores.masked_fill(~mask, float("-inf")), dim=-1)
-        self.last_rows = torch.where(mask, log_w, float("-inf"))
-        return (self.last_rows.exp() * bin_centres(mask)).sum(-1, keepdim=True)
-
-    def act(self, batch: dict[str, torch.Tensor], prompt: dict[str, torch.Tensor] | None = None
-            ) -> torch.Tensor:
-        """The actions to take: the prediction, with a3 at the most weighted row's bin centre if the
-        model predicts a3 over rows and `act_argmax` is set (nobody present: a3 stays 0)."""
-        self.last_rows = None
-        action = self(batch, prompt)
-        if self.last_rows is None or not self.act_argmax:
-            return action
-        a3 = bin_centres(batch["mask"]).gather(-1, self.last_rows.argmax(-1, keepdim=True))
-        return torch.cat([action[..., :2], a3], dim=-1)
+    user_head: str = "scalar"
+    """'scalar' (the paper: a3 from the tanh action head) or 'pointer' (this suite's extension: scores
+    over the present users' rows; apdt/model.py)."""
+    d_k: int = 32
+    """Width of the pointer head's queries and keys (APDT: also of the attention pooling)."""
+    pointer_act: str = "argmax"
+    """With the pointer head, how a3 is acted on: 'argmax' (the bin centre of the most weighted row) or
+    'expectation' (the weighted mean of the bin centres that the MSE trains)."""
 
 
 class DecisionAgent(Algorithm):
     """Life cycle of a decision transformer; subclasses build the model and decide about prompts."""
 
     config: SequenceConfig
+    tokens_per_slot: int
+    """Tokens per slot of the model's sequence (len of APDT_TOKENS or DT_TOKENS)."""
     uses_prompt = False
     uses_datasets = True
 
     def __init__(self, config: SequenceConfig, scenario: Scenario, seed: int) -> None:
+        for field, value, allowed in (("user_head", config.user_head, USER_HEADS),
+                                      ("pointer_act", config.pointer_act, POINTER_ACTS)):
+            if value not in allowed:
+                raise ValueError(f"{self.name}.config.{field}={value!r}: must be one of "
+                                 f"{', '.join(map(repr, allowed))}")
         super().__init__(config, scenario, seed)
         torch.set_num_threads(config.torch_threads)
         self.rng = np.random.default_rng(derive_seed(seed, f"sample:{self.name}"))
@@ -176,11 +105,10 @@ class DecisionAgent(Algorithm):
                                            weight_decay=config.weight_decay, foreach=True)
         self.progress: dict[str, Any] = {"step": 0, "losses": []}
         self.targets = {"return_per_user": -1.0, "cost_j": scenario.energy_budget_j}
-        self.context: dict[str, np.ndarray] = {}
+        self.context = Window.empty(0, config.context, scenario.max_users)
 
-    tokens_per_slot = 3
-
-    def build_model(self) -> SequenceModel:
+    def build_model(self) -> nn.Module:
+        """The model: `forward(window, prompt) -> ModelOutput` (apdt/model.py)."""
         raise NotImplementedError
 
     # ------------------------------------------------------------------ offline pre-training
@@ -198,12 +126,7 @@ class DecisionAgent(Algorithm):
         c = self.config
         start = time.perf_counter()
         while self.progress["step"] < c.pretrain_steps:
-            # one forward pass over the scenarios' batches side by side; the loss averages per scenario
-            parts = [self.sample(d, scenarios[name], c.batch_size) for name, d in data.items()]
-            batch = {k: torch.cat([p[0][k] for p in parts]) for k in parts[0][0]}
-            prompt = None if parts[0][1] is None else {k: torch.cat([p[1][k] for p in parts])
-                                                       for k in parts[0][1]}
-            loss = self.gradient_step(batch, prompt, groups=len(parts))
+            loss = self.gradient_step(*self.training_batch(data, scenarios), groups=len(data))
             self.progress["step"] += 1
             self.progress["losses"].append(loss)
             step = self.progress["step"]
@@ -218,14 +141,19 @@ class DecisionAgent(Algorithm):
                 "pretrain_loss": float(np.mean(self.progress["losses"][-100:])),
                 "pretrain_wall_s": time.perf_counter() - start}
 
-    def sample(self, data: Dataset, scenario: Scenario, size: int):
-        episodes = self.rng.integers(0, data.num_episodes, size)
-        ends = self.rng.integers(0, scenario.horizon, size)
-        batch = to_torch(windows(data, episodes, ends, self.config.context, scenario))
-        return batch, None
+    def training_batch(self, data: dict[str, Dataset], scenarios: dict[str, Scenario]
+                       ) -> tuple[Window, Window | None]:
+        """One step's batch: `batch_size` windows (and prompts) per training scenario, side by side, so
+        that one forward pass serves them all and the loss can average per scenario."""
+        parts = [self.sample_batch(d, scenarios[name], self.config.batch_size) for name, d in data.items()]
+        prompt = None if parts[0][1] is None else Window.cat([prompt for _, prompt in parts])
+        return Window.cat([window for window, _ in parts]), prompt
 
-    def gradient_step(self, batch: dict[str, torch.Tensor], prompt: dict[str, torch.Tensor] | None,
-                      groups: int = 1) -> float:
+    def sample_batch(self, data: Dataset, scenario: Scenario, size: int) -> tuple[Window, Window | None]:
+        """A training batch of `size` windows from `data`, and its prompts (None: the model has none)."""
+        return sample_windows(data, self.rng, size, self.config.context, scenario), None
+
+    def gradient_step(self, batch: Window, prompt: Window | None, groups: int = 1) -> float:
         """One AdamW step on the action MSE; dropout draws from the agent's own generator."""
         self.model.train()
         with torch.random.fork_rng(devices=[]):
@@ -241,13 +169,12 @@ class DecisionAgent(Algorithm):
         self.model.eval()  # acting never drops out
         return loss.item()
 
-    def loss(self, batch: dict[str, torch.Tensor], prompt: dict[str, torch.Tensor] | None,
-             groups: int = 1) -> torch.Tensor:
+    def loss(self, batch: Window, prompt: Window | None, groups: int = 1) -> torch.Tensor:
         """Mean squared error over the real slots only (padding contributes nothing), averaged within
         each of `groups` equal parts of the batch (the training scenarios), then over them."""
-        predicted = self.model(batch, prompt)
-        real = (~batch["padding"]).float()[..., None].expand_as(predicted)
-        error = ((predicted - batch["actions"]) ** 2 * real).unflatten(0, (groups, -1))
+        predicted = self.model(batch, prompt).actions
+        real = (~batch.padding).float()[..., None].expand_as(predicted)
+        error = ((predicted - batch.actions) ** 2 * real).unflatten(0, (groups, -1))
         return (error.flatten(1).sum(1) / real.unflatten(0, (groups, -1)).flatten(1).sum(1)).mean()
 
     # ------------------------------------------------------------------ deployment targets
@@ -271,43 +198,45 @@ class DecisionAgent(Algorithm):
 
     # ------------------------------------------------------------------ acting
     def begin_episode(self, obs: Observation) -> None:
-        n, w = len(obs["uav"]), self.config.context
-        k = self.scenario.max_users
+        n = len(obs["uav"])
         ret, cost = self.initial_targets(self.scenario)
-        self.context = {"rtg": np.zeros((n, w)), "ctg": np.zeros((n, w)), "uav": np.zeros((n, w, 2)),
-                        "users": np.zeros((n, w, k, 3)), "mask": np.zeros((n, w, k), bool),
-                        "actions": np.zeros((n, w, 3)), "timesteps": np.zeros((n, w), np.int64),
-                        "padding": np.ones((n, w), bool)}
-        self.to_go = np.stack([np.full(n, ret), np.full(n, cost)], axis=1)
+        self.context = Window.empty(n, self.config.context, self.scenario.max_users)
+        self.to_go = np.stack([np.full(n, ret), np.full(n, cost)], axis=1)  # (E, 2): R-hat, C-hat in J
         self.slot = 0
         self.begin_prompts(n)
 
     def begin_prompts(self, num_envs: int) -> None:
         """APDT draws each env's prompt here; DT has none."""
 
-    def prompt_batch(self) -> dict[str, torch.Tensor] | None:
+    def prompt_batch(self) -> Window | None:
+        """The prompts of the current episode's envs (tensors), or None."""
         return None
 
-    def _push_state(self, obs: Observation) -> None:
+    def predict(self, obs: Observation) -> ModelOutput:
+        """Push this slot's state, targets and timestep into the context and run the model over it."""
         c, scenario = self.context, self.scenario
-        for key in c:
-            c[key] = np.roll(c[key], -1, axis=1)
-        c["users"][:, -1] = normalised_users(obs["users"], obs["mask"], scenario)
-        c["mask"][:, -1] = obs["mask"]
-        c["uav"][:, -1] = obs["uav"] / scenario.half_width_m
-        c["rtg"][:, -1] = return_to_go_units(self.to_go[:, 0], scenario)
-        c["ctg"][:, -1] = cost_to_go_units(self.to_go[:, 1], scenario)
-        c["timesteps"][:, -1] = self.slot
-        c["padding"][:, -1] = False
-        c["actions"][:, -1] = 0.0  # not yet chosen; causal masking keeps it from the prediction
+        c.shift()
+        c.users[:, -1] = normalised_users(obs["users"], obs["mask"], scenario)
+        c.mask[:, -1] = obs["mask"]
+        c.uav[:, -1] = obs["uav"] / scenario.half_width_m
+        c.rtg[:, -1] = return_to_go_units(self.to_go[:, 0], scenario)
+        c.ctg[:, -1] = cost_to_go_units(self.to_go[:, 1], scenario)
+        c.timesteps[:, -1] = self.slot
+        c.padding[:, -1] = False
+        c.actions[:, -1] = 0.0  # not yet chosen; causal masking keeps it from the prediction
+        with torch.no_grad():
+            return self.model(c.to_torch(), self.prompt_batch())
+
+    def take(self, output: ModelOutput) -> np.ndarray:
+        """The last slot's action from the model's output; it enters the context."""
+        argmax = self.config.pointer_act == "argmax"
+        mask = torch.from_numpy(self.context.mask)
+        action = output.to_act(mask, argmax)[:, -1].numpy().astype(np.float64)
+        self.context.actions[:, -1] = action
+        return action
 
     def act(self, obs: Observation) -> np.ndarray:
-        self._push_state(obs)
-        with torch.no_grad():
-            predicted = self.model.act(to_torch(self.context), self.prompt_batch())
-        action = predicted[:, -1].numpy().astype(np.float64)
-        self.context["actions"][:, -1] = action
-        return action
+        return self.take(self.predict(obs))
 
     def observe(self, transition: Transition) -> None:
         """R-hat and C-hat are decremented by what the slot gave and cost."""

@@ -1,5 +1,5 @@
-"""One expert dataset per training scenario (SPEC §5): train the expert to convergence (resumable),
-roll it out with small noise, keep the in-budget episodes. Used by `apdt collect` and by the sweeps.
+"""One expert dataset per training scenario (docs/protocol.md §5): train the expert (resumable), roll it
+out with small noise, keep the in-budget episodes. Used by `apdt collect` and by the sweeps.
 """
 
 from __future__ import annotations
@@ -11,10 +11,9 @@ from pathlib import Path
 from typing import Any
 
 from apdt import registry
-from apdt.checkpoint import IntegrityError, sha256_file
+from apdt.checkpoint import IntegrityError, config_hash, sha256_file
 from apdt.datasets import Dataset, collect
 from apdt.registry import PretrainSetup
-from apdt.results import config_hash
 from apdt.scenario import Scenario
 
 EXPERT_DEFAULTS: dict[str, dict[str, Any]] = {

@@ -1,4 +1,4 @@
-"""Per-episode metrics and run summaries with the fixed MLflow keys of SPEC §5.1."""
+"""Per-episode metrics and run summaries with the fixed MLflow keys of docs/protocol.md §5.1."""
 
 from __future__ import annotations
 
@@ -7,6 +7,8 @@ import numpy as np
 EPISODE_KEYS = ("aoi", "energy_kj", "violation", "energy_excess_kj", "served_fraction",
                 "lower_bound_aoi", "num_users_mean", "oldest_choice_fraction", "repeat_choice_fraction")
 SUMMARY_KEYS = ("final_aoi", "final_violation_rate", "convergence_episode")
+VIOLATION_RATE_OK = 0.10
+"""The largest final violation rate that still counts as meeting the energy budget (claims, tuning)."""
 
 
 def episode_metrics(mean_aoi: np.ndarray, energy_j: np.ndarray, served: np.ndarray,
@@ -15,7 +17,7 @@ def episode_metrics(mean_aoi: np.ndarray, energy_j: np.ndarray, served: np.ndarr
     """Metrics of each env's episode from per-slot arrays of shape (num_envs, T).
 
     `served_fraction` counts served slots among the slots with at least one user present.
-    Beyond SPEC §5.1, two keys say how a policy chooses whom to serve, the part of the action that the
+    Two keys say how a policy chooses whom to serve, the part of the action that the
     AoI depends on most (docs/model.md): `oldest_choice_fraction`, the share of occupied slots whose
     chosen user had the largest AoI present, and `repeat_choice_fraction`, the share of slots after a
     served slot that choose the user just served (whose AoI is then 1: a wasted slot).

@@ -1,4 +1,4 @@
-"""One interface and one registry for every method the suite compares (SPEC §4).
+"""One interface and one registry for every method the suite compares (docs/protocol.md §4).
 
 The harness drives every algorithm through the same life cycle and never branches on its name:
 
@@ -150,7 +150,10 @@ _REGISTRY: dict[str, str] = {
 
 
 def register(name: str, target: str) -> None:
-    """Add an algorithm: `target` is "module:Class" of an `Algorithm` subclass."""
+    """Add an algorithm: `target` is "module:Class" of an `Algorithm` subclass. Registering a name again
+    with the same target is a no-op; a name that already names another target is refused."""
+    if _REGISTRY.get(name, target) != target:
+        raise ValueError(f"algorithm {name!r}: already registered as {_REGISTRY[name]!r}, not {target!r}")
     _REGISTRY[name] = target
 
 

@@ -1,4 +1,4 @@
-"""The results database (SPEC §6): MLflow, embedded SQLite under the results folder unless
+"""The results database (docs/protocol.md §6): MLflow, embedded SQLite under the results folder unless
 MLFLOW_TRACKING_URI names a tracking server. Every read and write of runs goes through here.
 
 A run is one (algorithm, density, seed) cell of a sweep. Its identity is `config_hash`, the hash of
@@ -8,7 +8,6 @@ makes an interrupted sweep resumable without lost or duplicated runs.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import time
@@ -32,12 +31,6 @@ def check_cluster(uri: str, ray_address: str | None) -> None:
     if uri.startswith("sqlite:") and not local:
         raise ValueError(f"MLFLOW_TRACKING_URI={uri!r}: a SQLite DB cannot be shared with the Ray cluster at "
                          f"RAY_ADDRESS={ray_address!r}; point MLFLOW_TRACKING_URI at a tracking server")
-
-
-def config_hash(payload: Mapping[str, Any]) -> str:
-    """A short content hash of a JSON-able mapping (keys sorted), used for run identity and caches."""
-    text = json.dumps(payload, sort_keys=True, default=str, separators=(",", ":"))
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 def flatten_params(config: Mapping[str, Any], prefix: str = "") -> dict[str, str]:

@@ -1,4 +1,4 @@
-"""The one episode loop every algorithm runs through, producing the SPEC §5.1 metrics."""
+"""The one episode loop every algorithm runs through, producing the docs/protocol.md §5.1 metrics."""
 
 from __future__ import annotations
 

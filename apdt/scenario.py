@@ -1,16 +1,17 @@
 """Scenario: every physical constant of one experiment, validated before any work starts.
 
-Field names are part of the public contract (SPEC §3.1); sweeps, MLflow params and the report read them.
+Field names are part of the public contract (docs/protocol.md §3.1); sweeps, MLflow params and the report
+read them.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import hashlib
-import json
 import math
 from dataclasses import dataclass, field
 from typing import Any
+
+from apdt.checkpoint import config_hash
 
 #: Al-Hourani et al. (2014) environment sets: (a, b, eta_LoS dB, eta_NLoS dB).
 ALHOURANI_ENVIRONMENTS: dict[str, tuple[float, float, float, float]] = {
@@ -25,7 +26,7 @@ MOBILITIES: tuple[str, ...] = ("gauss_markov", "static")
 
 @dataclass(frozen=True)
 class Scenario:
-    """One UAV/AoI system model (paper §II, SPEC §3). Units are in the field names."""
+    """One UAV/AoI system model (paper §II, docs/protocol.md §3). Units are in the field names."""
 
     horizon: int = 100
     """T: slots per episode."""
@@ -150,7 +151,7 @@ class Scenario:
                 self.p_fly_w * flight + self.p_hover_w * (self.slot_s - flight))
 
     def replace(self, **overrides: Any) -> Scenario:
-        """A copy with overrides; num_users and density switch the population kind (SPEC §3.1)."""
+        """A copy with overrides; num_users and density switch the population kind (docs/protocol.md §3.1)."""
         unknown = sorted(set(overrides) - {f.name for f in dataclasses.fields(self)})
         if unknown:
             raise ValueError(f"scenario.{unknown[0]}: unknown field")
@@ -179,8 +180,7 @@ class Scenario:
 
     def config_hash(self) -> str:
         """Content hash of the physics (stable across runs and machines)."""
-        blob = json.dumps(self.to_dict(), sort_keys=True).encode()
-        return hashlib.sha256(blob).hexdigest()[:16]
+        return config_hash(self.to_dict())
 
 
 def binding_budget_j(horizon: int = 100, slot_s: float = 5.0, p_fly_w: float = 110.0,
@@ -189,7 +189,7 @@ def binding_budget_j(horizon: int = 100, slot_s: float = 5.0, p_fly_w: float = 1
     return horizon * (p_hover_w * slot_s + 0.5 * (p_fly_w - p_hover_w) * d_max_m / v_max_mps)
 
 
-#: Field overrides of each preset over the dataclass defaults (the paper's Table, SPEC §3.1).
+#: Field overrides of each preset over the dataclass defaults (the paper's Table, docs/protocol.md §3.1).
 #: `contested` comes from scripts/calibrate_contested.py; its output is in docs/model.md.
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": {},

@@ -17,9 +17,9 @@ from torch.nn import functional as F
 
 @dataclass(frozen=True)
 class TransformerConfig:
-    d_model: int = 128
+    d_model: int = 64
     """Width of every token."""
-    layers: int = 3
+    layers: int = 2
     """Transformer blocks."""
     heads: int = 1
     """Attention heads per block."""

@@ -11,17 +11,16 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import torch
-from torch import nn
 
 from apdt import registry
 from apdt.datasets import Dataset, collect
-from apdt.decision import DecisionAgent, SequenceConfig, SequenceModel, UserPointer, to_torch, windows
+from apdt.decision import DecisionAgent, SequenceConfig
 from apdt.features import flat_dim
+from apdt.model import DT_TOKENS, DTModel
 from apdt.registry import PretrainSetup
 from apdt.scenario import Scenario
 from apdt.seeding import derive_seed
-from apdt.transformer import CausalTransformer, TransformerConfig
+from apdt.windows import sample_windows
 
 
 @dataclass(frozen=True)
@@ -30,43 +29,15 @@ class DTConfig(SequenceConfig):
     """Gradient steps on the TD3-Lag episodes after each online episode (0: no fine-tuning)."""
     finetune_episodes: int = 20
     """FIFO of the most recent TD3-Lag episodes that fine-tuning samples from."""
-    pointer: bool = False
-    """Variant, off by default (the conventional DT has one tanh output for a3): choose the user with
-    APDT's pointer head over the rows (`apdt.decision.UserPointer`) and act on its top row."""
     helper_pretrain_episodes: int = 960
     """Pre-training budget of the TD3-Lag agent that generates the fine-tuning episodes."""
-
-
-class DTModel(SequenceModel):
-    def __init__(self, obs_dim: int, config: DTConfig, transformer: TransformerConfig, horizon: int
-                 ) -> None:
-        super().__init__()
-        d = config.d_model
-        self.rtg, self.state, self.action = nn.Linear(1, d), nn.Linear(obs_dim, d), nn.Linear(3, d)
-        self.time = nn.Embedding(horizon + 1, d)
-        self.ln = nn.LayerNorm(d)
-        self.transformer = CausalTransformer(transformer)
-        self.pointer = UserPointer(d, d_k=32) if config.pointer else None
-        self.head = nn.Linear(d, 3 if self.pointer is None else 2)
-
-    def forward(self, batch, prompt=None):
-        flat = torch.cat([batch["uav"], batch["users"].flatten(2)], dim=2)  # zero-padded flat state
-        t = self.time(batch["timesteps"])
-        tokens = torch.stack([self.rtg(batch["rtg"][..., None]) + t, self.state(flat) + t,
-                              self.action(batch["actions"]) + t], dim=2).flatten(1, 2)
-        hidden = self.transformer(self.ln(tokens), batch["padding"].repeat_interleave(3, dim=1))
-        state = hidden.unflatten(1, (-1, 3))[:, :, 1]
-        if self.pointer is None:
-            return torch.tanh(self.head(state))
-        return torch.cat([torch.tanh(self.head(state)),
-                          self.user_component(self.pointer(state, batch["users"]), batch["mask"])], dim=-1)
 
 
 class DT(DecisionAgent):
     name = "dt"
     config_cls = DTConfig
     config: DTConfig
-    tokens_per_slot = 3
+    tokens_per_slot = len(DT_TOKENS)
 
     def __init__(self, config: DTConfig, scenario: Scenario, seed: int) -> None:
         super().__init__(config, scenario, seed)
@@ -79,7 +50,9 @@ class DT(DecisionAgent):
         self.online_episode = 0
 
     def build_model(self) -> DTModel:
-        return DTModel(flat_dim(self.scenario), self.config, self.transformer_config, self.scenario.horizon)
+        c = self.config
+        return DTModel(flat_dim(self.scenario), c.d_model, c.d_k, c.user_head, self.transformer_config,
+                       self.scenario.horizon)
 
     def pretrain(self, setup: PretrainSetup) -> dict[str, float]:
         summary = super().pretrain(setup)
@@ -113,9 +86,7 @@ class DT(DecisionAgent):
         pool = Dataset.concat(self.helper_episodes)
         losses = []
         for _ in range(self.config.finetune_steps):
-            batch = to_torch(windows(pool, self.rng.integers(0, pool.num_episodes, self.config.batch_size),
-                                     self.rng.integers(0, self.scenario.horizon, self.config.batch_size),
-                                     self.config.context, self.scenario))
+            batch = sample_windows(pool, self.rng, self.config.batch_size, self.config.context, self.scenario)
             losses.append(self.gradient_step(batch, None))
         return {"loss": float(np.mean(losses)) if losses else 0.0,
                 "helper_aoi": float(-episode.rewards.mean())}

@@ -53,11 +53,7 @@ def training_rate(name: str, paths: dict[str, Path], seconds: float) -> tuple[fl
     scen = {k: d.scenario() for k, d in data.items()}
 
     def step():
-        parts = [algo.sample(d, scen[k], algo.config.batch_size) for k, d in data.items()]
-        batch = {key: torch.cat([p[0][key] for p in parts]) for key in parts[0][0]}
-        prompt = None if parts[0][1] is None else {key: torch.cat([p[1][key] for p in parts])
-                                                   for key in parts[0][1]}
-        algo.gradient_step(batch, prompt, groups=len(parts))
+        algo.gradient_step(*algo.training_batch(data, scen), groups=len(data))
     step()
     calls, start = 0, time.perf_counter()
     while time.perf_counter() - start < seconds:

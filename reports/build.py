@@ -1,4 +1,4 @@
-"""`apdt report`: the PDF, PNGs and tables of one experiment, from the results DB alone (SPEC §7).
+"""`apdt report`: the PDF, PNGs and tables of one experiment, from the results DB alone (docs/protocol.md §7).
 
 Rebuilt from the same DB the files are byte-identical: fixed bootstrap seeds, sorted runs, no dates in
 the PDF metadata, the Agg backend.

@@ -1,5 +1,5 @@
-"""The paper's claims C1-C6 (SPEC §5.2), each as a statistic of per-run summaries with a value, a 95 %
-stratified bootstrap CI over seeds and a verdict.
+"""The paper's claims C1-C6 (docs/protocol.md §5.2), each as a statistic of per-run summaries with a
+value, a 95 % stratified bootstrap CI over seeds and a verdict.
 
 Verdict rule [decided], the same for every claim: each claim is a one-sided threshold on its statistic.
 It holds when the whole CI is on the claimed side, does not hold when the whole CI is on the other side,
@@ -21,11 +21,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from apdt.metrics import VIOLATION_RATE_OK
 from reports.data import Results
 from reports.stats import bootstrap_ci, point, slope
 
 DRL = ("sac-lag", "td3-lag", "ipo")
-VIOLATION_OK = 0.10
 SETTLE_TAIL = 0.10
 
 
@@ -144,7 +144,7 @@ def claims(results: Results, fig3_density: float) -> list[Claim]:
     else:
         strata = _strata(results, "final_violation_rate", methods, results.densities())
         out.append(_claim("C5", text, measured, lambda s: max(s.values()), strata, threshold,
-                          lambda v: v <= VIOLATION_OK, lambda v: v > VIOLATION_OK,
+                          lambda v: v <= VIOLATION_RATE_OK, lambda v: v > VIOLATION_RATE_OK,
                           note=f"{', '.join(methods)} over {len(results.densities())} densities"))
 
     text, measured, threshold = texts["C6"]

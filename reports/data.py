@@ -1,4 +1,4 @@
-"""Everything the report shows, read from the results DB alone (SPEC §7): FINISHED runs only, so a
+"""Everything the report shows, read from the results DB alone (docs/protocol.md §7): FINISHED runs only, so a
 failed, killed or still running run never counts. Params arrive as strings from MLflow; cast here.
 """
 

@@ -1,4 +1,4 @@
-"""Calibrate the `contested` preset (SPEC §3.5) and print the table that docs/model.md ships.
+"""Calibrate the `contested` preset (docs/protocol.md §3.5) and print the table that docs/model.md ships.
 
 Grid: Al-Hourani environment x packet size, on `binding` at rho = 20. A candidate qualifies when
  (i)   hover-oldest's AoI is at least 15 % above the lower bound,

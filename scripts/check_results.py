@@ -1,6 +1,6 @@
 """Check what `apdt reproduce` left in a results folder: every grid cell FINISHED exactly once with every
-episode logged once, the SPEC §6 tags, and the report's files with the six claims. Used by CI after the
-smoke profile. Usage: python scripts/check_results.py RESULTS SWEEP (exit 1 with the reasons).
+episode logged once, the tags of docs/protocol.md §6, and the report's files with the six claims. Used by
+CI after the smoke profile. Usage: python scripts/check_results.py RESULTS SWEEP (exit 1 with the reasons).
 """
 
 from __future__ import annotations

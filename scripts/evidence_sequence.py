@@ -29,7 +29,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--attention", type=Path, help="export APDT's attention weights here")
     parser.add_argument("--set", action="append", default=[], metavar="ALG.FIELD=JSON",
-                        help="config override, e.g. dt.pointer=true (repeatable)")
+                        help="config override ALG.FIELD=JSON, e.g. dt.finetune_steps=0 (repeatable)")
     args = parser.parse_args()
     paths = {}
     for n in (11, 13, 15):

@@ -1,4 +1,4 @@
-"""Runs a sweep through Ray Tune (SPEC §6): three grids, one CPU per trial, into one MLflow DB.
+"""Runs a sweep through Ray Tune (docs/protocol.md §6): three grids, one CPU per trial, into one MLflow DB.
 
     prepare   one trial per training scenario (expert training and collection), and one per (algorithm,
               seed) for the methods that pre-train without the datasets (cached by content hash)
@@ -29,7 +29,7 @@ STAGES = ("prepare", "pretrain", "online")
 pretrain: the methods that learn from the datasets; online: the grid of runs."""
 
 
-def _trial_setup(config: dict[str, Any]) -> tuple[Sweep, Path]:
+def trial_setup(config: dict[str, Any]) -> tuple[Sweep, Path]:
     """Every trial starts from the same state whatever ran in its worker before (reuse_actors)."""
     import torch
 
@@ -43,20 +43,21 @@ def prepare_trial(config: dict[str, Any]) -> None:
     """One expert dataset, or one cached pre-trained model."""
     from ray import tune
 
-    sweep, root = _trial_setup(config)
+    sweep, root = trial_setup(config)
     cell = config["cell"]
     if "users" in cell:
-        pipeline.collect_data(sweep, root, cell["users"], log=_quiet)
+        pipeline.collect_data(sweep, root, cell["users"], log=_to_trial_log)
         tune.report({"done": 1})
     else:
-        _, summary = pipeline.pretrained_model(sweep, cell["algorithm"], cell["seed"], root, log=_quiet)
+        _, summary = pipeline.pretrained_model(sweep, cell["algorithm"], cell["seed"], root,
+                                               log=_to_trial_log)
         tune.report({"done": 1, **summary})
 
 
 def online_trial(config: dict[str, Any]) -> None:
     from ray import tune
 
-    sweep, root = _trial_setup(config)
+    sweep, root = trial_setup(config)
     cell = pipeline.Cell(config["cell"]["algorithm"], float(config["cell"]["density"]),
                          int(config["cell"]["seed"]))
     db = ResultsDB.at(root)
@@ -70,18 +71,18 @@ def online_trial(config: dict[str, Any]) -> None:
     checkpoint = tune.get_checkpoint()
     try:
         if checkpoint is None:
-            summary = pipeline.online_run(sweep, cell, root, db, checkpoint_out=save, log=_quiet)
+            summary = pipeline.online_run(sweep, cell, root, db, checkpoint_out=save, log=_to_trial_log)
         else:
             with checkpoint.as_directory() as folder:
                 summary = pipeline.online_run(sweep, cell, root, db, checkpoint_in=Path(folder),
-                                              checkpoint_out=save, log=_quiet)
+                                              checkpoint_out=save, log=_to_trial_log)
     except pipeline.NonFiniteError as error:  # deterministic: a retry would fail the same way
         tune.report({"done": 1, "non_finite": str(error)})
         return
     tune.report({"done": 1, **summary})
 
 
-def _quiet(line: str) -> None:
+def _to_trial_log(line: str) -> None:
     """Trial lines go to the trial's own log (Ray keeps them per trial), not to the driver."""
     print(line, flush=True)
 
@@ -196,7 +197,7 @@ def run_stage(sweep: Sweep, raw: dict[str, Any], root: Path, stage: str, resume:
                 failure_config=tune.FailureConfig(max_failures=sweep.max_failures),
                 checkpoint_config=tune.CheckpointConfig(num_to_keep=1)))
     results = tuner.fit()
-    errors = [str(r.config.get("cell")) + f": {type(r.error).__name__}: {_first_line(r.error)}"
+    errors = [str(r.config.get("cell")) + f": {type(r.error).__name__}: {_last_line(r.error)}"
               for r in results if r.error is not None]
     errors += [f"{r.config.get('cell')}: NonFiniteError: {r.metrics['non_finite']}"
                for r in results if r.error is None and "non_finite" in (r.metrics or {})]
@@ -215,7 +216,8 @@ def run_stage(sweep: Sweep, raw: dict[str, Any], root: Path, stage: str, resume:
     return errors
 
 
-def _first_line(error: BaseException | None) -> str:
+def _last_line(error: BaseException | None) -> str:
+    """The error's last line: a Ray task error ends with the original exception's message."""
     text = str(error).strip().splitlines()
     return text[-1] if text else ""
 

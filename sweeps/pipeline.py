@@ -23,16 +23,11 @@ from typing import Any
 import numpy as np
 
 from apdt import registry
+from apdt.checkpoint import config_hash
 from apdt.experts import dataset_digests, dataset_path, expert_dataset, expert_settings
 from apdt.metrics import run_summary
 from apdt.registry import Algorithm, PretrainSetup
-from apdt.results import (
-    ResultsDB,
-    config_hash,
-    flatten_params,
-    git_sha,
-    package_versions,
-)
+from apdt.results import ResultsDB, flatten_params, git_sha, package_versions
 from apdt.rollout import run_episodes
 from apdt.seeding import seed_everything
 from sweeps.spec import Sweep

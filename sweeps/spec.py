@@ -1,4 +1,4 @@
-"""A sweep definition: one TOML file in `sweeps/` per experiment and profile (SPEC §5, §6).
+"""A sweep definition: one TOML file in `sweeps/` per experiment and profile (docs/protocol.md §5, §6).
 
 The file is the whole experiment: scenarios, the (algorithm, density, seed) grid, the budgets of the
 profile, the expert data, and per-algorithm config overrides (plus an optional file of tuned values).

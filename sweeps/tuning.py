@@ -1,8 +1,8 @@
 """`apdt tune`: Optuna (TPE, through Ray Tune's OptunaSearch) over a few settings of every learned
-algorithm, with the same trial budget for each (SPEC §6). A trial is one online run at the Fig. 3 density
-with the base sweep's budgets (pre-training included), on a seed no sweep uses, so the tuned values are
-not fitted to the evaluation seeds. The best values go to a TOML file in `sweeps/tuned/` that sweep files
-name with `tuned = ...` (the `paper` profile does).
+algorithm, with the same trial budget for each (docs/protocol.md §6). A trial is one online run at the
+Fig. 3 density with the base sweep's budgets (pre-training included), on a seed no sweep uses, so the
+tuned values are not fitted to the evaluation seeds. The best values go to a TOML file in `sweeps/tuned/`
+that sweep files name with `tuned = ...` (the `paper` profile does).
 """
 
 from __future__ import annotations
@@ -12,13 +12,13 @@ import os
 from pathlib import Path
 from typing import Any
 
+from apdt.metrics import VIOLATION_RATE_OK
 from apdt.results import ResultsDB, git_sha, tracking_uri
 from sweeps import pipeline
 from sweeps.spec import Sweep
 
 TUNING_SEED = 1000
 """The seed of every tuning trial (sweeps use 0-4)."""
-VIOLATION_OK = 0.10
 
 #: name -> field -> (kind, low, high); kinds: "log" (log-uniform) or "float" (uniform).
 SPACES: dict[str, dict[str, tuple[str, float, float]]] = {
@@ -36,7 +36,7 @@ SPACES: dict[str, dict[str, tuple[str, float, float]]] = {
 
 def objective(summary: dict[str, float]) -> float:
     """Final AoI, inflated tenfold per unit of violation rate above 10 % (an infeasible policy never wins)."""
-    excess = max(0.0, summary["final_violation_rate"] - VIOLATION_OK)
+    excess = max(0.0, summary["final_violation_rate"] - VIOLATION_RATE_OK)
     return summary["final_aoi"] * (1.0 + 10.0 * excess)
 
 
@@ -49,9 +49,9 @@ def trial_sweep(base: Sweep, algorithm: str, values: dict[str, Any]) -> Sweep:
 def tune_trial(config: dict[str, Any]) -> None:
     from ray import tune
 
-    from sweeps.launcher import _trial_setup
+    from sweeps.launcher import trial_setup
 
-    base, root = _trial_setup(config)
+    base, root = trial_setup(config)
     algorithm = config["algorithm"]
     values = {k: config[k] for k in SPACES[algorithm]}
     sweep = trial_sweep(base, algorithm, values)

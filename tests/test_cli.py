@@ -1,4 +1,4 @@
-"""`apdt simulate` and the SPEC §9 contract for bad input: one line, exit code 2, nothing written."""
+"""`apdt simulate` and the contract for bad input (docs/protocol.md §9): one line, exit 2, nothing written."""
 
 import os
 import subprocess
@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from apdt.cli import main
+from apdt_bench.cli import main
 
 
 def test_simulate_prints_episodes_and_a_summary(capsys):

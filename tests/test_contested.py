@@ -1,4 +1,4 @@
-"""SPEC §3.5: `contested` is calibrated so that the trajectory matters (held at a seed not used to
+"""docs/protocol.md §3.5: `contested` is calibrated so that the trajectory matters (held at a seed not used to
 calibrate it), while under `paper` physics hovering already reaches the floor."""
 
 import numpy as np
@@ -25,7 +25,7 @@ def test_contested_satisfies_i_ii_iii(seed):
 
 
 def test_paper_budget_is_never_binding():
-    # SPEC §3.4: even the most energy-hungry behaviour (fly d_max every slot) costs 53.5 kJ < 90 kJ
+    # docs/protocol.md §3.4: even the most energy-hungry behaviour (d_max every slot) costs 53.5 kJ < 90 kJ
     scenario = Scenario.preset("paper")
 
     class FullThrottle(registry.Algorithm):

@@ -7,12 +7,12 @@ import pytest
 
 from apdt import registry
 from apdt.checkpoint import IntegrityError
-from apdt.cli import main
 from apdt.datasets import PROMPT_LEN, Dataset, collect
 from apdt.env.actions import decode_action
 from apdt.env.physics import physics_vector
 from apdt.experts import dataset_path, expert_settings
 from apdt.scenario import Scenario
+from apdt_bench.cli import main
 
 SMALL = Scenario.preset("binding", num_users=4, horizon=20)
 

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from apdt.checkpoint import IntegrityError
-from apdt.results import ResultsDB, check_cluster, config_hash, flatten_params, tracking_uri
+from apdt.checkpoint import IntegrityError, config_hash
+from apdt.results import ResultsDB, check_cluster, flatten_params, tracking_uri
 from reports.build import build_report
 from reports.claims import _verdict
 from reports.data import ReportError

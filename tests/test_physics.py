@@ -26,7 +26,7 @@ def test_alhourani_urban_gain_straight_below():
 
 
 def test_alhourani_urban_serves_to_about_1_1_km_when_hovering():
-    # SPEC §3.5: hovering the whole slot serves a user ~1.1 km away, farther than the area's diagonal
+    # docs/protocol.md §3.5: hovering all slot serves a user ~1.1 km away, farther than the area's diagonal
     assert serves(1000.0, 0.0, PAPER) and not serves(1300.0, 0.0, PAPER)
     assert serves(math.hypot(500, 500), 0.0, PAPER)
 

@@ -1,6 +1,8 @@
 """DT and APDT: the transformer's causality, APDT's pooling invariances, the loss's padding, the
 targets' decrement, the prompt buffer, checkpoints and determinism."""
 
+import copy
+
 import numpy as np
 import pytest
 import torch
@@ -8,13 +10,13 @@ import torch
 from apdt import registry
 from apdt.checkpoint import load_arrays
 from apdt.datasets import PROMPT_LEN, Dataset, collect
-from apdt.decision import to_torch, windows
 from apdt.env import BatchedUavAoi
-from apdt.prompt_dt import UserPooling
+from apdt.model import UserPooling
 from apdt.registry import PretrainSetup, Transition
 from apdt.rollout import run_episodes
 from apdt.scenario import Scenario
 from apdt.transformer import CausalTransformer, TransformerConfig
+from apdt.windows import windows
 
 TARGET = Scenario.preset("binding", density=4, horizon=20)
 TINY = {"pretrain_steps": 30, "context": 4, "d_model": 16, "layers": 1, "batch_size": 8}
@@ -84,7 +86,7 @@ def test_padded_users_leave_apdt_action_unchanged(datasets):
     env = BatchedUavAoi(TARGET, 2, seed=3)
     obs = env.reset()
     algo.begin_episode(obs)
-    saved = {k: v.copy() for k, v in algo.context.items()}
+    saved = copy.deepcopy(algo.context)
     rng = algo.rng.bit_generator.state
     first = algo.act(obs)
     junk = {k: v.copy() for k, v in obs.items()}
@@ -93,28 +95,29 @@ def test_padded_users_leave_apdt_action_unchanged(datasets):
     np.testing.assert_allclose(algo.act(junk), first, rtol=1e-6)
 
 
-@pytest.mark.parametrize("name, variant", [("apdt", {}), ("dt", {"pointer": True})])
+@pytest.mark.parametrize("name, variant", [("apdt", {}), ("dt", {"user_head": "pointer"})])
 def test_user_component_is_a_row_choice_at_a_bin_centre(name, variant, datasets):
-    """APDT (and DT's pointer variant): a3 is trained as the weighted mean of the rows' bin centres and
-    acted on at the top row's centre; absent rows get no weight. The conventional DT regresses a3."""
+    """The pointer head (APDT's default here, DT's variant): a3 is trained as the weighted mean of the
+    rows' bin centres and acted on at the top row's centre; absent rows get no weight. The scalar head
+    regresses a3 and has no row weights."""
     algo, _ = trained(name, datasets, **variant)
     obs = BatchedUavAoi(TARGET, 4, seed=5).reset()
     state = algo.rng.bit_generator.state  # the same prompt for both ways of acting
     algo.begin_episode(obs)
-    action = algo.act(obs)
+    output = algo.predict(obs)
+    action = algo.take(output)
     count = np.maximum(obs["mask"].sum(1), 1)[:, None]
     centres = np.where(obs["mask"], 2 * (np.arange(TARGET.max_users) + 0.5) / count - 1, 0)
-    rows = algo.model.last_rows.exp()[:, -1].numpy()
+    rows = output.row_logp.exp()[:, -1].numpy()
     assert (rows[~obs["mask"]] == 0).all()
     np.testing.assert_allclose(action[:, 2], centres[np.arange(4), rows.argmax(1)], rtol=1e-6, atol=1e-7)
-    algo.model.act_argmax = False  # the expectation, which the action MSE trains
-    algo.rng.bit_generator.state = state
-    algo.begin_episode(obs)
-    np.testing.assert_allclose(algo.act(obs)[:, 2], (rows * centres).sum(1), rtol=1e-5, atol=1e-6)
+    expectation, _ = trained(name, datasets, **variant, pointer_act="expectation")  # what the MSE trains
+    expectation.rng.bit_generator.state = state
+    expectation.begin_episode(obs)
+    np.testing.assert_allclose(expectation.act(obs)[:, 2], (rows * centres).sum(1), rtol=1e-5, atol=1e-6)
     conventional, _ = trained("dt", datasets)
     conventional.begin_episode(obs)
-    conventional.act(obs)
-    assert conventional.model.last_rows is None
+    assert conventional.predict(obs).row_logp is None
 
 
 def test_apdt_pointer_chooses_a_user_not_a_row(datasets):
@@ -141,14 +144,14 @@ def test_loss_ignores_padded_slots(datasets):
     data = Dataset.load(datasets["u3"])
     scenario = data.scenario()
     batch = windows(data, np.array([0, 1]), np.array([1, 2]), 4, scenario)  # first slots padded
-    prompt = windows(data, np.array([0, 1]), np.array([4, 4]), PROMPT_LEN, scenario)
+    prompt = windows(data, np.array([0, 1]), np.array([4, 4]), PROMPT_LEN, scenario).to_torch()
     algo.model.eval()
-    base = algo.loss(to_torch(batch), to_torch(prompt)).item()
-    changed = {k: v.copy() for k, v in batch.items()}
-    changed["actions"][changed["padding"]] = 0.9
-    assert algo.loss(to_torch(changed), to_torch(prompt)).item() == pytest.approx(base, rel=1e-6)
-    changed["actions"][~changed["padding"]] += 0.1
-    assert algo.loss(to_torch(changed), to_torch(prompt)).item() != pytest.approx(base, rel=1e-6)
+    base = algo.loss(batch.to_torch(), prompt).item()
+    batch.actions = batch.actions.copy()
+    batch.actions[batch.padding] = 0.9
+    assert algo.loss(batch.to_torch(), prompt).item() == pytest.approx(base, rel=1e-6)
+    batch.actions[~batch.padding] += 0.1
+    assert algo.loss(batch.to_torch(), prompt).item() != pytest.approx(base, rel=1e-6)
 
 
 @pytest.mark.parametrize("name", ["apdt", "dt"])
@@ -165,14 +168,14 @@ def test_targets_decrement_every_slot(name, datasets):
         algo.observe(Transition(obs, None, reward, cost, obs, np.zeros(1, bool), {}))
         rewards, costs = rewards + reward[0], costs + cost[0]
     np.testing.assert_allclose(algo.to_go[0], [start[0, 0] - rewards, start[0, 1] - costs])
-    assert algo.context["rtg"][0, -1] == pytest.approx((start[0, 0] - rewards + reward[0]) / (10 * 20))
+    assert algo.context.rtg[0, -1] == pytest.approx((start[0, 0] - rewards + reward[0]) / (10 * 20))
 
 
 def test_prompt_buffer_is_fifo_at_capacity(datasets):
     algo, _ = trained("apdt", datasets, prompt_buffer=10)
     assert len(algo.prompts) == 10  # P' starts from the pre-training prompts
     run_episodes(TARGET, algo, 3, seed=0)  # 20 slots / K = 5: four segments per episode, 12 in all
-    starts = [int(p["timesteps"][0]) for p in algo.prompts]
+    starts = [int(p.segment.timesteps[0]) for p in algo.prompts]
     assert len(algo.prompts) == 10
     assert starts == [10, 15] + [0, 5, 10, 15] * 2  # the two oldest of the 12 fell out
 

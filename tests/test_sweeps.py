@@ -13,8 +13,8 @@ from pathlib import Path
 
 import pytest
 
-from apdt.cli import main
 from apdt.results import ResultsDB
+from apdt_bench.cli import main
 from sweeps.launcher import run_sweep
 from sweeps.spec import load
 from tests.test_harness import tiny_sweep
@@ -76,7 +76,7 @@ def test_an_interrupted_sweep_resumes_with_no_run_lost_or_duplicated(tmp_path):
     root = tmp_path / "results"
     env = {**os.environ, "PYTHONPATH": str(REPO), "RAY_USAGE_STATS_ENABLED": "0"}
     env.pop("MLFLOW_TRACKING_URI", None)
-    command = [sys.executable, "-m", "apdt.cli", "--results", str(root), "sweep", str(path)]
+    command = [sys.executable, "-m", "apdt_bench.cli", "--results", str(root), "sweep", str(path)]
     first = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                              start_new_session=True)
     deadline = time.monotonic() + 240
@@ -133,7 +133,7 @@ def test_apdt_ui_serves_the_db_on_localhost(tmp_path):
     with socket.socket() as probe:
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
-    ui = subprocess.Popen([sys.executable, "-m", "apdt.cli", "--results", str(tmp_path), "ui", "--port",
+    ui = subprocess.Popen([sys.executable, "-m", "apdt_bench.cli", "--results", str(tmp_path), "ui", "--port",
                            str(port)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                           start_new_session=True)
     try:

@@ -1,4 +1,5 @@
-"""BatchedUavAoi: many independent episodes of the UAV/AoI CMDP stepped as arrays (SPEC §3.2, §3.6)."""
+"""BatchedUavAoi: many independent episodes of the UAV/AoI CMDP stepped as arrays
+(docs/protocol.md §3.2, §3.6)."""
 
 from __future__ import annotations
 

@@ -24,7 +24,7 @@ def observation_space(scenario: Scenario) -> spaces.Dict:
 
 
 def action_space() -> spaces.Box:
-    """(distance, angle, user) each in [-1, 1], mapped linearly (SPEC §3.2)."""
+    """(distance, angle, user) each in [-1, 1], mapped linearly (docs/protocol.md §3.2)."""
     return spaces.Box(-1.0, 1.0, (3,), np.float64)
 
 

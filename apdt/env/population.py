@@ -18,7 +18,7 @@ import numpy as np
 from numba import njit
 
 from apdt.env.physics import GM_AH, GM_AS, GM_MEAN, GM_SH, GM_SS, HALF, SLOT, SPREAD, physics_vector
-from apdt.env.rng import below, normal, poisson, seed_state, uniform_between
+from apdt.env.rng import GOLDEN_GAMMA, below, mix64, normal, poisson, seed_state, uniform_between
 from apdt.scenario import Scenario
 
 #: Stream id of the population process inside an episode seed (see `stream_seeds`).
@@ -27,12 +27,7 @@ POPULATION_STREAM = 0x9E3779B9
 
 def stream_seeds(episode_seeds: np.ndarray, stream: int) -> np.ndarray:
     """64-bit seeds for one random stream of each episode (splitmix64 of seed and stream id)."""
-    z = (np.asarray(episode_seeds, dtype=np.uint64) * np.uint64(0x9E3779B97F4A7C15)
-         + np.uint64(stream))
-    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
-    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
-    z = z ^ (z >> np.uint64(31))
-    return z
+    return mix64(np.asarray(episode_seeds, dtype=np.uint64) * GOLDEN_GAMMA + np.uint64(stream))
 
 
 @dataclass

@@ -32,13 +32,22 @@ def _ziggurat_tables() -> tuple[np.ndarray, np.ndarray]:
 ZIG_X, ZIG_RATIO = _ziggurat_tables()
 
 
+GOLDEN_GAMMA = np.uint64(0x9E3779B97F4A7C15)
+"""splitmix64's increment, 2^64 / golden ratio."""
+
+
+@njit(cache=True)
+def mix64(z):
+    """splitmix64's output function (a bijection of uint64; scalars or arrays)."""
+    z = (z ^ (z >> uint64(30))) * uint64(0xBF58476D1CE4E5B9)
+    z = (z ^ (z >> uint64(27))) * uint64(0x94D049BB133111EB)
+    return z ^ (z >> uint64(31))
+
+
 @njit(cache=True, inline='always')
 def _splitmix64(z):
-    z = (z + uint64(0x9E3779B97F4A7C15))
-    out = z
-    out = (out ^ (out >> uint64(30))) * uint64(0xBF58476D1CE4E5B9)
-    out = (out ^ (out >> uint64(27))) * uint64(0x94D049BB133111EB)
-    return z, out ^ (out >> uint64(31))
+    z = z + GOLDEN_GAMMA
+    return z, mix64(z)
 
 
 @njit(cache=True)

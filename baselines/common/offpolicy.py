@@ -132,7 +132,7 @@ class OffPolicyLearner(OnlineLearner):
             torch._foreach_lerp_(list(target.parameters()), list(source.parameters()), tau)
 
     def lagrangian_actor_loss(self, q_reward: torch.Tensor, q_cost: torch.Tensor) -> torch.Tensor:
-        """(-Q_r + lambda Q_c) / (1 + lambda), the SPEC's scaled Lagrangian."""
+        """(-Q_r + lambda Q_c) / (1 + lambda), the scaled Lagrangian of docs/protocol.md §4."""
         lam = float(self.multiplier.value)
         return ((-q_reward + lam * q_cost) / (1.0 + lam)).mean()
 

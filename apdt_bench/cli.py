@@ -1,4 +1,4 @@
-"""The `apdt` command line (SPEC §8). Bad input: one line naming what is wrong, exit code 2."""
+"""The `apdt` command line (docs/protocol.md §8). Bad input: one line naming what is wrong, exit code 2."""
 
 from __future__ import annotations
 
