@@ -22,14 +22,7 @@ from apdt.model import USER_HEADS, ModelOutput
 from apdt.registry import Algorithm, Observation, PretrainSetup, Transition
 from apdt.scenario import Scenario
 from apdt.seeding import derive_seed
-from apdt.torch_state import (
-    generator_state,
-    load_generator_state,
-    load_module,
-    load_optimizer,
-    module_arrays,
-    optimizer_state,
-)
+from apdt.torch_state import load_parts_state, parts_state
 from apdt.transformer import TransformerConfig
 from apdt.windows import Window, sample_windows
 
@@ -245,17 +238,15 @@ class DecisionAgent(Algorithm):
         self.slot += 1
 
     # ------------------------------------------------------------------ persistence
+    def torch_parts(self) -> dict[str, nn.Module | torch.optim.Optimizer]:
+        return {"model": self.model, "opt": self.optimizer}
+
     def state(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-        arrays = module_arrays("model", self.model)
-        opt_arrays, opt_values = optimizer_state("opt", self.optimizer)
-        arrays.update(opt_arrays)
-        arrays["torch_rng"] = generator_state(self.torch_rng)
-        return arrays, {"optimizer": opt_values, "numpy_rng": self.rng.bit_generator.state,
+        arrays, optimizers = parts_state(self.torch_parts(), self.torch_rng)
+        return arrays, {"optimizers": optimizers, "numpy_rng": self.rng.bit_generator.state,
                         "progress": self.progress, "targets": self.targets}
 
     def restore(self, arrays: dict[str, np.ndarray], values: dict[str, Any]) -> None:
-        load_module("model", self.model, arrays)
-        load_optimizer("opt", self.optimizer, arrays, values["optimizer"])
-        load_generator_state(self.torch_rng, arrays["torch_rng"])
+        load_parts_state(self.torch_parts(), self.torch_rng, arrays, values["optimizers"])
         self.rng.bit_generator.state = values["numpy_rng"]
         self.progress, self.targets = values["progress"], values["targets"]

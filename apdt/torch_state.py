@@ -53,3 +53,32 @@ def generator_state(generator: torch.Generator) -> np.ndarray:
 
 def load_generator_state(generator: torch.Generator, state: np.ndarray) -> None:
     generator.set_state(torch.from_numpy(np.array(state, dtype=np.uint8)))
+
+
+Part = torch.nn.Module | torch.optim.Optimizer
+
+
+def parts_state(parts: dict[str, Part], generator: torch.Generator
+                ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """Named modules and optimizers and the torch generator as arrays (`torch_rng` and one prefix per
+    part), and the optimizers' JSON values by name: what an agent's checkpoint holds of torch."""
+    arrays: dict[str, np.ndarray] = {"torch_rng": generator_state(generator)}
+    optimizers: dict[str, Any] = {}
+    for name, part in parts.items():
+        if isinstance(part, torch.optim.Optimizer):
+            opt_arrays, optimizers[name] = optimizer_state(name, part)
+            arrays.update(opt_arrays)
+        else:
+            arrays.update(module_arrays(name, part))
+    return arrays, optimizers
+
+
+def load_parts_state(parts: dict[str, Part], generator: torch.Generator, arrays: dict[str, np.ndarray],
+                     optimizers: dict[str, Any]) -> None:
+    """Inverse of `parts_state`."""
+    for name, part in parts.items():
+        if isinstance(part, torch.optim.Optimizer):
+            load_optimizer(name, part, arrays, optimizers[name])
+        else:
+            load_module(name, part, arrays)
+    load_generator_state(generator, arrays["torch_rng"])

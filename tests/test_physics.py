@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from apdt.env.actions import decode_action, encode_action
+from apdt.env.actions import decode_action, encode_action, row_centre, snap_user_component, user_row
 from apdt.env.physics import achievable_rate, channel_gain, physics_vector, serves, slot_energy
 from apdt.scenario import Scenario
 
@@ -58,6 +58,17 @@ def test_action_mapping_ends_and_bin_centres():
         a = encode_action(np.zeros(k), np.zeros(k), rows, np.full(k, k), 90.0)
         np.testing.assert_allclose(a[:, 2], 2 * (rows + 0.5) / k - 1)
         assert [decode_action(x, k, PAPER)[2] for x in a] == list(rows)
+
+
+def test_user_row_and_snapping_by_hand():
+    """K = 4 bins of width 1/2 over [-1, 1]: a3 = -0.6 is in row 0, 0.0 starts row 2, 0.99 is row 3; the
+    centres are -0.75, -0.25, 0.25, 0.75. Snapping moves a3 to its row's centre; nobody present: -1 and
+    a3 unchanged."""
+    a3 = np.array([-0.6, 0.0, 0.99, 1.0, 7.0, 0.3])
+    count = np.array([4, 4, 4, 4, 4, 0])
+    np.testing.assert_array_equal(user_row(a3, count), [0, 2, 3, 3, 3, -1])
+    np.testing.assert_allclose(snap_user_component(a3, count), [-0.75, 0.25, 0.75, 0.75, 0.75, 0.3])
+    assert row_centre(2, 4) == 0.25
 
 
 def test_encode_decode_round_trip():

@@ -24,6 +24,14 @@ def test_registry_lists_the_heuristics_and_refuses_unknowns():
     assert algo.config.step_m == 0.5
 
 
+def test_register_refuses_a_name_taken_by_another_class():
+    registry.register("random", "baselines.heuristics:RandomPolicy")  # the same target again: a no-op
+    with pytest.raises(ValueError, match=r"algorithm 'random': already registered as "
+                                         r"'baselines.heuristics:RandomPolicy'"):
+        registry.register("random", "baselines.heuristics:HoverOldest")
+    assert registry.algorithm_class("random").name == "random"
+
+
 def test_episode_metrics_by_hand():
     # three slots (rows) of two envs (columns), passed as (env, slot)
     mean_aoi = np.array([[1.0, 2.0], [2.0, 2.0], [3.0, 5.0]])

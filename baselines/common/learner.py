@@ -21,14 +21,7 @@ from apdt.registry import Algorithm, Observation, PretrainSetup, Transition
 from apdt.rollout import rollout
 from apdt.scenario import Scenario
 from apdt.seeding import derive_seed
-from apdt.torch_state import (
-    generator_state,
-    load_generator_state,
-    load_module,
-    load_optimizer,
-    module_arrays,
-    optimizer_state,
-)
+from apdt.torch_state import load_parts_state, parts_state
 
 
 @dataclass(frozen=True)
@@ -137,27 +130,16 @@ class OnlineLearner(Algorithm):
 
     # ------------------------------------------------------------------ persistence
     def state(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-        arrays: dict[str, np.ndarray] = {"torch_rng": generator_state(self.torch_rng)}
+        arrays, optimizers = parts_state(self.module_parts(), self.torch_rng)
         values: dict[str, Any] = {"numpy_rng": self.rng.bit_generator.state,
                                   "multiplier": self.multiplier.value, "progress": self.progress,
-                                  "optimizers": {}}
-        for name, part in self.module_parts().items():
-            if isinstance(part, torch.optim.Optimizer):
-                opt_arrays, values["optimizers"][name] = optimizer_state(name, part)
-                arrays.update(opt_arrays)
-            else:
-                arrays.update(module_arrays(name, part))
+                                  "optimizers": optimizers}
         extra_arrays, values["extra"] = self.extra_state()
         arrays.update(extra_arrays)
         return arrays, values
 
     def restore(self, arrays: dict[str, np.ndarray], values: dict[str, Any]) -> None:
-        for name, part in self.module_parts().items():
-            if isinstance(part, torch.optim.Optimizer):
-                load_optimizer(name, part, arrays, values["optimizers"][name])
-            else:
-                load_module(name, part, arrays)
-        load_generator_state(self.torch_rng, arrays["torch_rng"])
+        load_parts_state(self.module_parts(), self.torch_rng, arrays, values["optimizers"])
         self.rng.bit_generator.state = values["numpy_rng"]
         self.multiplier.value = values["multiplier"]
         self.progress = values["progress"]
