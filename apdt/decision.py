@@ -2,8 +2,8 @@
 offline), the deployment-time targets R-hat and C-hat and their decrement, and acting from a context
 window. The models are in apdt/model.py; the windows they read in apdt/windows.py.
 
-Subclasses build their model (`build_model`) and say whether a batch comes with a prompt
-(`sample_batch`, `prompt_batch`).
+Subclasses say what a slot is made of (`state_encoder`, `cost_token`, `uses_prompt`) and where prompts
+come from (`sample_batch`, `prompt_batch`).
 """
 
 from __future__ import annotations
@@ -17,8 +17,8 @@ import torch
 from torch import nn
 
 from apdt.datasets import PROMPT_LEN, Dataset
-from apdt.features import cost_to_go_units, normalised_users, return_to_go_units
-from apdt.model import USER_HEADS, ModelOutput
+from apdt.features import cost_to_go_units, flat_dim, normalised_users, return_to_go_units
+from apdt.model import USER_HEADS, DecisionModel, ModelOutput, slot_tokens
 from apdt.registry import Algorithm, Observation, PretrainSetup, Transition
 from apdt.scenario import Scenario
 from apdt.seeding import derive_seed
@@ -73,10 +73,11 @@ class DecisionAgent(Algorithm):
     """Life cycle of a decision transformer; subclasses build the model and decide about prompts."""
 
     config: SequenceConfig
-    tokens_per_slot: int
-    """Tokens per slot of the model's sequence (len of APDT_TOKENS or DT_TOKENS)."""
-    uses_prompt = False
     uses_datasets = True
+    # what a slot is made of (DT's settings; APDT reads them from its config): apdt/model.py
+    state_encoder = "flat"
+    cost_token = False
+    uses_prompt = False
 
     def __init__(self, config: SequenceConfig, scenario: Scenario, seed: int) -> None:
         for field, value, allowed in (("user_head", config.user_head, USER_HEADS),
@@ -90,7 +91,8 @@ class DecisionAgent(Algorithm):
         self.torch_rng = torch.Generator().manual_seed(derive_seed(seed, f"torch:{self.name}"))
         self.transformer_config = TransformerConfig(
             d_model=config.d_model, layers=config.layers, heads=config.heads, dropout=config.dropout,
-            max_tokens=self.tokens_per_slot * (config.context + (PROMPT_LEN if self.uses_prompt else 0)))
+            max_tokens=len(slot_tokens(self.cost_token)) * (config.context
+                                                            + (PROMPT_LEN if self.uses_prompt else 0)))
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(derive_seed(seed, f"torch-init:{self.name}"))
             self.model = self.build_model().eval()
@@ -100,9 +102,12 @@ class DecisionAgent(Algorithm):
         self.targets = {"return_per_user": -1.0, "cost_j": scenario.energy_budget_j}
         self.context = Window.empty(0, config.context, scenario.max_users)
 
-    def build_model(self) -> nn.Module:
-        """The model: `forward(window, prompt) -> ModelOutput` (apdt/model.py)."""
-        raise NotImplementedError
+    def build_model(self) -> DecisionModel:
+        c = self.config
+        return DecisionModel(d_model=c.d_model, d_k=c.d_k, user_head=c.user_head,
+                             state_encoder=self.state_encoder, cost_token=self.cost_token,
+                             prompt=self.uses_prompt, flat_dim=flat_dim(self.scenario),
+                             horizon=self.scenario.horizon, transformer=self.transformer_config)
 
     # ------------------------------------------------------------------ offline pre-training
     def pretrain(self, setup: PretrainSetup) -> dict[str, float]:

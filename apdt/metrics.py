@@ -6,7 +6,8 @@ import numpy as np
 
 EPISODE_KEYS = ("aoi", "energy_kj", "violation", "energy_excess_kj", "served_fraction",
                 "lower_bound_aoi", "num_users_mean", "oldest_choice_fraction", "repeat_choice_fraction")
-SUMMARY_KEYS = ("final_aoi", "final_violation_rate", "convergence_episode")
+SUMMARY_KEYS = ("final_aoi", "final_violation_rate", "convergence_episode", "eval_aoi",
+                "eval_violation_rate", "eval_energy_kj")
 VIOLATION_RATE_OK = 0.10
 """The largest final violation rate that still counts as meeting the energy budget (claims, tuning)."""
 
@@ -64,19 +65,49 @@ def final_violation_rate(violation: np.ndarray) -> float:
     return float(violation[-final_window(len(violation)):].mean())
 
 
-def convergence_episode(aoi: np.ndarray, window: int = 10, tolerance: float = 0.05) -> int:
-    """First episode index from which the trailing `window`-episode mean of `aoi` stays within
-    `tolerance` of `final_aoi` (the index is where that window ends; windows shrink at the start)."""
-    aoi = np.asarray(aoi, float)
-    target = final_aoi(aoi)
-    csum = np.concatenate([[0.0], np.cumsum(aoi)])
-    ends = np.arange(1, len(aoi) + 1)
-    starts = np.maximum(ends - window, 0)
-    moving = (csum[ends] - csum[starts]) / (ends - starts)
-    outside = np.nonzero(np.abs(moving - target) > tolerance * abs(target))[0]
+SETTLE_Z = 4.0
+"""Width of the noise band of `convergence_episode`, in standard errors (measured: with 4, i.i.d. noise
+around a constant settles within the first 10 % of a 200-episode run in 298 of 300 draws)."""
+
+
+def convergence_episode(values: np.ndarray, window: int = 10, tolerance: float = 0.05,
+                        z: float = SETTLE_Z) -> int:
+    """First episode index from which the trailing `window`-episode mean of `values` stays within a
+    band around their final mean (the last 10 % of episodes); the index is where that window ends, and
+    windows are shorter in the first episodes. The band is the larger of `tolerance` of the final mean
+    and `z` standard errors of the difference between a window's mean and the final mean, with the
+    per-episode noise estimated from successive differences (their median absolute deviation, as a
+    normal std, over sqrt 2: a slow trend or a sudden improvement barely moves it). A policy whose
+    episodes vary by chance settles when it stops improving, not when its noise happens to be small.
+
+    Read on `aoi / lower_bound_aoi` (`run_summary`): every method meets the same users at a seed, and the
+    ratio removes most of the population's episode-to-episode variation."""
+    values = np.asarray(values, float)
+    tail = values[-final_window(len(values)):]
+    target = float(tail.mean())
+    steps = np.diff(values)
+    mad = float(np.median(np.abs(steps - np.median(steps)))) if len(steps) else 0.0
+    spread = 1.4826 * mad / np.sqrt(2.0)
+    csum = np.concatenate([[0.0], np.cumsum(values)])
+    ends = np.arange(1, len(values) + 1)
+    lengths = ends - np.maximum(ends - window, 0)
+    moving = (csum[ends] - csum[ends - lengths]) / lengths
+    band = np.maximum(tolerance * abs(target), z * spread * np.sqrt(1.0 / lengths + 1.0 / len(tail)))
+    outside = np.nonzero(np.abs(moving - target) > band)[0]
     return 0 if len(outside) == 0 else int(outside[-1] + 1)
 
 
-def run_summary(aoi: np.ndarray, violation: np.ndarray) -> dict[str, float]:
+def run_summary(aoi: np.ndarray, violation: np.ndarray, lower_bound_aoi: np.ndarray) -> dict[str, float]:
+    """Summaries of a run's online episodes; convergence is read on AoI over the episode's lower bound."""
+    ratio = np.asarray(aoi, float) / np.maximum(np.asarray(lower_bound_aoi, float), 1e-9)
     return {"final_aoi": final_aoi(aoi), "final_violation_rate": final_violation_rate(violation),
-            "convergence_episode": float(convergence_episode(aoi))}
+            "convergence_episode": float(convergence_episode(ratio))}
+
+
+def evaluation_summary(rows: list[dict[str, float]]) -> dict[str, float]:
+    """The evaluation episodes' means (learning off, deterministic actions, their own users)."""
+    if not rows:
+        return {}
+    return {"eval_aoi": float(np.mean([r["aoi"] for r in rows])),
+            "eval_violation_rate": float(np.mean([r["violation"] for r in rows])),
+            "eval_energy_kj": float(np.mean([r["energy_kj"] for r in rows]))}

@@ -1,14 +1,16 @@
-"""The sequence models of APDT and DT in one file, to be read top to bottom.
+"""The sequence model of APDT and DT in one file, to be read top to bottom.
 
-Both read a `Window` of W slots (apdt/windows.py) and predict an action for every slot from the
-transformer's output at that slot's state token (the action token comes after it, so a slot's own
-action is never seen). They differ in what a slot is made of:
+`DecisionModel` reads a `Window` of W slots (apdt/windows.py) and predicts an action for every slot from
+the transformer's output at that slot's state token (the action token comes after it, so a slot's own
+action is never seen). Its settings say what a slot is made of:
 
 - APDT: four tokens (R-hat, C-hat, s, a), each kind with its own embedding. The state token is the
   attention pooling of the present users' (x, y, AoI) with the UAV position as the query (plus an
   embedding of the UAV position), so it has the same width for any number of users. A K-slot prompt
   of demonstration tokens, embedded by a second set of layers, is prepended.
 - DT: three tokens (R-hat, s, a); the state is the zero-padded flat vector (UAV, K_max user rows).
+- The ablations switch one of APDT's parts off: no prompt, no cost-to-go token, or the flat state in
+  place of the pooling.
 
 The user component a3 comes from one of two heads (config field `user_head`):
 - "scalar", the paper as written: a3 is the third output of the tanh action head and selects a row
@@ -31,11 +33,8 @@ from apdt.env.actions import row_centre
 from apdt.transformer import CausalTransformer, TransformerConfig
 from apdt.windows import Window
 
-APDT_TOKENS = ("return", "cost", "state", "action")
-"""The tokens of one APDT slot, in sequence order."""
-DT_TOKENS = ("return", "state", "action")
-"""The tokens of one DT slot, in sequence order."""
 USER_HEADS = ("scalar", "pointer")
+STATE_ENCODERS = ("pooling", "flat")
 
 
 @dataclass
@@ -121,72 +120,70 @@ def make_user_head(kind: str, d_model: int, d_k: int) -> nn.Module:
     return ScalarUserHead(d_model)
 
 
+def slot_tokens(cost_token: bool) -> tuple[str, ...]:
+    """The tokens of one slot, in sequence order: APDT's (R-hat, C-hat, s, a), or (R-hat, s, a)."""
+    return ("return", "cost", "state", "action") if cost_token else ("return", "state", "action")
+
+
 class SlotEmbedding(nn.Module):
-    """One APDT slot -> its 4 tokens (APDT_TOKENS), each plus the slot's timestep embedding."""
+    """One slot -> its tokens (`slot_tokens`), each plus the slot's timestep embedding. The state is
+    either the pooled users plus an embedding of the UAV position, or the zero-padded flat vector."""
 
-    def __init__(self, d_model: int, d_k: int, horizon: int) -> None:
-        super().__init__()
-        self.rtg, self.ctg = nn.Linear(1, d_model), nn.Linear(1, d_model)
-        self.state, self.uav = nn.Linear(d_k, d_model), nn.Linear(2, d_model)
-        self.action = nn.Linear(3, d_model)
-        self.time = nn.Embedding(horizon + 1, d_model)
-
-    def forward(self, w: Window, pooled: torch.Tensor) -> torch.Tensor:
-        """pooled (B, W, d_k) -> tokens (B, 4 W, d)."""
-        t = self.time(w.timesteps)
-        tokens = [self.rtg(w.rtg[..., None]), self.ctg(w.ctg[..., None]),
-                  self.state(pooled) + self.uav(w.uav), self.action(w.actions)]
-        return torch.stack([x + t for x in tokens], dim=2).flatten(1, 2)  # (B, W, 4, d) -> (B, 4 W, d)
-
-
-class APDTModel(nn.Module):
-    def __init__(self, d_model: int, d_k: int, head: str, transformer: TransformerConfig, horizon: int
-                 ) -> None:
-        super().__init__()
-        self.pool = UserPooling(d_k)
-        self.embed = SlotEmbedding(d_model, d_k, horizon)
-        self.embed_prompt = SlotEmbedding(d_model, d_k, horizon)
-        self.ln = nn.LayerNorm(d_model)
-        self.transformer = CausalTransformer(transformer)
-        self.user_head = make_user_head(head, d_model, d_k)
-
-    def forward(self, window: Window, prompt: Window | None = None) -> ModelOutput:
-        n = len(APDT_TOKENS)
-        pooled, weights = self.pool(window.uav, window.users, window.mask)  # (B, W, d_k), (B, W, K_max)
-        tokens = self.embed(window, pooled)                                 # (B, 4 W, d)
-        padding = window.padding.repeat_interleave(n, dim=1)                # (B, 4 W)
-        if prompt is not None:                                              # prompt: K slots, never padded
-            prompt_pooled = self.pool(prompt.uav, prompt.users, prompt.mask)[0]
-            prompt_tokens = self.embed_prompt(prompt, prompt_pooled)        # (B, 4 K, d)
-            tokens = torch.cat([prompt_tokens, tokens], dim=1)
-            padding = torch.cat([torch.zeros(prompt_tokens.shape[:2], dtype=torch.bool), padding], 1)
-        hidden = self.transformer(self.ln(tokens), padding)                 # (B, 4 (K +) W, d)
-        slots = hidden[:, -window.rtg.shape[1] * n:].unflatten(1, (-1, n))  # (B, W, 4, d)
-        state = slots[:, :, APDT_TOKENS.index("state")]                     # (B, W, d)
-        actions, row_logp = self.user_head(state, window.users, window.mask)
-        return ModelOutput(actions, row_logp, weights.detach())
-
-
-class DTModel(nn.Module):
-    def __init__(self, obs_dim: int, d_model: int, d_k: int, head: str, transformer: TransformerConfig,
-                 horizon: int) -> None:
+    def __init__(self, d_model: int, state_dim: int, pooled: bool, cost_token: bool, horizon: int) -> None:
         super().__init__()
         self.rtg = nn.Linear(1, d_model)
-        self.state = nn.Linear(obs_dim, d_model)
+        self.ctg = nn.Linear(1, d_model) if cost_token else None
+        self.state = nn.Linear(state_dim, d_model)
+        self.uav = nn.Linear(2, d_model) if pooled else None
         self.action = nn.Linear(3, d_model)
         self.time = nn.Embedding(horizon + 1, d_model)
+
+    def forward(self, w: Window, state: torch.Tensor) -> torch.Tensor:
+        """state (B, W, state_dim) -> tokens (B, n W, d) for n tokens per slot."""
+        t = self.time(w.timesteps)
+        state = self.state(state) if self.uav is None else self.state(state) + self.uav(w.uav)
+        tokens = [self.rtg(w.rtg[..., None])]
+        if self.ctg is not None:
+            tokens.append(self.ctg(w.ctg[..., None]))
+        tokens += [state, self.action(w.actions)]
+        return torch.stack([x + t for x in tokens], dim=2).flatten(1, 2)  # (B, W, n, d) -> (B, n W, d)
+
+
+class DecisionModel(nn.Module):
+    """APDT (pooling, cost token, prompt) and DT (flat state, no cost token, no prompt) are two settings
+    of this one model; the ablations are the settings in between."""
+
+    def __init__(self, *, d_model: int, d_k: int, user_head: str, state_encoder: str, cost_token: bool,
+                 prompt: bool, flat_dim: int, horizon: int, transformer: TransformerConfig) -> None:
+        super().__init__()
+        pooled = state_encoder == "pooling"
+        self.tokens = slot_tokens(cost_token)
+        self.pool = UserPooling(d_k) if pooled else None
+        state_dim = d_k if pooled else flat_dim
+        self.embed = SlotEmbedding(d_model, state_dim, pooled, cost_token, horizon)
+        self.embed_prompt = SlotEmbedding(d_model, state_dim, pooled, cost_token, horizon) if prompt else None
         self.ln = nn.LayerNorm(d_model)
         self.transformer = CausalTransformer(transformer)
-        self.user_head = make_user_head(head, d_model, d_k)
+        self.user_head = make_user_head(user_head, d_model, d_k)
+
+    def encode_state(self, w: Window) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """The state input of each slot (B, W, d_k or 2 + 3 K_max) and the pooling weights (B, W, K_max)."""
+        if self.pool is None:
+            return torch.cat([w.uav, w.users.flatten(2)], dim=2), None  # the zero-padded flat state
+        return self.pool(w.uav, w.users, w.mask)
 
     def forward(self, window: Window, prompt: Window | None = None) -> ModelOutput:
-        """DT has no prompt; `prompt` is accepted so that both models are called alike."""
-        n = len(DT_TOKENS)
-        flat = torch.cat([window.uav, window.users.flatten(2)], dim=2)     # (B, W, 2 + 3 K_max)
-        t = self.time(window.timesteps)                                     # (B, W, d)
-        tokens = torch.stack([self.rtg(window.rtg[..., None]) + t, self.state(flat) + t,
-                              self.action(window.actions) + t], dim=2).flatten(1, 2)  # (B, 3 W, d)
-        hidden = self.transformer(self.ln(tokens), window.padding.repeat_interleave(n, dim=1))
-        state = hidden.unflatten(1, (-1, n))[:, :, DT_TOKENS.index("state")]  # (B, W, d)
-        actions, row_logp = self.user_head(state, window.users, window.mask)
-        return ModelOutput(actions, row_logp, None)
+        """`prompt` (B, K slots, never padded) is read only by a model built with a prompt."""
+        n = len(self.tokens)
+        state, pooling = self.encode_state(window)
+        tokens = self.embed(window, state)                                  # (B, n W, d)
+        padding = window.padding.repeat_interleave(n, dim=1)                # (B, n W)
+        if self.embed_prompt is not None and prompt is not None:
+            prompt_tokens = self.embed_prompt(prompt, self.encode_state(prompt)[0])  # (B, n K, d)
+            tokens = torch.cat([prompt_tokens, tokens], dim=1)
+            padding = torch.cat([torch.zeros(prompt_tokens.shape[:2], dtype=torch.bool), padding], 1)
+        hidden = self.transformer(self.ln(tokens), padding)                 # (B, n (K +) W, d)
+        slots = hidden[:, -window.rtg.shape[1] * n:].unflatten(1, (-1, n))  # (B, W, n, d)
+        actions, row_logp = self.user_head(slots[:, :, self.tokens.index("state")], window.users,
+                                           window.mask)
+        return ModelOutput(actions, row_logp, None if pooling is None else pooling.detach())

@@ -18,7 +18,7 @@ import numpy as np
 from apdt.checkpoint import save_arrays
 from apdt.datasets import PROMPT_LEN, Dataset
 from apdt.decision import DecisionAgent, SequenceConfig
-from apdt.model import APDT_TOKENS, APDTModel
+from apdt.model import STATE_ENCODERS
 from apdt.registry import Observation, PretrainSetup, Transition
 from apdt.scenario import Scenario
 from apdt.windows import Window, prompt_segments, sample_windows
@@ -30,9 +30,13 @@ FINETUNE_EPISODES = 20
 
 @dataclass(frozen=True)
 class APDTConfig(SequenceConfig):
-    user_head: str = "pointer"
-    """'pointer' (this suite's extension: scores over the present users' rows) or 'scalar' (the paper:
-    a3 from the tanh action head); apdt/model.py."""
+    prompt: bool = True
+    """Prepend a K-slot prompt (the paper); False is the no-prompt ablation (K = 0)."""
+    cost_token: bool = True
+    """Give every slot a cost-to-go token C-hat (the paper); False is the ablation without it."""
+    state_encoder: str = "pooling"
+    """'pooling' (the paper's attention pooling of the users) or 'flat' (ablation: DT's zero-padded
+    flat state)."""
     prompt_buffer: int = 500
     """O: capacity of the online FIFO prompt buffer P'."""
     prompt_selection: str = "uniform"
@@ -54,34 +58,46 @@ class APDT(DecisionAgent):
     name = "apdt"
     config_cls = APDTConfig
     config: APDTConfig
-    uses_prompt = True
-    tokens_per_slot = len(APDT_TOKENS)
 
     def __init__(self, config: APDTConfig, scenario: Scenario, seed: int) -> None:
-        if config.prompt_selection not in PROMPT_SELECTIONS:
-            raise ValueError(f"{self.name}.config.prompt_selection={config.prompt_selection!r}: "
-                             "must be 'uniform' or 'return'")
+        for field, value, allowed in (("prompt_selection", config.prompt_selection, PROMPT_SELECTIONS),
+                                      ("state_encoder", config.state_encoder, STATE_ENCODERS)):
+            if value not in allowed:
+                raise ValueError(f"{self.name}.config.{field}={value!r}: must be one of "
+                                 f"{', '.join(map(repr, allowed))}")
         super().__init__(config, scenario, seed)
         self.prompts: collections.deque[Prompt] = collections.deque(maxlen=config.prompt_buffer)
         self.episode_prompt: Window | None = None
         self.recording: list[dict[str, np.ndarray]] = []
         self.attention: list[dict[str, np.ndarray]] = []
         self.own_episodes: list[Dataset] = []
-        self.learning = config.online_finetune_steps > 0
+        self.learning = True  # online it adapts P'; the harness turns this off to evaluate
 
-    def build_model(self) -> APDTModel:
-        c = self.config
-        return APDTModel(c.d_model, c.d_k, c.user_head, self.transformer_config, self.scenario.horizon)
+    @property
+    def uses_prompt(self) -> bool:  # type: ignore[override]
+        return self.config.prompt
+
+    @property
+    def cost_token(self) -> bool:  # type: ignore[override]
+        return self.config.cost_token
+
+    @property
+    def state_encoder(self) -> str:  # type: ignore[override]
+        return self.config.state_encoder
 
     # ------------------------------------------------------------------ offline: Algorithm 1
-    def sample_batch(self, data: Dataset, scenario: Scenario, size: int) -> tuple[Window, Window]:
+    def sample_batch(self, data: Dataset, scenario: Scenario, size: int) -> tuple[Window, Window | None]:
         batch, _ = super().sample_batch(data, scenario, size)
+        if not self.uses_prompt:
+            return batch, None
         starts = data.prompts[self.rng.integers(0, len(data.prompts), size)]
         return batch, prompt_segments(data, starts, scenario)[0].to_torch()
 
     def pretrain(self, setup: PretrainSetup) -> dict[str, float]:
         summary = super().pretrain(setup)
-        self.prompts.clear()  # P' starts from the pre-training prompts, an equal share per scenario
+        self.prompts.clear()
+        if not self.uses_prompt:
+            return summary  # P' starts from the pre-training prompts, an equal share per scenario
         for path in setup.datasets.values():
             data = Dataset.load(path)
             share = self.config.prompt_buffer // len(setup.datasets)
@@ -100,6 +116,9 @@ class APDT(DecisionAgent):
         return Window.stack([self.prompts[i].segment for i in picks]).to_torch()
 
     def begin_prompts(self, num_envs: int) -> None:
+        self.recording, self.attention = [], []
+        if not self.uses_prompt:
+            return
         if not self.prompts:
             raise RuntimeError("apdt: no prompts (pre-train first, or load a pre-trained checkpoint)")
         if self.config.prompt_selection == "return":
@@ -108,15 +127,15 @@ class APDT(DecisionAgent):
         else:
             picks = self.rng.integers(0, len(self.prompts), num_envs)
         self.episode_prompt = self.prompts_at(picks)
-        self.recording, self.attention = [], []
 
     def prompt_batch(self) -> Window | None:
         return self.episode_prompt
 
     def act(self, obs: Observation) -> np.ndarray:
         output = self.predict(obs)
-        self.attention.append({"weights": output.pooling[:, -1].numpy().copy(), "users": obs["users"],
-                               "mask": obs["mask"], "uav": obs["uav"]})
+        if output.pooling is not None:
+            self.attention.append({"weights": output.pooling[:, -1].numpy().copy(), "users": obs["users"],
+                                   "mask": obs["mask"], "uav": obs["uav"]})
         return self.take(output)
 
     def observe(self, transition: Transition) -> None:
@@ -129,12 +148,14 @@ class APDT(DecisionAgent):
     def end_episode(self) -> dict[str, float]:
         """Its own episode's K-slot segments, with the returns and costs to go it actually had, enter
         P'. With the online fine-tuning variant it then takes gradient steps on its recent episodes,
-        prompted from P'."""
+        prompted from P'. With learning off (evaluation) nothing changes."""
+        if not self.learning:
+            return {}
         episode = Dataset(**{k: np.stack([slot[k] for slot in self.recording], axis=1).astype(
             np.float32 if k != "mask" else bool) for k in self.recording[0]},
             prompts=np.zeros((0, 2), np.int64), meta={})
         first = np.arange(0, self.scenario.horizon - PROMPT_LEN + 1, PROMPT_LEN)
-        for e in range(episode.num_episodes):
+        for e in range(episode.num_episodes if self.uses_prompt else 0):
             self.add_prompts(episode, np.stack([np.full(len(first), e), first], axis=1), self.scenario)
         if self.config.online_finetune_steps == 0:
             return {}
@@ -143,8 +164,10 @@ class APDT(DecisionAgent):
         losses = []
         for _ in range(self.config.online_finetune_steps):
             batch = sample_windows(pool, self.rng, self.config.batch_size, self.config.context, self.scenario)
-            picks = self.rng.integers(0, len(self.prompts), self.config.batch_size)
-            losses.append(self.gradient_step(batch, self.prompts_at(picks)))
+            prompt = None
+            if self.uses_prompt:
+                prompt = self.prompts_at(self.rng.integers(0, len(self.prompts), self.config.batch_size))
+            losses.append(self.gradient_step(batch, prompt))
         return {"loss": float(np.mean(losses))}
 
     # ------------------------------------------------------------------ interpretability
@@ -159,6 +182,8 @@ class APDT(DecisionAgent):
 
     def artifacts(self, folder: Path) -> list[Path]:
         """A finished run keeps the pooling weights of its last episode (the report draws them)."""
+        if not self.attention:  # the flat-state ablation has no pooling
+            return []
         self.export_attention(folder / "attention.npz")
         return [folder / "attention.npz", folder / "attention.npz.json"]
 

@@ -149,22 +149,73 @@ _REGISTRY: dict[str, str] = {
 }
 
 
+#: Built-in variants: name -> (algorithm it is a setting of, config overrides). `apdt` and `dt` are the
+#: paper's; the pointer head is this suite's extension (apdt/model.py).
+_VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
+    "apdt-pointer": ("apdt", {"user_head": "pointer"}),
+    "dt-pointer": ("dt", {"user_head": "pointer"}),
+}
+
+
+def register_variant(name: str, algorithm: str, overrides: dict[str, Any]) -> None:
+    """Add a row that is `algorithm` with config `overrides` under its own name (an ablation, say);
+    `algorithm` may itself be a variant. The same definition again is a no-op; a taken name is refused."""
+    if name in _REGISTRY:
+        raise ValueError(f"variant {name!r}: already the name of an algorithm")
+    if _VARIANTS.get(name, (algorithm, overrides)) != (algorithm, overrides):
+        raise ValueError(f"variant {name!r}: already defined as {_VARIANTS[name]!r}")
+    if algorithm not in _REGISTRY and algorithm not in _VARIANTS:
+        raise ValueError(f"variant {name!r}: algorithm={algorithm!r} unknown")
+    build_config(algorithm_class(algorithm), {**variant_overrides(algorithm), **overrides})  # refuses typos
+    _VARIANTS[name] = (algorithm, dict(overrides))
+
+
+def base_algorithm(name: str) -> str:
+    """The registered algorithm a name runs: itself, or what its variant chain ends at."""
+    while name in _VARIANTS:
+        name = _VARIANTS[name][0]
+    return name
+
+
+def lineage(name: str) -> list[tuple[str, dict[str, Any]]]:
+    """(name, its own overrides) from the base algorithm (with {}) down to `name`."""
+    chain = [(name, {})]
+    while chain[-1][0] in _VARIANTS:
+        parent, overrides = _VARIANTS[chain[-1][0]]
+        chain[-1] = (chain[-1][0], overrides)
+        chain.append((parent, {}))
+    return chain[::-1]
+
+
+def variant_overrides(name: str) -> dict[str, Any]:
+    """The config overrides a name applies on top of its base algorithm's defaults ({} for an algorithm)."""
+    merged: dict[str, Any] = {}
+    for _, overrides in lineage(name):
+        merged.update(overrides)
+    return merged
+
+
 def register(name: str, target: str) -> None:
     """Add an algorithm: `target` is "module:Class" of an `Algorithm` subclass. Registering a name again
     with the same target is a no-op; a name that already names another target is refused."""
+    if name in _VARIANTS:
+        raise ValueError(f"algorithm {name!r}: already the name of a variant")
     if _REGISTRY.get(name, target) != target:
         raise ValueError(f"algorithm {name!r}: already registered as {_REGISTRY[name]!r}, not {target!r}")
     _REGISTRY[name] = target
 
 
 def names() -> list[str]:
-    return list(_REGISTRY)
+    """Every name `make` accepts: the algorithms, then the variants."""
+    return [*_REGISTRY, *_VARIANTS]
 
 
 def algorithm_class(name: str) -> type[Algorithm]:
-    if name not in _REGISTRY:
-        raise ValueError(f"algorithm={name!r}: unknown, choose one of {', '.join(_REGISTRY)}")
-    module, _, attr = _REGISTRY[name].partition(":")
+    """The class a name (algorithm or variant) runs."""
+    base = base_algorithm(name)
+    if base not in _REGISTRY:
+        raise ValueError(f"algorithm={name!r}: unknown, choose one of {', '.join(names())}")
+    module, _, attr = _REGISTRY[base].partition(":")
     return getattr(importlib.import_module(module), attr)
 
 
@@ -184,6 +235,10 @@ def build_config(cls: type[Algorithm], config: Any = None) -> Any:
 
 
 def make(name: str, config: Any = None, *, scenario: Scenario, seed: int = 0) -> Algorithm:
-    """Instantiate a registered algorithm for the scenario it will be deployed in."""
+    """Instantiate a registered algorithm or variant for the scenario it will be deployed in; a dict
+    `config` overrides the variant's own overrides, a config instance is taken as it is."""
     cls = algorithm_class(name)
+    overrides = variant_overrides(name)
+    if overrides and (config is None or isinstance(config, dict)):
+        config = {**overrides, **(config or {})}
     return cls(build_config(cls, config), scenario, seed)

@@ -139,9 +139,9 @@ def _run_sweeps(names: list[str], root: Path, resume: bool) -> int:
         raise UsageError(str(error)) from None
     status = 0
     for sweep, raw in loaded:
-        print(f"sweep {sweep.source}: experiment {sweep.experiment!r}, {len(sweep.algorithms)} algorithms x "
-              f"{len(sweep.densities)} densities x {len(sweep.seeds)} seeds, {sweep.online_episodes} online "
-              f"episodes each, results in {root}", flush=True)
+        print(f"sweep {sweep.source}: experiment {sweep.experiment!r}, {len(sweep.cells())} runs "
+              f"({len(sweep.algorithms)} algorithms, {len(sweep.densities)} densities, {len(sweep.seeds)} "
+              f"seeds), {sweep.online_episodes} online episodes each, results in {root}", flush=True)
         failed = run_sweep(sweep, raw, root, resume=resume, log=lambda line: print(line, flush=True))
         status = status or (1 if failed else 0)
     return status
@@ -223,6 +223,7 @@ def _ui(args: argparse.Namespace) -> int:
 def build_parser() -> argparse.ArgumentParser:
     from apdt import registry
     from apdt.scenario import PRESETS
+    from sweeps.spec import PROFILES
 
     parser = OneLineParser(prog="apdt", description="apdt-bench: re-run the APDT paper's experiments.")
     parser.add_argument("--results", metavar="DIR",
@@ -277,8 +278,9 @@ def build_parser() -> argparse.ArgumentParser:
     rep = verbs.add_parser("reproduce", help="the whole pipeline: data, pre-training, sweeps, report",
                            description="Every sweep of a profile, then its report (resumes what an earlier "
                                        "call left unfinished).")
-    rep.add_argument("--profile", default="quick", choices=["smoke", "quick", "paper"],
-                     help="budget profile (default: quick, <= 20 min on 2 cores)")
+    rep.add_argument("--profile", default="quick", choices=list(PROFILES),
+                     help="budget profile (default: quick, <= 20 min on 2 cores); ablation and sensitivity "
+                          "are the paper-budget ablation and oracle-data sweeps at rho = 20")
     rep.set_defaults(run=_reproduce)
 
     rpt = verbs.add_parser("report", help="build the PDF report from the results DB alone",

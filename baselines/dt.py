@@ -15,8 +15,6 @@ import numpy as np
 from apdt import registry
 from apdt.datasets import Dataset, collect
 from apdt.decision import DecisionAgent, SequenceConfig
-from apdt.features import flat_dim
-from apdt.model import DT_TOKENS, DTModel
 from apdt.registry import PretrainSetup
 from apdt.scenario import Scenario
 from apdt.seeding import derive_seed
@@ -37,7 +35,6 @@ class DT(DecisionAgent):
     name = "dt"
     config_cls = DTConfig
     config: DTConfig
-    tokens_per_slot = len(DT_TOKENS)
 
     def __init__(self, config: DTConfig, scenario: Scenario, seed: int) -> None:
         super().__init__(config, scenario, seed)
@@ -48,11 +45,6 @@ class DT(DecisionAgent):
                                     scenario=scenario, seed=seed)
         self.helper_episodes: list[Dataset] = []
         self.online_episode = 0
-
-    def build_model(self) -> DTModel:
-        c = self.config
-        return DTModel(flat_dim(self.scenario), c.d_model, c.d_k, c.user_head, self.transformer_config,
-                       self.scenario.horizon)
 
     def pretrain(self, setup: PretrainSetup) -> dict[str, float]:
         summary = super().pretrain(setup)

@@ -20,9 +20,10 @@ import numpy as np  # noqa: E402
 from matplotlib.backends.backend_pdf import PdfPages  # noqa: E402
 
 from apdt.results import ResultsDB  # noqa: E402
-from reports.claims import Claim, claims  # noqa: E402
+from reports.claims import COLUMNS, MIN_SEEDS, Claim, claims  # noqa: E402
 from reports.data import ReportError, Results, attention, load  # noqa: E402
-from reports.stats import bootstrap_ci, iqm, mean_band  # noqa: E402
+from reports.stats import bootstrap_ci, iqm, mean_band, paired_bootstrap  # noqa: E402
+from reports.tables import table_pages  # noqa: E402
 
 __all__ = ["ReportError", "build_report"]
 
@@ -32,13 +33,27 @@ PNG_METADATA = {"Software": None}
 
 
 COLORS = {"apdt": "tab:blue", "dt": "tab:orange", "sac-lag": "tab:green", "td3-lag": "tab:red",
-          "ipo": "tab:purple", "hover-oldest": "tab:brown", "fly-oldest": "tab:pink", "random": "tab:gray"}
+          "ipo": "tab:purple", "hover-oldest": "tab:brown", "fly-oldest": "tab:pink", "random": "tab:gray",
+          "apdt-pointer": "tab:cyan", "dt-pointer": "gold"}
+EXTRA_COLORS = ("tab:olive", "navy", "teal", "maroon", "darkkhaki", "slateblue", "sienna", "black")
 
 
-def _style(algorithm: str) -> dict:
-    """The same colour for a method on every figure; heuristics dashed."""
+def _style(algorithm: str, results: Results | None = None) -> dict:
+    """The same colour for a method on every figure (variants beyond the built-ins in a fixed order);
+    heuristics dashed, ablation variants dotted."""
     style = {"linestyle": "--", "linewidth": 1.0} if algorithm in HEURISTICS else {"linewidth": 1.6}
-    return {**style, "color": COLORS.get(algorithm, "tab:olive")}
+    if algorithm in COLORS:
+        return {**style, "color": COLORS[algorithm]}
+    others = sorted(a for a in (results.algorithms() if results else []) if a not in COLORS)
+    color = EXTRA_COLORS[others.index(algorithm) % len(EXTRA_COLORS)] if algorithm in others else "tab:olive"
+    return {**style, "linestyle": ":", "color": color}
+
+
+def _label(algorithm: str, results: Results) -> str:
+    """Legend name; the pointer head is this suite's extension, not the paper's, and says so."""
+    runs = [r for r in results.runs if r.algorithm == algorithm]
+    pointer = bool(runs) and runs[0].config.get("config", {}).get("user_head") == "pointer"
+    return f"{algorithm} (extension)" if pointer else algorithm
 
 
 def _fig3_density(results: Results) -> float:
@@ -47,54 +62,90 @@ def _fig3_density(results: Results) -> float:
     return wanted if wanted in densities else min(densities, key=lambda d: abs(d - wanted))
 
 
-def figure_curves(results: Results, density: float, key: str, ylabel: str, title: str,
-                  budget: float | None = None):
-    fig, ax = plt.subplots(figsize=(8, 5))
+def _integer_episodes(ax) -> None:
+    ax.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(integer=True))
+
+
+def _curves(ax, results: Results, density: float, values, ylabel: str) -> None:
+    """Mean over seeds and its 95 % band per episode, one line per algorithm; `values(run)` per episode."""
     for algorithm in results.algorithms():
         runs = results.select(algorithm, density)
         if not runs:
             continue
-        length = min(len(r.curves[key]) for r in runs)
-        mean, low, high = mean_band(np.stack([r.curves[key][:length] for r in runs]))
+        series = [values(r) for r in runs]
+        length = min(len(v) for v in series)
+        mean, low, high = mean_band(np.stack([v[:length] for v in series]))
         x = np.arange(1, length + 1)
-        (line,) = ax.plot(x, mean, label=f"{algorithm} (n={len(runs)})", **_style(algorithm))
+        (line,) = ax.plot(x, mean, label=f"{_label(algorithm, results)} (n={len(runs)})",
+                          **_style(algorithm, results))
         ax.fill_between(x, low, high, color=line.get_color(), alpha=0.15, linewidth=0)
-    if key == "aoi":
-        runs = [r for r in results.runs if r.density == density]
-        length = min(len(r.curves["lower_bound_aoi"]) for r in runs)
-        bound = np.mean([r.curves["lower_bound_aoi"][:length] for r in runs], axis=0)
-        ax.plot(np.arange(1, length + 1), bound, color="black", linestyle=":", label="lower bound")
-    if budget is not None:
-        ax.axhline(budget, color="red", linestyle=":", label=f"budget {budget:g} kJ")
-    ax.set(xlabel="online episode", ylabel=ylabel, title=title)
+    ax.set(xlabel="online episode", ylabel=ylabel)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, ncol=2)
+    _integer_episodes(ax)
+
+
+def _reference(results: Results, density: float) -> tuple[np.ndarray, np.ndarray]:
+    runs = [r for r in results.runs if r.density == density]
+    length = min(len(r.curves["lower_bound_aoi"]) for r in runs)
+    return np.arange(1, length + 1), np.mean([r.curves["lower_bound_aoi"][:length] for r in runs], axis=0)
+
+
+def figure_fig3(results: Results, density: float):
+    """Fig. 3 as the paper draws it (AoI per episode) and as AoI / lower bound per episode: every method
+    meets the same users at a seed, so the ratio removes the population's noise and shows learning."""
+    fig, (left, right) = plt.subplots(1, 2, figsize=(13, 5.2))
+    _curves(left, results, density, lambda r: r.curves["aoi"],
+            "episode mean AoI (mean over seeds, 95 % band)")
+    left.plot(*_reference(results, density), color="black", linestyle=":", label="lower bound")
+    left.set_title(f"Fig. 3: AoI per online episode at rho = {density:g}")
+    _curves(right, results, density,
+            lambda r: r.curves["aoi"] / np.maximum(r.curves["lower_bound_aoi"], 1e-9), "AoI / lower bound")
+    right.axhline(1.0, color="black", linestyle=":")
+    right.set_title("the same, over each episode's lower bound")
+    handles, labels = left.get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=min(6, len(labels)), fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0.12, 1, 1))
+    return fig
+
+
+def figure_energy(results: Results, density: float, budget: float):
+    fig, ax = plt.subplots(figsize=(11, 5.2))
+    _curves(ax, results, density, lambda r: r.curves["energy_kj"], "episode energy (kJ)")
+    ax.axhline(budget, color="red", linestyle=":", label=f"budget {budget:g} kJ")
+    ax.set_title(f"Energy per online episode at rho = {density:g}")
+    ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize=8, frameon=False)
     fig.tight_layout()
     return fig
 
 
 def figure_density(results: Results):
-    fig, ax = plt.subplots(figsize=(8, 5))
+    """Fig. 4 in both readings: the online phase's final AoI and the evaluation episodes' AoI."""
+    fig, axes = plt.subplots(1, 2, figsize=(13, 5.2), sharey=True)
     densities = results.densities()
-    for algorithm in results.algorithms():
-        xs, ys, lows, highs = [], [], [], []
-        for d in densities:
-            values = results.summary("final_aoi", algorithm, d)
-            if len(values):
-                low, high = bootstrap_ci(lambda s, k=(algorithm, d): s[k], {(algorithm, d): values})
-                xs.append(d), ys.append(float(iqm(values))), lows.append(low), highs.append(high)
-        if xs:
-            err = np.array([np.array(ys) - lows, np.array(highs) - ys])
-            ax.errorbar(xs, ys, yerr=np.maximum(err, 0), marker="o", capsize=3, label=algorithm,
-                        **_style(algorithm))
-    bound = [np.mean([r.curves["lower_bound_aoi"].mean() for r in results.runs if r.density == d])
-             for d in densities]
-    ax.plot(densities, bound, color="black", linestyle=":", marker="x", label="lower bound")
-    ax.set(xlabel="user density rho", ylabel="final AoI (IQM over seeds, 95 % CI)",
-           title="Fig. 4: final AoI against user density")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, ncol=2)
-    fig.tight_layout()
+    for ax, key, title in ((axes[0], "final_aoi", "final AoI of the online phase (the paper's)"),
+                           (axes[1], "eval_aoi", "evaluation: learning off, deterministic")):
+        for algorithm in results.algorithms():
+            xs, ys, lows, highs = [], [], [], []
+            for d in densities:
+                values = results.summary(key, algorithm, d)
+                values = values[np.isfinite(values)]
+                if len(values):
+                    low, high = bootstrap_ci(lambda s, k=(algorithm, d): s[k], {(algorithm, d): values})
+                    xs.append(d), ys.append(float(iqm(values))), lows.append(low), highs.append(high)
+            if xs:
+                err = np.array([np.array(ys) - lows, np.array(highs) - ys])
+                ax.errorbar(xs, ys, yerr=np.maximum(err, 0), marker="o", capsize=3,
+                            label=_label(algorithm, results), **_style(algorithm, results))
+        bound = [np.mean([r.curves["lower_bound_aoi"].mean() for r in results.runs if r.density == d])
+                 for d in densities]
+        ax.plot(densities, bound, color="black", linestyle=":", marker="x", label="lower bound")
+        ax.set(xlabel="user density rho", title=title)
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("AoI (IQM over seeds, 95 % CI)")
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=min(6, len(labels)), fontsize=8, frameon=False)
+    fig.suptitle("Fig. 4: AoI against user density")
+    fig.tight_layout(rect=(0, 0.12, 1, 1))
     return fig
 
 
@@ -111,22 +162,21 @@ def figure_attention(weights: np.ndarray, meta: dict):
     return fig
 
 
-def text_page(title: str, lines: list[str]):
-    fig = plt.figure(figsize=(11, 8.5))
-    fig.text(0.04, 0.96, title, fontsize=14, weight="bold", va="top")
-    # a monospace glyph takes up to ~0.75 em here: shrink wide tables to fit the ~10.4 in of the page
-    size = min(7.0, 10.4 * 72 / (0.75 * max((len(line) for line in lines), default=1)))
-    fig.text(0.04, 0.91, "\n".join(lines), fontsize=size, family="monospace", va="top")
-    return fig
-
-
 def _fmt(value: float, digits: int = 3) -> str:
     return "nan" if not np.isfinite(value) else f"{value:.{digits}f}"
 
 
 def claims_rows(table: list[Claim]) -> list[list[str]]:
-    return [[c.id, c.text, c.measured_as, _fmt(c.value), f"[{_fmt(c.low)}, {_fmt(c.high)}]", c.threshold,
-             c.verdict, c.note] for c in table]
+    return [[c.id, c.claim, c.measured_as, c.claimed, _fmt(c.value), _fmt(c.low), _fmt(c.high),
+             c.direction, c.verdict, str(c.seeds), c.note] for c in table]
+
+
+def _with_ci(values: np.ndarray, key: tuple[str, float]) -> str:
+    values = values[np.isfinite(values)]
+    if not len(values):
+        return "n/a"
+    low, high = bootstrap_ci(lambda s: s[key], {key: values})
+    return f"{_fmt(float(iqm(values)))} [{_fmt(low)}, {_fmt(high)}]"
 
 
 def density_rows(results: Results) -> list[list[str]]:
@@ -137,10 +187,8 @@ def density_rows(results: Results) -> list[list[str]]:
             if not runs:
                 continue
             cells = [f"{d:g}", algorithm, str(len(runs))]
-            for key in ("final_aoi", "final_violation_rate", "convergence_episode"):
-                values = results.summary(key, algorithm, d)
-                low, high = bootstrap_ci(lambda s, k=(algorithm, d): s[k], {(algorithm, d): values})
-                cells.append(f"{_fmt(float(iqm(values)))} [{_fmt(low)}, {_fmt(high)}]")
+            for key in ("final_aoi", "eval_aoi", "final_violation_rate", "convergence_episode"):
+                cells.append(_with_ci(results.summary(key, algorithm, d), (algorithm, d)))
             cells += [_fmt(results.final_mean("lower_bound_aoi", algorithm, d)),
                       _fmt(results.final_mean("energy_kj", algorithm, d), 2),
                       _fmt(results.final_mean("oldest_choice_fraction", algorithm, d), 2),
@@ -150,10 +198,39 @@ def density_rows(results: Results) -> list[list[str]]:
     return rows
 
 
-CLAIM_HEADER = ["id", "claim", "measured as", "value", "95% CI", "threshold", "verdict", "note"]
-DENSITY_HEADER = ["rho", "algorithm", "seeds", "final_aoi IQM [CI]", "final_violation_rate [CI]",
-                  "convergence_episode [CI]", "final lower bound", "final energy kJ", "oldest chosen",
-                  "just-served chosen", "wall s"]
+def _reference_row(name: str, names: list[str]) -> str | None:
+    """The row a variant modifies: the longest other row name it extends by '-suffix'."""
+    parents = [other for other in names if other != name and name.startswith(other + "-")]
+    return max(parents, key=len) if parents else None
+
+
+def ablation_rows(results: Results, density: float) -> list[list[str]]:
+    """Each variant against the row it modifies, paired by seed: 1 - AoI(reference) / AoI(variant) > 0
+    when the reference (with the mechanism the variant changes) has the lower AoI."""
+    rows = []
+    names = [a for a in results.algorithms() if results.select(a, density)]
+    for name in names:
+        reference = _reference_row(name, names)
+        if reference is None:
+            continue
+        for key in ("final_aoi", "eval_aoi"):
+            strata = {(a, density): results.by_seed(key, a, density) for a in (reference, name)}
+            value, low, high, seeds = paired_bootstrap(
+                lambda s, r=reference, n=name: 1.0 - s[(r, density)] / s[(n, density)], strata)
+            rows.append([name, reference, key, _fmt(value), f"[{_fmt(low)}, {_fmt(high)}]", str(seeds)])
+    return rows
+
+
+CLAIM_HEADER = list(COLUMNS)
+CLAIM_WIDTHS = [4, 22, 20, 12, 6, 6, 6, 13, 13, 5, 32]
+SUMMARY_HEADER = ["id", "claim", "value", "low", "high", "direction", "verdict", "seeds"]
+SUMMARY_WIDTHS = [4, 60, 7, 7, 7, 14, 14, 5]
+DENSITY_HEADER = ["rho", "algorithm", "seeds", "final_aoi IQM [CI]", "eval_aoi IQM [CI]",
+                  "final_violation_rate [CI]", "convergence_episode [CI]", "final lower bound",
+                  "final energy kJ", "oldest chosen", "just-served chosen", "wall s"]
+DENSITY_WIDTHS = [4, 14, 5, 20, 20, 20, 20, 7, 7, 7, 8, 6]
+ABLATION_HEADER = ["row", "reference", "metric", "1 - reference / row", "95% CI", "seeds"]
+ABLATION_WIDTHS = [28, 24, 10, 20, 20, 6]
 
 
 def _csv(path: Path, header: list[str], rows: list[list[str]]) -> None:
@@ -170,30 +247,51 @@ def _markdown(header: list[str], rows: list[list[str]]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _aligned(header: list[str], rows: list[list[str]], limit: int = 60) -> list[str]:
-    rows = [[cell[:limit] for cell in row] for row in [header, *rows]]
-    widths = [max(len(r[i]) for r in rows) for i in range(len(header))]
-    return ["  ".join(cell.ljust(w) for cell, w in zip(row, widths, strict=True)) for row in rows]
-
-
 def provenance(results: Results, uri: str) -> list[str]:
+    """A few lines: what ran, from which code, on which data."""
     tags = results.runs[0].tags
-    lines = [f"experiment: {results.experiment}", f"results DB: {uri}",
-             f"runs: {len(results.runs)} FINISHED (failed, killed and running runs are left out)",
-             f"git sha(s): {', '.join(sorted({r.git_sha for r in results.runs}))}",
+    data = results.runs[0].config.get("data", {})
+    lines = [f"experiment {results.experiment}: {len(results.runs)} FINISHED runs "
+             f"(failed, killed and running runs are left out); profile {tags.get('profile')}, preset "
+             f"{tags.get('preset')}, sweep file {tags.get('sweep_file')}",
+             f"git sha(s): {', '.join(sorted({r.git_sha for r in results.runs}))}; results DB: {uri}",
+             f"expert data: {data.get('expert', '?')}, {data.get('expert_steps', '?')} slots per training "
+             f"scenario, users {data.get('users', '?')}; datasets " + ", ".join(
+                 f"{k[15:]} {v[:12]}" for k, v in sorted(tags.items()) if k.startswith("dataset_sha256.")),
              "versions: " + ", ".join(f"{k[8:]} {v}" for k, v in sorted(tags.items())
-                                      if k.startswith("version.")),
-             "datasets: " + ", ".join(f"{k[15:]} {v[:16]}" for k, v in sorted(tags.items())
-                                      if k.startswith("dataset_sha256.")),
-             f"profile: {tags.get('profile')}, preset: {tags.get('preset')}, "
-             f"sweep file: {tags.get('sweep_file')}"]
+                                      if k.startswith("version."))]
     if results.duplicates:
-        lines.append(f"superseded by a newer run of the same cell, left out: {', '.join(results.duplicates)}")
-    header = f"{'run id':<32}  {'algorithm':<12} {'rho':>5} {'seed':>6}  {'config_hash':<16}  pretrain_key"
-    lines += ["", header]
-    lines += [f"{r.run_id}  {r.algorithm:<12} {r.density:>5g} {r.seed:>6}  {r.config_hash}  "
-              f"{r.tags.get('pretrain_key', '')}" for r in results.runs]
+        lines.append(f"{len(results.duplicates)} runs superseded by a newer run of the same cell are left "
+                     "out (appendix)")
     return lines
+
+
+def run_rows(results: Results) -> list[list[str]]:
+    return [[r.run_id, r.algorithm, f"{r.density:g}", str(r.seed), r.config_hash,
+             r.tags.get("pretrain_key", "")] for r in results.runs]
+
+
+def sensitivity_rows(results: Results, density: float) -> list[list[str]]:
+    """On oracle data: each sequence model's AoI against the oracle that made its data and the bound."""
+    expert = results.runs[0].config.get("data", {}).get("expert")
+    oracle = results.final_mean("aoi", expert, density) if results.select(expert, density) else float("nan")
+    rows = []
+    for name in results.algorithms():
+        runs = results.select(name, density)
+        if not runs or runs[0].tags.get("base_algorithm") not in ("apdt", "dt"):
+            continue
+        final = float(iqm(results.summary("final_aoi", name, density)))
+        bound = results.final_mean("lower_bound_aoi", name, density)
+        rows.append([name, _fmt(final), _with_ci(results.summary("eval_aoi", name, density), (name, density)),
+                     _fmt(oracle), _fmt(final / oracle if oracle else float("nan"), 2),
+                     _fmt(final / bound, 2), str(len(runs))])
+    return rows
+
+
+SENSITIVITY_HEADER = ["row", "final_aoi", "eval_aoi [CI]", "oracle's AoI", "/ oracle", "/ lower bound",
+                      "seeds"]
+SENSITIVITY_WIDTHS = [28, 10, 24, 12, 9, 13, 6]
+HEURISTIC_EXPERTS = ("hover-oldest", "fly-oldest", "paced-oldest", "random")
 
 
 def build_report(root: Path, experiment: str, log: Callable[[str], None] = print) -> Path:
@@ -206,37 +304,64 @@ def build_report(root: Path, experiment: str, log: Callable[[str], None] = print
     table = claims(results, d3)
     rows = claims_rows(table)
     per_density = density_rows(results)
+    ablations = ablation_rows(results, d3)
     _csv(out / "claims.csv", CLAIM_HEADER, rows)
     (out / "claims.md").write_text(f"# Claims of the paper, experiment `{experiment}`\n\n"
                                    + _markdown(CLAIM_HEADER, rows))
     _csv(out / "per_density.csv", DENSITY_HEADER, per_density)
     (out / "per_density.md").write_text(_markdown(DENSITY_HEADER, per_density))
-
-    pages = [("provenance", text_page(f"apdt-bench report: {experiment}", provenance(results, db.uri))),
-             ("fig3", figure_curves(results, d3, "aoi", "episode mean AoI (mean over seeds, 95 % band)",
-                                    f"Fig. 3: AoI per online episode at rho = {d3:g}")),
-             ("energy", figure_curves(results, d3, "energy_kj", "episode energy (kJ)",
-                                      f"Energy per online episode at rho = {d3:g}",
-                                      budget=results.budget_kj())),
-             ("fig4", figure_density(results)),
-             ("claims", text_page("Claims of the paper (C1-C6), 95 % stratified bootstrap CIs over seeds",
-                                  _aligned(CLAIM_HEADER, rows, limit=58) + ["", *_claims_footer()])),
-             ("per_density", text_page("Per-density results (IQM over seeds, 95 % CI)",
-                                       _aligned(DENSITY_HEADER, per_density)))]
+    summary = [[c.id, c.claim, _fmt(c.value), _fmt(c.low), _fmt(c.high), c.direction, c.verdict,
+                str(c.seeds)] for c in table]
+    preliminary = any(c.verdict == "preliminary" for c in table)
+    why = ([f"'preliminary': fewer than {MIN_SEEDS} seeds; the value and CI are shown, the note of the "
+            "claims page says what the verdict would read. The paper-scale profile runs 5 seeds."]
+           if preliminary else [])
+    pages = [("summary", table_pages(f"apdt-bench report: {experiment}", SUMMARY_HEADER, summary,
+                                     SUMMARY_WIDTHS, intro=provenance(results, db.uri) + why))]
+    pages += [("fig3", [figure_fig3(results, d3)]),
+              ("energy", [figure_energy(results, d3, results.budget_kj())]),
+              ("fig4", [figure_density(results)]),
+              ("claims", table_pages("Claims of the paper, 95 % paired bootstrap CIs over seeds",
+                                     CLAIM_HEADER, rows, CLAIM_WIDTHS, footer=_claims_footer())),
+              ("per_density", table_pages("Per-density results (IQM over seeds, 95 % CI)", DENSITY_HEADER,
+                                          per_density, DENSITY_WIDTHS))]
+    if ablations:
+        pages.append(("ablation", table_pages(
+            f"Ablations and variants at rho = {d3:g}: each row against the row it modifies", ABLATION_HEADER,
+            ablations, ABLATION_WIDTHS, intro=[
+                "Paired by seed. A positive value: the reference (with the part the row changes) has the "
+                "lower AoI. apdt-flat: the zero-padded flat state instead of the attention pooling (C7);",
+                "apdt-no-prompt: no prompt (C8); apdt-no-cost: no cost-to-go token; -pointer rows: this "
+                "suite's pointer user head instead of the paper's scalar a3 (an extension)."])))
+    expert = results.runs[0].config.get("data", {}).get("expert")
+    if expert in HEURISTIC_EXPERTS:
+        pages.append(("sensitivity", table_pages(
+            f"Data sensitivity: the sequence models on oracle data ({expert}) at rho = {d3:g}",
+            SENSITIVITY_HEADER, sensitivity_rows(results, d3), SENSITIVITY_WIDTHS, intro=[
+                f"Both models read the same datasets: {expert}'s demonstrations with the same action "
+                "noise, no expert training. A model far above the oracle here fails for itself, not for its "
+                "data."])))
     with tempfile.TemporaryDirectory() as scratch:
         found = attention(db, results, d3, Path(scratch))
     if found is not None:
-        pages.append(("attention", figure_attention(*found)))
+        pages.append(("attention", [figure_attention(*found)]))
+    else:
+        log("report: no attention page (no apdt run with pooling weights at the Fig. 3 density)")
+    run_header = ["run id", "algorithm", "rho", "seed", "config_hash", "pretrain_key"]
+    superseded = [f"superseded, left out: {', '.join(results.duplicates)}"] if results.duplicates else []
+    pages.append(("runs", table_pages("Appendix: the runs", run_header, run_rows(results),
+                                      [32, 26, 5, 5, 16, 16], footer=superseded)))
     pdf = out / "report.pdf"
     with PdfPages(pdf, metadata=PDF_METADATA) as document:
-        for name, fig in pages:
-            document.savefig(fig)
-            if name not in ("provenance", "claims", "per_density"):
-                fig.savefig(out / f"{name}.png", dpi=110, metadata=PNG_METADATA)
-            plt.close(fig)
+        for name, figures in pages:
+            for fig in figures:
+                document.savefig(fig)
+                if name in ("fig3", "energy", "fig4", "attention"):
+                    fig.savefig(out / f"{name}.png", dpi=110, metadata=PNG_METADATA)
+                plt.close(fig)
     for claim in table:
-        log(f"{claim.id} {claim.verdict:<13} value {_fmt(claim.value)} CI [{_fmt(claim.low)}, "
-            f"{_fmt(claim.high)}] ({claim.measured_as})")
+        log(f"{claim.id:<4} {claim.verdict:<13} value {_fmt(claim.value)} CI [{_fmt(claim.low)}, "
+            f"{_fmt(claim.high)}] {claim.direction} ({claim.measured_as})")
     return pdf
 
 
@@ -244,4 +369,3 @@ def _claims_footer() -> list[str]:
     from reports import claims as module
 
     return (module.__doc__ or "").strip().splitlines()
-

@@ -1,21 +1,26 @@
-"""The paper's claims C1-C6 (docs/protocol.md §5.2), each as a statistic of per-run summaries with a
-value, a 95 % stratified bootstrap CI over seeds and a verdict.
+"""The paper's claims (docs/protocol.md §5.2), each read as the paper states it, with a value, a 95 %
+paired bootstrap CI over seeds, a direction and a verdict.
 
-Verdict rule [decided], the same for every claim: each claim is a one-sided threshold on its statistic.
-It holds when the whole CI is on the claimed side, does not hold when the whole CI is on the other side,
-and is inconclusive otherwise, or when there are fewer than 2 seeds or a needed algorithm is missing.
-Convergence ratios (C1, C4) compare episodes to settle counting the first, convergence_episode + 1, so a
-run settled from its first episode gives a finite ratio.
-"About x" (C3) is read as "at least x / 2"; "meets the budget" (C5) as a final violation rate of at most
-10 % for APDT and each DRL method (the paper's methods; the heuristics are context, and `random` is not
-meant to meet anything). A convergence ratio (C1, C4) is inconclusive when either method's median run
-settles only in the last 10 % of its episodes: "not within the run" gives no ratio.
-"Best DRL" is the one of sac-lag, td3-lag, ipo with the lowest final AoI (IQM) at the Fig. 3 density.
+"APDT" is the paper's `apdt` (scalar user head); where `apdt-pointer` ran, its reading of the same
+claim is in the note. "Best DRL" is the one of sac-lag, td3-lag, ipo with the lowest final AoI (IQM) at
+the Fig. 3 density. The CI resamples seed indices, the same for every method of a statistic (seed s of
+every method meets the same users). Direction: the CI against the no-effect value (1 for a ratio, 0 for
+a reduction or a slope): "APDT better", "APDT worse" or "no difference". Verdicts [decided]:
+- C1, C2, C4, C6, C7, C8: holds when the whole CI is on the claimed side of its threshold, does not hold
+  when it is wholly on the other side, inconclusive otherwise.
+- C3 "about 8 %": holds when the CI lies within [0.04, 0.16], does not hold when it lies wholly outside
+  (the note says larger or smaller than claimed), inconclusive when it straddles a bound.
+- C5a: the largest final violation rate of APDT and every DRL method over all densities is at most 10 %;
+  C5b: DT's largest is above 10 %. C5a notes when the budget cannot discriminate (hover-oldest meets it
+  at the AoI floor).
+- Convergence (C1, C4) compares episodes to settle counting the first (convergence_episode + 1) and is
+  inconclusive when either method's median run settles only in the last 10 % of its episodes.
+- Fewer than 5 common seeds: the verdict reads "preliminary" and the note says what it would read.
+  A claim whose rows did not run is inconclusive.
 """
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -23,140 +28,259 @@ import numpy as np
 
 from apdt.metrics import VIOLATION_RATE_OK
 from reports.data import Results
-from reports.stats import bootstrap_ci, point, slope
+from reports.stats import paired_bootstrap, point, slope
 
 DRL = ("sac-lag", "td3-lag", "ipo")
 SETTLE_TAIL = 0.10
+MIN_SEEDS = 5
+"""Seeds below which every verdict reads `preliminary`."""
+C3_BAND = (0.04, 0.16)
+FLOOR_TOLERANCE = 0.05
+"""hover-oldest within this fraction of the lower bound counts as "at the floor" (C5a's note)."""
+POINTER = "apdt-pointer"
+ABLATIONS = {"C7": "flat", "C8": "no-prompt"}
+"""Suffix of the ablation row each claim compares with: `apdt-flat`, `apdt-no-prompt` (and the same
+for apdt-pointer); sweep files declare them in [variants]."""
+COLUMNS = ("id", "claim", "measured_as", "claimed", "value", "low", "high", "direction", "verdict",
+           "seeds", "note")
 
 
 @dataclass(frozen=True)
 class Claim:
     id: str
-    text: str
+    claim: str
     measured_as: str
+    claimed: str
     value: float
     low: float
     high: float
-    threshold: str
+    direction: str
     verdict: str
+    seeds: int
     note: str = ""
 
 
-def _verdict(low: float, high: float, holds: Callable[[float], bool], fails: Callable[[float], bool]) -> str:
-    if not (np.isfinite(low) and np.isfinite(high)):
-        return "inconclusive"
-    if holds(low) and holds(high):
-        return "holds"
-    if fails(low) and fails(high):
-        return "does not hold"
-    return "inconclusive"
+@dataclass(frozen=True)
+class Reading:
+    """One statistic read from strata of per-seed summaries."""
+
+    value: float
+    low: float
+    high: float
+    seeds: int
+
+    @classmethod
+    def of(cls, statistic: Callable, strata: dict) -> Reading:
+        return cls(*paired_bootstrap(statistic, strata))
 
 
-def _never_settles(results: Results, algorithm: str, density: float) -> bool:
-    """Its median run's convergence episode falls in the run's last SETTLE_TAIL (it never settled)."""
-    runs = results.select(algorithm, density)
-    if not runs:
-        return False
-    episodes = min(len(r.curves["aoi"]) for r in runs)
-    return float(np.median(results.summary("convergence_episode", algorithm, density))) > (
-        1.0 - SETTLE_TAIL) * episodes
+def one_sided(bar: float, strict: bool = False) -> Callable[[Reading], str]:
+    def verdict(r: Reading) -> str:
+        above = (lambda v: v > bar) if strict else (lambda v: v >= bar)
+        if above(r.low):
+            return "holds"
+        return "does not hold" if not above(r.high) else "inconclusive"
+    return verdict
 
 
-def best_drl(results: Results, density: float) -> str | None:
-    scores = {a: point(lambda s, a=a: s[(a, density)],
-                       {(a, density): results.summary("final_aoi", a, density)})
-              for a in DRL if results.select(a, density)}
-    return min(scores, key=scores.get) if scores else None
+def at_most(bar: float) -> Callable[[Reading], str]:
+    return lambda r: "holds" if r.high <= bar else "does not hold" if r.low > bar else "inconclusive"
 
 
-def _strata(results: Results, key: str, algorithms: list[str], densities: list[float]):
-    return {(a, d): results.summary(key, a, d) for a in algorithms for d in densities}
+def within(low: float, high: float) -> Callable[[Reading], str]:
+    def verdict(r: Reading) -> str:
+        if low <= r.low and r.high <= high:
+            return "holds"
+        return "does not hold" if r.high < low or r.low > high else "inconclusive"
+    return verdict
 
 
-def _claim(cid, text, measured, statistic, strata, threshold, holds, fails, note="") -> Claim:
-    seeds = min(len(v) for v in strata.values())  # the seeds of the strata this claim reads
-    if seeds == 0:  # some cell it needs has no finished run
-        nan = float("nan")
-        return Claim(cid, text, measured, nan, nan, nan, threshold, "inconclusive",
-                     (note + "; " if note else "") + "a needed cell has no finished run")
-    value = point(statistic, strata)
-    low, high = bootstrap_ci(statistic, strata)
-    verdict = _verdict(low, high, holds, fails)
-    if seeds < 2:
-        verdict, note = "inconclusive", (note + "; " if note else "") + "fewer than 2 seeds"
-    return Claim(cid, text, measured, value, low, high, threshold, verdict, note)
+def direction(r: Reading, no_effect: float | None) -> str:
+    if no_effect is None:
+        return "n/a"
+    if not (np.isfinite(r.low) and np.isfinite(r.high)):
+        return "n/a"
+    return "APDT better" if r.low > no_effect else "APDT worse" if r.high < no_effect else "no difference"
 
 
-def _missing(cid: str, text: str, measured: str, threshold: str, what: str) -> Claim:
+def _fmt(r: Reading) -> str:
+    return f"{r.value:.3f} [{r.low:.3f}, {r.high:.3f}], {r.seeds} seeds"
+
+
+class _Reader:
+    """The claims of one experiment: strata from its runs, one reading per statistic."""
+
+    def __init__(self, results: Results, density: float) -> None:
+        self.results, self.d = results, density
+        self.have = set(results.algorithms())
+
+    def strata(self, key: str, algorithms: list[str], densities: list[float] | None = None) -> dict:
+        return {(a, x): self.results.by_seed(key, a, x) for a in algorithms
+                for x in (densities or [self.d])}
+
+    def best_drl(self) -> str | None:
+        scores = {a: point(lambda s, a=a: s[(a, self.d)],
+                           {(a, self.d): self.results.summary("final_aoi", a, self.d)})
+                  for a in DRL if self.results.select(a, self.d)}
+        return min(scores, key=scores.get) if scores else None
+
+    def reduction(self, apdt: str, other: str) -> Reading:
+        d = self.d
+        return Reading.of(lambda s: 1.0 - s[(apdt, d)] / s[(other, d)],
+                          self.strata("final_aoi", [apdt, other]))
+
+    def speedup(self, apdt: str, other: str) -> Reading:
+        d = self.d
+        strata = {k: {s: v + 1.0 for s, v in per_seed.items()}
+                  for k, per_seed in self.strata("convergence_episode", [apdt, other]).items()}
+        return Reading.of(lambda s: s[(other, d)] / s[(apdt, d)], strata)
+
+    def growth(self, apdt: str, others: list[str]) -> Reading:
+        densities = self.results.densities()
+
+        def statistic(s):
+            return min(slope(densities, [1.0 - s[(apdt, x)] / s[(o, x)] for x in densities]) for o in others)
+        return Reading.of(statistic, self.strata("final_aoi", [apdt, *others], densities))
+
+    def worst_violation(self, methods: list[str]) -> Reading:
+        return Reading.of(lambda s: max(s.values()),
+                          self.strata("final_violation_rate", methods, self.results.densities()))
+
+    def never_settles(self, algorithm: str) -> bool:
+        """Its median run's convergence episode falls in the run's last SETTLE_TAIL (it never settled)."""
+        runs = self.results.select(algorithm, self.d)
+        episodes = min(len(r.curves["aoi"]) for r in runs)
+        median = float(np.median(self.results.summary("convergence_episode", algorithm, self.d)))
+        return median > (1.0 - SETTLE_TAIL) * episodes
+
+    def at_floor(self) -> bool:
+        """hover-oldest meets the budget at every density and its AoI is within FLOOR_TOLERANCE of the
+        lower bound at the Fig. 3 density: then a method can meet the budget without trying."""
+        if "hover-oldest" not in self.have:
+            return False
+        worst = max(float(np.max(self.results.summary("final_violation_rate", "hover-oldest", x)))
+                    for x in self.results.densities() if self.results.select("hover-oldest", x))
+        aoi = self.results.final_mean("aoi", "hover-oldest", self.d)
+        bound = self.results.final_mean("lower_bound_aoi", "hover-oldest", self.d)
+        return worst <= VIOLATION_RATE_OK and aoi <= (1.0 + FLOOR_TOLERANCE) * bound
+
+
+def _claim(cid: str, text: str, measured: str, claimed: str, reading: Reading, verdict: str, no_effect,
+           note: str = "") -> Claim:
+    notes = [note] if note else []
+    if not (np.isfinite(reading.low) and np.isfinite(reading.high)):
+        verdict = "inconclusive"
+        notes.append("no finite CI")
+    elif reading.seeds < MIN_SEEDS:
+        notes.insert(0, f"{reading.seeds} seed{'s' if reading.seeds != 1 else ''} (< {MIN_SEEDS}): would read '{verdict}'")
+        verdict = "preliminary"
+    return Claim(cid, text, measured, claimed, reading.value, reading.low, reading.high,
+                 direction(reading, no_effect), verdict, reading.seeds, "; ".join(notes))
+
+
+def _missing(cid: str, text: str, measured: str, claimed: str, what: str) -> Claim:
     nan = float("nan")
-    return Claim(cid, text, measured, nan, nan, nan, threshold, "inconclusive", f"no runs of {what}")
+    return Claim(cid, text, measured, claimed, nan, nan, nan, "n/a", "inconclusive", 0, f"no runs of {what}")
+
+
+TEXTS = {
+    "C1": ("APDT converges 4.5x faster than conventional DRL",
+           "(convergence_episode + 1) best DRL / APDT", ">= 4.5"),
+    "C2": ("APDT's average AoI is > 15 % lower than conventional DRL", "1 - final_aoi APDT / best DRL",
+           "> 0.15"),
+    "C3": ("APDT's average AoI is about 8 % lower than DT", "1 - final_aoi APDT / DT",
+           "about 0.08: CI within [0.04, 0.16]"),
+    "C4": ("APDT converges 2x faster than DT", "(convergence_episode + 1) DT / APDT", ">= 2"),
+    "C5a": ("after convergence APDT and every DRL method meet the energy budget",
+            "max final_violation_rate of APDT and the DRL methods, all densities", "<= 0.10"),
+    "C5b": ("DT, having no constraint mechanism, does not meet the budget",
+            "max final_violation_rate of DT, all densities", "> 0.10"),
+    "C6": ("APDT's advantage over DRL and DT grows with density",
+           "min over (best DRL, DT) of the slope of 1 - final_aoi APDT / other against rho", "> 0"),
+    "C7": ("the attention pooling lowers AoI (against the zero-padded flat state, all else equal)",
+           "1 - final_aoi APDT / APDT with the flat state (apdt-flat)", "> 0"),
+    "C8": ("the prompt lowers AoI (against no prompt, all else equal)",
+           "1 - final_aoi APDT / APDT without the prompt (apdt-no-prompt)", "> 0"),
+}
 
 
 def claims(results: Results, fig3_density: float) -> list[Claim]:
-    d = fig3_density
-    have = set(results.algorithms())
-    drl = best_drl(results, d)
-    out: list[Claim] = []
-    texts = {
-        "C1": ("APDT converges 4.5x faster than conventional DRL", "convergence_episode best DRL / APDT",
-               ">= 4.5"),
-        "C2": ("APDT's average AoI is > 15 % lower than conventional DRL", "1 - final_aoi APDT / best DRL",
-               "> 0.15"),
-        "C3": ("APDT's average AoI is ~ 8 % lower than DT", "1 - final_aoi APDT / DT", ">= 0.04"),
-        "C4": ("APDT converges 2x faster than DT", "convergence_episode DT / APDT", ">= 2"),
-        "C5": ("after convergence every method but DT meets the energy budget",
-               "max final_violation_rate of APDT and the DRL methods", "<= 0.10"),
-        "C6": ("APDT's advantage over DRL and DT grows with density",
-               "min slope over (best DRL, DT) of (final_aoi other - APDT) vs rho", "> 0"),
-    }
+    r = _Reader(results, fig3_density)
+    drl = r.best_drl()
+    pointer = POINTER in r.have and bool(results.select(POINTER, r.d))
+    out = []
 
-    def ratio(key, num, den):
-        # episodes to settle, counting the first: a run settled from its first episode takes 1, not 0
-        strata = {k: v + 1.0 for k, v in _strata(results, key, [num, den], [d]).items()}
-        return strata, lambda s: s[(num, d)] / s[(den, d)]
+    def pointer_note(read: Callable[[str], Reading]) -> str:
+        return f"{POINTER}: {_fmt(read(POINTER))}" if pointer else ""
 
-    def reduction(other):
-        strata = _strata(results, "final_aoi", ["apdt", other], [d])
-        return strata, lambda s: 1.0 - s[("apdt", d)] / s[(other, d)]
-
-    for cid, other, kind, bar in (("C1", drl, "ratio", 4.5), ("C2", drl, "reduction", 0.15),
-                                  ("C3", "dt", "reduction", 0.04), ("C4", "dt", "ratio", 2.0)):
-        text, measured, threshold = texts[cid]
-        if other is None or not results.select("apdt", d) or not results.select(other, d):
-            out.append(_missing(cid, text, measured, threshold, "apdt and " + (other or "a DRL method")))
+    for cid, other in (("C1", drl), ("C2", drl), ("C3", "dt"), ("C4", "dt")):
+        text, measured, claimed = TEXTS[cid]
+        if other is None or not results.select("apdt", r.d) or not results.select(other, r.d):
+            out.append(_missing(cid, text, measured, claimed, "apdt and " + (other or "a DRL method")))
             continue
-        strata, statistic = (ratio("convergence_episode", other, "apdt") if kind == "ratio"
-                             else reduction(other))
-        strict = cid == "C2"
-        claim = _claim(cid, text, measured + (f" ({other})" if cid in ("C1", "C2") else ""), statistic,
-                       strata, threshold, (lambda v, b=bar, s=strict: v > b if s else v >= b),
-                       (lambda v, b=bar, s=strict: v <= b if s else v < b))
-        unsettled = [a for a in (other, "apdt") if kind == "ratio" and _never_settles(results, a, d)]
-        if unsettled:  # a ratio of "not within the run" says nothing about speed
-            claim = dataclasses.replace(claim, verdict="inconclusive", note=(
-                f"{' and '.join(unsettled)} did not settle before the last {SETTLE_TAIL:.0%} of the run"))
-        out.append(claim)
+        measured = f"{measured} ({other})" if other != "dt" else measured
+        if cid in ("C1", "C4"):
+            reading = r.speedup("apdt", other)
+            rule, no_effect = one_sided(4.5 if cid == "C1" else 2.0), 1.0
+            note = pointer_note(lambda a, o=other: r.speedup(a, o))
+            unsettled = [a for a in (other, "apdt") if r.never_settles(a)]
+            claim = _claim(cid, text, measured, claimed, reading, rule(reading), no_effect, note)
+            if unsettled:  # a ratio of "not within the run" says nothing about speed
+                claim = _claim(cid, text, measured, claimed, reading, "inconclusive", no_effect,
+                               f"{' and '.join(unsettled)} did not settle before the last "
+                               f"{SETTLE_TAIL:.0%} of the run" + (f"; {note}" if note else ""))
+            out.append(claim)
+            continue
+        reading = r.reduction("apdt", other)
+        if cid == "C2":
+            out.append(_claim(cid, text, measured, claimed, reading, one_sided(0.15, strict=True)(reading),
+                              0.0, pointer_note(lambda a, o=other: r.reduction(a, o))))
+            continue
+        verdict = within(*C3_BAND)(reading)
+        size = ("larger than claimed" if reading.low > C3_BAND[1] else
+                "smaller than claimed" if reading.high < C3_BAND[0] else "")
+        out.append(_claim(cid, text, measured, claimed, reading, verdict, 0.0,
+                          "; ".join(x for x in (size, pointer_note(lambda a: r.reduction(a, "dt"))) if x)))
 
-    text, measured, threshold = texts["C5"]
-    methods = [a for a in ("apdt", *DRL) if a in have]
-    if not methods:
-        out.append(_missing("C5", text, measured, threshold, "apdt or a DRL method"))
+    text, measured, claimed = TEXTS["C5a"]
+    methods = [a for a in ("apdt", *DRL) if a in r.have]
+    if "apdt" not in r.have:
+        out.append(_missing("C5a", text, measured, claimed, "apdt"))
     else:
-        strata = _strata(results, "final_violation_rate", methods, results.densities())
-        out.append(_claim("C5", text, measured, lambda s: max(s.values()), strata, threshold,
-                          lambda v: v <= VIOLATION_RATE_OK, lambda v: v > VIOLATION_RATE_OK,
-                          note=f"{', '.join(methods)} over {len(results.densities())} densities"))
-
-    text, measured, threshold = texts["C6"]
-    densities = results.densities()
-    if "apdt" not in have or drl is None or "dt" not in have or len(densities) < 2:
-        out.append(_missing("C6", text, measured, threshold, "apdt, DT and a DRL method at 2+ densities"))
+        note = f"{', '.join(methods)} over {len(results.densities())} densities"
+        if r.at_floor():
+            note += ("; the budget cannot discriminate here: hover-oldest meets it at the AoI floor, so "
+                     "meeting it needs no trade-off")
+        reading = r.worst_violation(methods)
+        out.append(_claim("C5a", text, measured, claimed, reading, at_most(VIOLATION_RATE_OK)(reading), None,
+                          note))
+    text, measured, claimed = TEXTS["C5b"]
+    if "dt" not in r.have:
+        out.append(_missing("C5b", text, measured, claimed, "dt"))
     else:
-        strata = _strata(results, "final_aoi", ["apdt", drl, "dt"], densities)
+        reading = r.worst_violation(["dt"])
+        out.append(_claim("C5b", text, measured, claimed, reading,
+                          one_sided(VIOLATION_RATE_OK, strict=True)(reading), None))
 
-        def growth(s):
-            return min(slope(densities, [s[(o, x)] - s[("apdt", x)] for x in densities]) for o in (drl, "dt"))
+    text, measured, claimed = TEXTS["C6"]
+    if "apdt" not in r.have or drl is None or "dt" not in r.have or len(results.densities()) < 2:
+        out.append(_missing("C6", text, measured, claimed, "apdt, DT and a DRL method at 2+ densities"))
+    else:
+        reading = r.growth("apdt", [drl, "dt"])
+        note = "relative gap per unit of rho" + (
+            f"; {POINTER}: {_fmt(r.growth(POINTER, [drl, 'dt']))}" if POINTER in r.have else "")
+        out.append(_claim("C6", text, f"{measured} ({drl}, dt)", claimed, reading,
+                          one_sided(0.0, True)(reading), 0.0, note))
 
-        out.append(_claim("C6", text, measured + f" ({drl}, dt)", growth, strata, threshold,
-                          lambda v: v > 0, lambda v: v <= 0, note="AoI per user per unit of rho"))
+    for cid, suffix in ABLATIONS.items():
+        text, measured, claimed = TEXTS[cid]
+        ablated = f"apdt-{suffix}"
+        if not results.select("apdt", r.d) or not results.select(ablated, r.d):
+            out.append(_missing(cid, text, measured, claimed, f"apdt and {ablated} at rho = {r.d:g}"))
+            continue
+        reading = r.reduction("apdt", ablated)
+        pointer_ablated = f"{POINTER}-{suffix}"
+        note = (f"{POINTER} against {pointer_ablated}: {_fmt(r.reduction(POINTER, pointer_ablated))}"
+                if pointer and results.select(pointer_ablated, r.d) else "")
+        out.append(_claim(cid, text, measured, claimed, reading, one_sided(0.0, True)(reading), 0.0, note))
     return out

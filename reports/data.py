@@ -14,8 +14,10 @@ from apdt.results import ResultsDB
 
 CURVES = ("aoi", "energy_kj", "lower_bound_aoi", "violation", "oldest_choice_fraction",
           "repeat_choice_fraction")
-ORDER = ("apdt", "dt", "sac-lag", "td3-lag", "ipo", "hover-oldest", "fly-oldest", "random")
-SUMMARIES = ("final_aoi", "final_violation_rate", "convergence_episode", "wall_s", "pretrain_wall_s")
+ORDER = ("apdt", "apdt-pointer", "dt", "dt-pointer", "sac-lag", "td3-lag", "ipo", "hover-oldest",
+         "fly-oldest", "random")
+SUMMARIES = ("final_aoi", "final_violation_rate", "convergence_episode", "eval_aoi", "eval_violation_rate",
+             "eval_energy_kj", "wall_s", "pretrain_wall_s")
 
 
 class ReportError(ValueError):
@@ -50,6 +52,10 @@ class Results:
 
     def select(self, algorithm: str, density: float) -> list[Run]:
         return [r for r in self.runs if r.algorithm == algorithm and r.density == density]
+
+    def by_seed(self, key: str, algorithm: str, density: float) -> dict[int, float]:
+        """A run summary per seed (the pairing key: seed s of every method meets the same users)."""
+        return {r.seed: r.summary.get(key, np.nan) for r in self.select(algorithm, density)}
 
     def summary(self, key: str, algorithm: str, density: float) -> np.ndarray:
         return np.array([r.summary.get(key, np.nan) for r in self.select(algorithm, density)], float)

@@ -48,6 +48,30 @@ def bootstrap_ci(statistic: Callable[[Mapping[tuple[str, float], float]], float]
     return float(low), float(high)
 
 
+def paired_bootstrap(statistic: Callable[[Mapping[tuple[str, float], float]], float],
+                     strata: Mapping[tuple[str, float], Mapping[int, float]], reps: int = BOOTSTRAP_REPS,
+                     seed: int = 0) -> tuple[float, float, float, int]:
+    """(value, low, high, seeds) of `statistic` of the per-stratum IQMs, over the seeds every stratum
+    has, resampling seed indices once per draw for all strata together: seed s of every method meets the
+    same users, so the pairing is kept. NaN with no common seed."""
+    common = sorted(set.intersection(*(set(v) for v in strata.values()))) if strata else []
+    nan = float("nan")
+    if not common:
+        return nan, nan, nan, 0
+    keys = sorted(strata)
+    table = {k: np.array([strata[k][s] for s in common], float) for k in keys}
+    value = float(statistic({k: float(iqm(v)) for k, v in table.items()}))
+    picks = np.random.default_rng(seed).integers(0, len(common), size=(reps, len(common)))
+    draws = {k: iqm(v[picks], axis=1) for k, v in table.items()}
+    samples = np.array([statistic({k: float(draws[k][i]) for k in keys}) for i in range(reps)])
+    samples = samples[np.isfinite(samples)]
+    if len(samples) == 0:
+        return value, nan, nan, len(common)
+    tail = (1.0 - CI_LEVEL) / 2.0
+    low, high = np.quantile(samples, [tail, 1.0 - tail])
+    return value, float(low), float(high), len(common)
+
+
 def mean_band(curves: np.ndarray, reps: int = BOOTSTRAP_REPS, seed: int = 0
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per-episode mean over seeds (rows) and its 95 % bootstrap band."""

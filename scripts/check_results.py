@@ -1,5 +1,5 @@
 """Check what `apdt reproduce` left in a results folder: every grid cell FINISHED exactly once with every
-episode logged once, the tags of docs/protocol.md §6, and the report's files with the six claims. Used by
+episode logged once, the tags of docs/protocol.md §6, and the report's files with every claim. Used by
 CI after the smoke profile. Usage: python scripts/check_results.py RESULTS SWEEP (exit 1 with the reasons).
 """
 
@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 from apdt.results import RUN_TAGS, ResultsDB
+from reports.claims import TEXTS as CLAIM_IDS
 from sweeps.spec import load
 
 
@@ -18,7 +19,7 @@ def problems(root: Path, sweep_name: str) -> list[str]:
     db = ResultsDB.at(root)
     found: list[str] = []
     runs = db.runs(sweep.experiment)
-    expected = {f"{a}-rho{d:g}-s{s}" for a in sweep.algorithms for d in sweep.densities for s in sweep.seeds}
+    expected = {f"{a}-rho{d:g}-s{s}" for a, d, s in sweep.cells()}
     names = [r.info.run_name for r in runs]
     if sorted(names) != sorted(expected):
         found.append(f"FINISHED runs {sorted(names)} != grid {sorted(expected)}")
@@ -29,9 +30,14 @@ def problems(root: Path, sweep_name: str) -> list[str]:
         steps = [s for s, _ in db.history(run.info.run_id, "aoi")]
         if steps != list(range(sweep.online_episodes)):
             found.append(f"{run.info.run_name}: aoi logged at steps {steps}")
-        for key in ("final_aoi", "final_violation_rate", "convergence_episode", "wall_s"):
+        keys = ("final_aoi", "final_violation_rate", "convergence_episode", "wall_s")
+        if sweep.eval_episodes:
+            keys += ("eval_aoi", "eval_violation_rate", "eval_energy_kj")
+        for key in keys:
             if key not in run.data.metrics:
                 found.append(f"{run.info.run_name}: summary {key} missing")
+        if "base_algorithm" not in run.data.tags:
+            found.append(f"{run.info.run_name}: tag base_algorithm missing")
     folder = root / "reports" / sweep.experiment
     for name in ("report.pdf", "claims.csv", "claims.md", "fig3.png", "fig4.png", "energy.png"):
         if not (folder / name).is_file() or (folder / name).stat().st_size == 0:
@@ -39,7 +45,7 @@ def problems(root: Path, sweep_name: str) -> list[str]:
     if (folder / "claims.csv").is_file():
         with open(folder / "claims.csv") as handle:
             ids = [row["id"] for row in csv.DictReader(handle)]
-        if ids != ["C1", "C2", "C3", "C4", "C5", "C6"]:
+        if ids != list(CLAIM_IDS):
             found.append(f"claims.csv ids {ids}")
     return found
 

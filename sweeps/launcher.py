@@ -121,8 +121,7 @@ def _grid(sweep: Sweep, stage: str) -> list[dict[str, Any]]:
             c for c in pretraining if not pipeline.needs_datasets(c["algorithm"])]
     if stage == "pretrain":
         return [c for c in pretraining if pipeline.needs_datasets(c["algorithm"])]
-    return [{"algorithm": a, "density": d, "seed": s} for a in sweep.algorithms for d in sweep.densities
-            for s in sweep.seeds]
+    return [{"algorithm": a, "density": d, "seed": s} for a, d, s in sweep.cells()]
 
 
 def init_ray() -> None:

@@ -25,7 +25,7 @@ import numpy as np
 from apdt import registry
 from apdt.checkpoint import config_hash
 from apdt.experts import dataset_digests, dataset_path, expert_dataset, expert_settings
-from apdt.metrics import run_summary
+from apdt.metrics import evaluation_summary, run_summary
 from apdt.registry import Algorithm, PretrainSetup
 from apdt.results import ResultsDB, flatten_params, git_sha, package_versions
 from apdt.rollout import run_episodes
@@ -127,12 +127,14 @@ def run_identity(sweep: Sweep, cell: Cell, root: Path) -> tuple[str, dict[str, A
     algo_config = dataclasses.asdict(_build(sweep, cell.algorithm, cell.seed).config)
     config = {"experiment": sweep.experiment, "profile": sweep.profile, "preset": sweep.preset,
               "algorithm": cell.algorithm, "density": cell.density, "seed": cell.seed,
-              "online_episodes": sweep.online_episodes, "pretrain_key": pre_key,
+              "online_episodes": sweep.online_episodes, "eval_episodes": sweep.eval_episodes,
+              "pretrain_key": pre_key,
               "energy_budget_kj": sweep.scenario(cell.density).energy_budget_j / 1e3,
               "fig3_density": sweep.fig3_density,
               "data": dataclasses.asdict(sweep.data), "config": algo_config}
     key = config_hash(config)
-    tags = {"algorithm": cell.algorithm, "density": f"{cell.density:g}", "seed": str(cell.seed),
+    tags = {"algorithm": cell.algorithm, "base_algorithm": registry.base_algorithm(cell.algorithm),
+            "density": f"{cell.density:g}", "seed": str(cell.seed),
             "profile": sweep.profile, "git_sha": git_sha(), "config_hash": key,
             "dataset_sha256": config_hash(digests), "preset": sweep.preset, "pretrain_key": pre_key,
             "sweep_file": Path(sweep.source).name, **package_versions(),
@@ -214,11 +216,24 @@ def online_run(sweep: Sweep, cell: Cell, root: Path, db: ResultsDB, *,
         raise
 
 
+def evaluate(sweep: Sweep, cell: Cell, algo: Algorithm) -> dict[str, float]:
+    """After the online phase: `eval_episodes` with learning off and deterministic actions, on users of
+    their own seed role, the same for every method at a seed."""
+    if sweep.eval_episodes == 0:
+        return {}
+    algo.learning = False
+    rows = run_episodes(sweep.scenario(cell.density), algo, sweep.eval_episodes, seed=cell.seed,
+                        role="env:eval")
+    return evaluation_summary(rows)
+
+
 def _finish(db: ResultsDB, run_id: str, sweep: Sweep, cell: Cell, rows: list[dict[str, float]],
             pre_summary: dict[str, float], algo: Algorithm, root: Path) -> dict[str, float]:
-    aoi = np.array([r["aoi"] for r in rows])
-    summary = {**run_summary(aoi, np.array([r["violation"] for r in rows])),
-               "wall_s": rows[-1]["wall_s"], **pre_summary}
+    def column(key: str) -> np.ndarray:
+        return np.array([r[key] for r in rows])
+
+    summary = {**run_summary(column("aoi"), column("violation"), column("lower_bound_aoi")),
+               "wall_s": rows[-1]["wall_s"], **pre_summary, **evaluate(sweep, cell, algo)}
     _check_finite(summary, f"{cell.name} summary")
     db.log_summary(run_id, summary)
     folder = Path(root) / "runs" / run_id

@@ -19,7 +19,7 @@ from apdt import registry
 from apdt.scenario import PRESETS, Scenario
 
 SWEEPS_DIR = Path(__file__).resolve().parent
-PROFILES = ("smoke", "quick", "paper")
+PROFILES = ("smoke", "quick", "paper", "ablation", "sensitivity")
 
 
 class SweepError(ValueError):
@@ -68,8 +68,22 @@ class Sweep:
     """Retries of a crashed trial (from its last checkpoint)."""
     plugins: dict[str, str] = field(default_factory=dict)
     """Extra algorithms: name -> "module:Class", registered in the driver and in every trial."""
+    variants: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """Extra rows: name -> {algorithm = "...", config = {...}, densities = [...]}, registered like the
+    plugins; a variant takes its algorithm's `[config.<algorithm>]`, then its own overrides, then
+    `[config.<name>]`; `densities` (default: all of the sweep's) restricts where it runs."""
+    eval_episodes: int = 10
+    """Episodes after the online phase with learning off and deterministic actions (0: none)."""
     source: str = ""
     """The file this came from."""
+
+    def densities_of(self, algorithm: str) -> tuple[float, ...]:
+        only = self.variants.get(algorithm, {}).get("densities")
+        return self.densities if only is None else tuple(d for d in self.densities if d in only)
+
+    def cells(self) -> list[tuple[str, float, int]]:
+        """The online grid: (algorithm, density, seed) of every run."""
+        return [(a, d, s) for a in self.algorithms for d in self.densities_of(a) for s in self.seeds]
 
     def scenario(self, density: float) -> Scenario:
         return Scenario.preset(self.preset, density=density)
@@ -78,7 +92,13 @@ class Sweep:
         return tuple(Scenario.preset(self.preset, num_users=n) for n in self.data.users)
 
     def algorithm_config(self, name: str) -> dict[str, Any]:
-        return dict(self.config.get(name, {}))
+        """The overrides `registry.make(name, ...)` gets: down the variant chain from the base algorithm,
+        each name's `[config.<name>]` after that variant's own overrides."""
+        merged: dict[str, Any] = {}
+        for link, own in registry.lineage(name):
+            merged.update(own)
+            merged.update(self.config.get(link, {}))
+        return merged
 
     def as_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -155,6 +175,7 @@ def parse(raw: dict[str, Any], source: str = "<sweep>") -> Sweep:
         except (ImportError, AttributeError, ValueError) as error:
             raise SweepError(f"{where}.plugins.{name}: cannot import {target!r} ({error})") from None
     register_plugins(plugins)
+    variants = _variants(_typed(raw, "variants", dict, where, {}), f"{where}.variants")
     profile = _typed(raw, "profile", str, where)
     if profile not in PROFILES:
         raise SweepError(f"{where}.profile={profile!r}: choose one of {', '.join(PROFILES)}")
@@ -184,12 +205,19 @@ def parse(raw: dict[str, Any], source: str = "<sweep>") -> Sweep:
     episodes = _typed(raw, "online_episodes", int, where)
     if episodes < 1:
         raise SweepError(f"{where}.online_episodes={episodes}: must be >= 1")
+    eval_episodes = _typed(raw, "eval_episodes", int, where, 10)
+    if eval_episodes < 0:
+        raise SweepError(f"{where}.eval_episodes={eval_episodes}: must be >= 0")
     data = _data(_typed(raw, "data", dict, where, {}), f"{where}.data")
     tuned = _typed(raw, "tuned", str, where, None)
     config = _merged_config(raw, tuned, where)
     for key, low in (("checkpoint_every", 1), ("max_failures", 0)):
         if key in raw and not _int_at_least(raw[key], low):
             raise SweepError(f"{where}.{key}={raw[key]!r}: must be an integer >= {low}")
+    for name, spec in variants.items():
+        if set(spec.get("densities", densities)) - set(densities):
+            raise SweepError(f"{where}.variants.{name}.densities: must be among the densities "
+                             f"{list(densities)}")
     fig3 = float(_typed(raw, "fig3_density", (int, float), where, 20.0))
     if fig3 not in densities:
         raise SweepError(f"{where}.fig3_density={fig3:g}: must be one of the densities {list(densities)}")
@@ -198,14 +226,40 @@ def parse(raw: dict[str, Any], source: str = "<sweep>") -> Sweep:
         algorithms=algorithms, densities=densities, seeds=seeds, online_episodes=episodes, data=data,
         config=config, tuned=tuned, fig3_density=fig3,
         checkpoint_every=_typed(raw, "checkpoint_every", int, where, 10),
-        max_failures=_typed(raw, "max_failures", int, where, 2), plugins=plugins, source=source)
-    for name in {*algorithms, data.expert}:  # every config builds, or the sweep does not start
-        overrides = data.expert_config if name == data.expert and name not in algorithms else config.get(name)
+        max_failures=_typed(raw, "max_failures", int, where, 2), plugins=plugins, variants=variants,
+        eval_episodes=eval_episodes, source=source)
+    for name in sorted({*algorithms, data.expert}):  # every config builds, or the sweep does not start
+        overrides = (data.expert_config if name == data.expert and name not in algorithms
+                     else sweep.algorithm_config(name))
         try:
             registry.build_config(registry.algorithm_class(name), overrides or None)
         except (ValueError, TypeError) as error:
             raise SweepError(f"{where}.config.{name}: {error}") from None
     return sweep
+
+
+def _variants(raw: dict[str, Any], where: str) -> dict[str, dict[str, Any]]:
+    """`[variants.NAME]` tables of `algorithm = "..."` and an optional `config = {...}`, registered."""
+    out = {}
+    for name, spec in raw.items():
+        if not isinstance(spec, dict) or set(spec) - {"algorithm", "config", "densities"} \
+                or "algorithm" not in spec:
+            raise SweepError(f"{where}.{name}: expected a table with algorithm = \"...\" and optional "
+                             "config = {...}, densities = [...]")
+        if not isinstance(spec["algorithm"], str) or not isinstance(spec.get("config", {}), dict):
+            raise SweepError(f"{where}.{name}: algorithm must be a string and config a table")
+        densities = spec.get("densities")
+        if densities is not None and (not isinstance(densities, list) or not densities or not all(
+                isinstance(d, (int, float)) and not isinstance(d, bool) for d in densities)):
+            raise SweepError(f"{where}.{name}.densities={densities!r}: expected a non-empty list of numbers")
+        out[name] = {"algorithm": spec["algorithm"], "config": dict(spec.get("config", {}))}
+        if densities is not None:
+            out[name]["densities"] = [float(d) for d in densities]
+        try:
+            registry.register_variant(name, spec["algorithm"], out[name]["config"])
+        except (ValueError, TypeError) as error:
+            raise SweepError(f"{where}.{name}: {error}") from None
+    return out
 
 
 def _data(raw: dict[str, Any], where: str) -> DataSpec:

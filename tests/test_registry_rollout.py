@@ -62,8 +62,32 @@ def test_convergence_episode_and_final_window():
     # trailing 10-episode means reach 5 +- 5 % only once the window holds no 10: window ending at 29
     assert convergence_episode(aoi) == 29
     assert convergence_episode(np.full(30, 7.0)) == 0
-    summary = run_summary(aoi, np.r_[np.ones(90), np.zeros(10)])
+    # convergence is read on aoi / lower bound: a lower bound of 2.5 throughout gives the same episode
+    summary = run_summary(aoi, np.r_[np.ones(90), np.zeros(10)], np.full(100, 2.5))
     assert summary == {"final_aoi": 5.0, "final_violation_rate": 0.0, "convergence_episode": 29.0}
+
+
+def test_convergence_sees_learning_not_noise():
+    """i.i.d. noise around a constant settles within the first 10 % of the run; a run that improves
+    for half its episodes and then stays flat (with the same noise) settles near the half."""
+    for seed in range(5):
+        noise = np.random.default_rng(seed).normal(0.0, 0.15, 200)
+        assert convergence_episode(1.4 + noise) <= 20, seed
+        improving = np.r_[np.linspace(3.0, 1.4, 100), np.full(100, 1.4)] + noise
+        assert 80 <= convergence_episode(improving) <= 110, (seed, convergence_episode(improving))
+
+
+@pytest.mark.parametrize("density", [15.0, 20.0, 25.0])
+def test_hover_oldest_settles_at_once(density):
+    """Stationary and at the floor under `binding`: its ratio to the lower bound settles at episode 0,
+    although its AoI varies with the users of each episode."""
+    scenario = Scenario.preset("binding", density=density)
+    rows = run_episodes(scenario, registry.make("hover-oldest", scenario=scenario), 40, seed=0, num_envs=8)
+    aoi = np.array([r["aoi"] for r in rows])
+    assert aoi.std() / aoi.mean() > 0.02  # the population's noise is there ...
+    summary = run_summary(aoi, np.array([r["violation"] for r in rows]),
+                          np.array([r["lower_bound_aoi"] for r in rows]))
+    assert summary["convergence_episode"] == 0  # ... and the ratio sees through it
 
 
 def test_hover_oldest_is_round_robin_at_the_floor_under_paper_physics():
