@@ -172,7 +172,8 @@ def _claim(cid: str, text: str, measured: str, claimed: str, reading: Reading, v
         verdict = "inconclusive"
         notes.append("no finite CI")
     elif reading.seeds < MIN_SEEDS:
-        notes.insert(0, f"{reading.seeds} seed{'s' if reading.seeds != 1 else ''} (< {MIN_SEEDS}): would read '{verdict}'")
+        seeds = f"{reading.seeds} seed" + ("s" if reading.seeds != 1 else "")
+        notes.insert(0, f"{seeds} (< {MIN_SEEDS}): would read '{verdict}'")
         verdict = "preliminary"
     return Claim(cid, text, measured, claimed, reading.value, reading.low, reading.high,
                  direction(reading, no_effect), verdict, reading.seeds, "; ".join(notes))
