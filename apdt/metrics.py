@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 EPISODE_KEYS = ("aoi", "energy_kj", "violation", "energy_excess_kj", "served_fraction",
-                "lower_bound_aoi", "num_users_mean", "oldest_choice_fraction", "repeat_choice_fraction")
+                "oldest_first_aoi", "lower_bound_aoi", "num_users_mean", "oldest_choice_fraction",
+                "repeat_choice_fraction")
 SUMMARY_KEYS = ("final_aoi", "final_violation_rate", "convergence_episode", "eval_aoi",
                 "eval_violation_rate", "eval_energy_kj")
 VIOLATION_RATE_OK = 0.10
@@ -13,8 +14,9 @@ VIOLATION_RATE_OK = 0.10
 
 
 def episode_metrics(mean_aoi: np.ndarray, energy_j: np.ndarray, served: np.ndarray,
-                    num_users: np.ndarray, lower_bound_aoi: np.ndarray, budget_j: float,
-                    target: np.ndarray, target_oldest: np.ndarray) -> list[dict[str, float]]:
+                    num_users: np.ndarray, oldest_first_aoi: np.ndarray, budget_j: float,
+                    target: np.ndarray, target_oldest: np.ndarray,
+                    lower_bound_aoi: np.ndarray | None = None) -> list[dict[str, float]]:
     """Metrics of each env's episode from per-slot arrays of shape (num_envs, T).
 
     `served_fraction` counts served slots among the slots with at least one user present.
@@ -42,7 +44,8 @@ def episode_metrics(mean_aoi: np.ndarray, energy_j: np.ndarray, served: np.ndarr
         "violation": (total_j > budget_j).astype(float),
         "energy_excess_kj": np.maximum(total_j - budget_j, 0.0) / 1e3,
         "served_fraction": served_fraction,
-        "lower_bound_aoi": lower_bound_aoi.mean(axis=1),
+        "oldest_first_aoi": oldest_first_aoi.mean(axis=1),
+        **({} if lower_bound_aoi is None else {"lower_bound_aoi": lower_bound_aoi.mean(axis=1)}),
         "num_users_mean": num_users.mean(axis=1),
         "oldest_choice_fraction": share(target_oldest.astype(bool), num_users > 0),
         "repeat_choice_fraction": share(repeat, after_served),
@@ -80,8 +83,8 @@ def convergence_episode(values: np.ndarray, window: int = 10, tolerance: float =
     normal std, over sqrt 2: a slow trend or a sudden improvement barely moves it). A policy whose
     episodes vary by chance settles when it stops improving, not when its noise happens to be small.
 
-    Read on `aoi / lower_bound_aoi` (`run_summary`): every method meets the same users at a seed, and the
-    ratio removes most of the population's episode-to-episode variation."""
+    Read on `aoi / oldest_first_aoi` (`run_summary`): every method meets the same users at a seed, and
+    the ratio removes most of the population's episode-to-episode variation."""
     values = np.asarray(values, float)
     tail = values[-final_window(len(values)):]
     target = float(tail.mean())
@@ -97,9 +100,10 @@ def convergence_episode(values: np.ndarray, window: int = 10, tolerance: float =
     return 0 if len(outside) == 0 else int(outside[-1] + 1)
 
 
-def run_summary(aoi: np.ndarray, violation: np.ndarray, lower_bound_aoi: np.ndarray) -> dict[str, float]:
-    """Summaries of a run's online episodes; convergence is read on AoI over the episode's lower bound."""
-    ratio = np.asarray(aoi, float) / np.maximum(np.asarray(lower_bound_aoi, float), 1e-9)
+def run_summary(aoi: np.ndarray, violation: np.ndarray, oldest_first_aoi: np.ndarray) -> dict[str, float]:
+    """Summaries of a run's online episodes; convergence is read on AoI over the episode's oldest-first
+    reference (the same reference for every method)."""
+    ratio = np.asarray(aoi, float) / np.maximum(np.asarray(oldest_first_aoi, float), 1e-9)
     return {"final_aoi": final_aoi(aoi), "final_violation_rate": final_violation_rate(violation),
             "convergence_episode": float(convergence_episode(ratio))}
 

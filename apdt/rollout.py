@@ -20,7 +20,8 @@ def rollout(env: BatchedUavAoi, algo: Algorithm, seed: int | None = None) -> lis
     horizon, n = env.scenario.horizon, env.num_envs
     # (env, slot): each env's episode is one contiguous row, so its sums do not depend on the batch size
     trace = {k: np.zeros((n, horizon)) for k in ("mean_aoi", "energy_j", "served", "num_users",
-                                                 "lower_bound_aoi", "target", "target_oldest")}
+                                                 "oldest_first_aoi", "lower_bound_aoi", "target",
+                                                 "target_oldest")}
     for t in range(horizon):
         action = algo.act(obs)
         next_obs, reward, cost, truncated, info = env.step(action)
@@ -30,8 +31,9 @@ def rollout(env: BatchedUavAoi, algo: Algorithm, seed: int | None = None) -> lis
         obs = next_obs
     extras = algo.end_episode()
     rows = episode_metrics(trace["mean_aoi"], trace["energy_j"], trace["served"],
-                           trace["num_users"], trace["lower_bound_aoi"],
-                           env.scenario.energy_budget_j, trace["target"], trace["target_oldest"])
+                           trace["num_users"], trace["oldest_first_aoi"],
+                           env.scenario.energy_budget_j, trace["target"], trace["target_oldest"],
+                           trace["lower_bound_aoi"])
     for row, episode_seed in zip(rows, env.episode_seeds, strict=False):
         row.update(extras)
         row["env_seed"] = int(episode_seed)

@@ -54,24 +54,26 @@ def _simulate(args: argparse.Namespace) -> int:
           f"packet={scenario.packet_bits / 1e6:g} Mb, budget={scenario.energy_budget_j / 1e3:g} kJ) "
           f"seed={args.seed}")
     print(f"{'policy':>14} {'episode':>7} {'aoi':>8} {'energy_kj':>9} {'violation':>9} "
-          f"{'lower_bound':>11}")
+          f"{'oldest_first':>12} {'lower_bound':>11}")
     summary = []
     for name, algo in zip(policies, algos, strict=False):
         def show(j: int, row: dict[str, float], name: str = name) -> None:
             print(f"{name:>14} {j:>7d} {row['aoi']:>8.3f} {row['energy_kj']:>9.3f} "
-                  f"{int(row['violation']):>9d} {row['lower_bound_aoi']:>11.3f}", flush=True)
+                  f"{int(row['violation']):>9d} {row['oldest_first_aoi']:>12.3f} "
+                  f"{row['lower_bound_aoi']:>11.3f}", flush=True)
 
         rows = run_episodes(scenario, algo, args.episodes, seed=args.seed,
                             num_envs=args.num_envs, on_episode=show)
         summary.append((name, {k: np.array([r[k] for r in rows]) for k in rows[0]}))
 
     print(f"\nmean over {args.episodes} episodes (same users for every policy)")
-    print(f"{'policy':>14} {'aoi':>8} {'+-95%':>6} {'lower_bound':>11} {'aoi/bound':>9} "
+    print(f"{'policy':>14} {'aoi':>8} {'+-95%':>6} {'oldest_first':>12} {'aoi/ref':>7} {'lower_bound':>11} "
           f"{'energy_kj':>9} {'violation':>9} {'served':>7}")
     for name, m in summary:
         half = 1.96 * m["aoi"].std(ddof=1) / np.sqrt(len(m["aoi"])) if len(m["aoi"]) > 1 else 0.0
-        print(f"{name:>14} {m['aoi'].mean():>8.3f} {half:>6.3f} {m['lower_bound_aoi'].mean():>11.3f} "
-              f"{m['aoi'].mean() / m['lower_bound_aoi'].mean():>9.3f} {m['energy_kj'].mean():>9.3f} "
+        print(f"{name:>14} {m['aoi'].mean():>8.3f} {half:>6.3f} {m['oldest_first_aoi'].mean():>12.3f} "
+              f"{m['aoi'].mean() / m['oldest_first_aoi'].mean():>7.3f} {m['lower_bound_aoi'].mean():>11.3f} "
+              f"{m['energy_kj'].mean():>9.3f} "
               f"{m['violation'].mean():>9.2f} {m['served_fraction'].mean():>7.3f}")
     return 0
 

@@ -84,24 +84,32 @@ def _curves(ax, results: Results, density: float, values, ylabel: str) -> None:
     _integer_episodes(ax)
 
 
-def _reference(results: Results, density: float) -> tuple[np.ndarray, np.ndarray]:
+def _references(ax, results: Results, density: float) -> None:
+    """The oldest-first reference and the provable lower bound, per episode (the same users for all)."""
     runs = [r for r in results.runs if r.density == density]
-    length = min(len(r.curves["lower_bound_aoi"]) for r in runs)
-    return np.arange(1, length + 1), np.mean([r.curves["lower_bound_aoi"][:length] for r in runs], axis=0)
+    for key, style, label in (("oldest_first_aoi", ":", "oldest-first reference"),
+                              ("lower_bound_aoi", "-.", "lower bound (provable)")):
+        series = [r.curves[key] for r in runs if len(r.curves.get(key, ()))]
+        if series:
+            length = min(len(v) for v in series)
+            ax.plot(np.arange(1, length + 1), np.mean([v[:length] for v in series], axis=0), color="black",
+                    linestyle=style, linewidth=1.0, label=label)
 
 
 def figure_fig3(results: Results, density: float):
-    """Fig. 3 as the paper draws it (AoI per episode) and as AoI / lower bound per episode: every method
-    meets the same users at a seed, so the ratio removes the population's noise and shows learning."""
+    """Fig. 3 as the paper draws it (AoI per episode) and as AoI over the oldest-first reference per
+    episode: every method meets the same users at a seed, so the ratio removes the population's noise
+    and shows learning."""
     fig, (left, right) = plt.subplots(1, 2, figsize=(13, 5.2))
     _curves(left, results, density, lambda r: r.curves["aoi"],
             "episode mean AoI (mean over seeds, 95 % band)")
-    left.plot(*_reference(results, density), color="black", linestyle=":", label="lower bound")
+    _references(left, results, density)
     left.set_title(f"Fig. 3: AoI per online episode at rho = {density:g}")
     _curves(right, results, density,
-            lambda r: r.curves["aoi"] / np.maximum(r.curves["lower_bound_aoi"], 1e-9), "AoI / lower bound")
+            lambda r: r.curves["aoi"] / np.maximum(r.curves["oldest_first_aoi"], 1e-9),
+            "AoI / oldest-first reference")
     right.axhline(1.0, color="black", linestyle=":")
-    right.set_title("the same, over each episode's lower bound")
+    right.set_title("the same, over each episode's oldest-first reference")
     handles, labels = left.get_legend_handles_labels()
     fig.legend(handles, labels, loc="lower center", ncol=min(6, len(labels)), fontsize=8, frameon=False)
     fig.tight_layout(rect=(0, 0.12, 1, 1))
@@ -136,9 +144,11 @@ def figure_density(results: Results):
                 err = np.array([np.array(ys) - lows, np.array(highs) - ys])
                 ax.errorbar(xs, ys, yerr=np.maximum(err, 0), marker="o", capsize=3,
                             label=_label(algorithm, results), **_style(algorithm, results))
-        bound = [np.mean([r.curves["lower_bound_aoi"].mean() for r in results.runs if r.density == d])
-                 for d in densities]
-        ax.plot(densities, bound, color="black", linestyle=":", marker="x", label="lower bound")
+        for key, style, label in (("oldest_first_aoi", ":", "oldest-first reference"),
+                                  ("lower_bound_aoi", "-.", "lower bound (provable)")):
+            level = [np.mean([r.curves[key].mean() for r in results.runs if r.density == d
+                              and len(r.curves.get(key, ()))] or [np.nan]) for d in densities]
+            ax.plot(densities, level, color="black", linestyle=style, marker="x", linewidth=1.0, label=label)
         ax.set(xlabel="user density rho", title=title)
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("AoI (IQM over seeds, 95 % CI)")
@@ -189,7 +199,8 @@ def density_rows(results: Results) -> list[list[str]]:
             cells = [f"{d:g}", algorithm, str(len(runs))]
             for key in ("final_aoi", "eval_aoi", "final_violation_rate", "convergence_episode"):
                 cells.append(_with_ci(results.summary(key, algorithm, d), (algorithm, d)))
-            cells += [_fmt(results.final_mean("lower_bound_aoi", algorithm, d)),
+            cells += [_fmt(results.final_mean("oldest_first_aoi", algorithm, d)),
+                      _fmt(results.final_mean("lower_bound_aoi", algorithm, d)),
                       _fmt(results.final_mean("energy_kj", algorithm, d), 2),
                       _fmt(results.final_mean("oldest_choice_fraction", algorithm, d), 2),
                       _fmt(results.final_mean("repeat_choice_fraction", algorithm, d), 2),
@@ -226,9 +237,10 @@ CLAIM_WIDTHS = [4, 22, 20, 12, 6, 6, 6, 13, 13, 5, 32]
 SUMMARY_HEADER = ["id", "claim", "value", "low", "high", "direction", "verdict", "seeds"]
 SUMMARY_WIDTHS = [4, 60, 7, 7, 7, 14, 14, 5]
 DENSITY_HEADER = ["rho", "algorithm", "seeds", "final_aoi IQM [CI]", "eval_aoi IQM [CI]",
-                  "final_violation_rate [CI]", "convergence_episode [CI]", "final lower bound",
+                  "final_violation_rate [CI]", "convergence_episode [CI]", "oldest-first ref",
+                  "lower bound",
                   "final energy kJ", "oldest chosen", "just-served chosen", "wall s"]
-DENSITY_WIDTHS = [4, 14, 5, 20, 20, 20, 20, 7, 7, 7, 8, 6]
+DENSITY_WIDTHS = [4, 14, 5, 19, 19, 19, 19, 8, 7, 7, 7, 8, 5]
 ABLATION_HEADER = ["row", "reference", "metric", "1 - reference / row", "95% CI", "seeds"]
 ABLATION_WIDTHS = [28, 24, 10, 20, 20, 6]
 
@@ -281,14 +293,14 @@ def sensitivity_rows(results: Results, density: float) -> list[list[str]]:
         if not runs or runs[0].tags.get("base_algorithm") not in ("apdt", "dt"):
             continue
         final = float(iqm(results.summary("final_aoi", name, density)))
-        bound = results.final_mean("lower_bound_aoi", name, density)
+        reference = results.final_mean("oldest_first_aoi", name, density)
         rows.append([name, _fmt(final), _with_ci(results.summary("eval_aoi", name, density), (name, density)),
                      _fmt(oracle), _fmt(final / oracle if oracle else float("nan"), 2),
-                     _fmt(final / bound, 2), str(len(runs))])
+                     _fmt(final / reference, 2), str(len(runs))])
     return rows
 
 
-SENSITIVITY_HEADER = ["row", "final_aoi", "eval_aoi [CI]", "oracle's AoI", "/ oracle", "/ lower bound",
+SENSITIVITY_HEADER = ["row", "final_aoi", "eval_aoi [CI]", "oracle's AoI", "/ oracle", "/ oldest-first",
                       "seeds"]
 SENSITIVITY_WIDTHS = [28, 10, 24, 12, 9, 13, 6]
 HEURISTIC_EXPERTS = ("hover-oldest", "fly-oldest", "paced-oldest", "random")

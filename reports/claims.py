@@ -36,7 +36,7 @@ MIN_SEEDS = 5
 """Seeds below which every verdict reads `preliminary`."""
 C3_BAND = (0.04, 0.16)
 FLOOR_TOLERANCE = 0.05
-"""hover-oldest within this fraction of the lower bound counts as "at the floor" (C5a's note)."""
+"""hover-oldest within this fraction of the oldest-first reference counts as "at the floor" (C5a's note)."""
 POINTER = "apdt-pointer"
 ABLATIONS = {"C7": "flat", "C8": "no-prompt"}
 """Suffix of the ablation row each claim compares with: `apdt-flat`, `apdt-no-prompt` (and the same
@@ -155,13 +155,13 @@ class _Reader:
 
     def at_floor(self) -> bool:
         """hover-oldest meets the budget at every density and its AoI is within FLOOR_TOLERANCE of the
-        lower bound at the Fig. 3 density: then a method can meet the budget without trying."""
+        oldest-first reference at the Fig. 3 density: then a method can meet the budget without trying."""
         if "hover-oldest" not in self.have:
             return False
         worst = max(float(np.max(self.results.summary("final_violation_rate", "hover-oldest", x)))
                     for x in self.results.densities() if self.results.select("hover-oldest", x))
         aoi = self.results.final_mean("aoi", "hover-oldest", self.d)
-        bound = self.results.final_mean("lower_bound_aoi", "hover-oldest", self.d)
+        bound = self.results.final_mean("oldest_first_aoi", "hover-oldest", self.d)
         return worst <= VIOLATION_RATE_OK and aoi <= (1.0 + FLOOR_TOLERANCE) * bound
 
 

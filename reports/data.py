@@ -12,7 +12,7 @@ import numpy as np
 
 from apdt.results import ResultsDB
 
-CURVES = ("aoi", "energy_kj", "lower_bound_aoi", "violation", "oldest_choice_fraction",
+CURVES = ("aoi", "energy_kj", "oldest_first_aoi", "lower_bound_aoi", "violation", "oldest_choice_fraction",
           "repeat_choice_fraction")
 ORDER = ("apdt", "apdt-pointer", "dt", "dt-pointer", "sac-lag", "td3-lag", "ipo", "hover-oldest",
          "fly-oldest", "random")

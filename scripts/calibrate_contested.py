@@ -26,7 +26,7 @@ PREFERENCE = ("alhourani_urban", "alhourani_suburban", "alhourani_dense_urban", 
 def mean_metrics(scenario: Scenario, policy: str, episodes: int, seed: int) -> dict[str, float]:
     algo = registry.make(policy, scenario=scenario, seed=seed)
     rows = run_episodes(scenario, algo, episodes, seed=seed, num_envs=episodes)
-    return {k: float(np.mean([r[k] for r in rows])) for k in ("aoi", "energy_kj", "lower_bound_aoi")}
+    return {k: float(np.mean([r[k] for r in rows])) for k in ("aoi", "energy_kj", "oldest_first_aoi")}
 
 
 def evaluate(channel: str, packet_mb: float, episodes: int, seed: int) -> dict[str, float]:
@@ -34,7 +34,7 @@ def evaluate(channel: str, packet_mb: float, episodes: int, seed: int) -> dict[s
     hover = mean_metrics(scenario, "hover-oldest", episodes, seed)
     fly = mean_metrics(scenario, "fly-oldest", episodes, seed)
     budget_kj = scenario.energy_budget_j / 1e3
-    row = {"channel": channel, "packet_mb": packet_mb, "lower_bound": hover["lower_bound_aoi"],
+    row = {"channel": channel, "packet_mb": packet_mb, "lower_bound": hover["oldest_first_aoi"],
            "hover_aoi": hover["aoi"], "fly_aoi": fly["aoi"], "fly_energy_kj": fly["energy_kj"],
            "budget_kj": budget_kj}
     row["hover_over_bound"] = row["hover_aoi"] / row["lower_bound"] - 1.0

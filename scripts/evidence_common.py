@@ -15,7 +15,7 @@ HEURISTICS = ("random", "hover-oldest", "fly-oldest")
 def summary(rows: list[dict[str, float]]) -> dict[str, float]:
     """Means over the last LAST online episodes."""
     last = rows[-LAST:]
-    keys = ("aoi", "violation", "energy_kj", "lower_bound_aoi", "oldest_choice_fraction",
+    keys = ("aoi", "violation", "energy_kj", "oldest_first_aoi", "oldest_choice_fraction",
             "repeat_choice_fraction")
     return {k: float(np.mean([r[k] for r in last])) for k in keys}
 
@@ -35,5 +35,5 @@ def print_table(title: str, results: dict[str, dict[str, float]], last_column: s
     print("|---|---|---|---|---|---|---|---|---|")
     for name, r in results.items():
         print(f"| {name} | {r['aoi']:.2f} | {r['aoi'] / results['random']['aoi'] - 1:+.0%} "
-              f"| {r['aoi'] / r['lower_bound_aoi']:.2f} | {1 - r['violation']:.0%} | {r['energy_kj']:.2f} "
+              f"| {r['aoi'] / r['oldest_first_aoi']:.2f} | {1 - r['violation']:.0%} | {r['energy_kj']:.2f} "
               f"| {r['oldest_choice_fraction']:.0%} | {r['repeat_choice_fraction']:.0%} | {last_value(r)} |")

@@ -232,7 +232,7 @@ def _finish(db: ResultsDB, run_id: str, sweep: Sweep, cell: Cell, rows: list[dic
     def column(key: str) -> np.ndarray:
         return np.array([r[key] for r in rows])
 
-    summary = {**run_summary(column("aoi"), column("violation"), column("lower_bound_aoi")),
+    summary = {**run_summary(column("aoi"), column("violation"), column("oldest_first_aoi")),
                "wall_s": rows[-1]["wall_s"], **pre_summary, **evaluate(sweep, cell, algo)}
     _check_finite(summary, f"{cell.name} summary")
     db.log_summary(run_id, summary)

@@ -12,14 +12,14 @@ from apdt.scenario import Scenario
 def _mean(scenario: Scenario, policy: str, seed: int) -> dict[str, float]:
     rows = run_episodes(scenario, registry.make(policy, scenario=scenario, seed=seed), 30, seed=seed,
                         num_envs=30)
-    return {k: float(np.mean([r[k] for r in rows])) for k in ("aoi", "energy_kj", "lower_bound_aoi")}
+    return {k: float(np.mean([r[k] for r in rows])) for k in ("aoi", "energy_kj", "oldest_first_aoi")}
 
 
 @pytest.mark.parametrize("seed", [7, 2027])
 def test_contested_satisfies_i_ii_iii(seed):
     scenario = Scenario.preset("contested")
     hover, fly = _mean(scenario, "hover-oldest", seed), _mean(scenario, "fly-oldest", seed)
-    assert hover["aoi"] >= 1.15 * hover["lower_bound_aoi"]            # (i)
+    assert hover["aoi"] >= 1.15 * hover["oldest_first_aoi"]            # (i)
     assert fly["aoi"] < hover["aoi"]                                   # (ii)
     assert fly["energy_kj"] * 1e3 > Scenario.preset("binding").energy_budget_j  # (iii)
 

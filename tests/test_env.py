@@ -31,7 +31,7 @@ def test_round_robin_by_hand(static_three):
         assert info["required_bps"][0] == pytest.approx(30e6 / 5.0)
         assert truncated[0] == (t == 3)
     # oldest-first relaxation on the same users: 5/3, then 2, 2, 2
-    np.testing.assert_allclose(env.population.lower_bound[0], [5 / 3, 2, 2, 2])
+    np.testing.assert_allclose(env.population.oldest_first[0], [5 / 3, 2, 2, 2])
     assert info["energy_used_j"][0] == pytest.approx(1600.0)
     assert info["energy_left_j"][0] == pytest.approx(static_three.energy_budget_j - 1600.0)
     with pytest.raises(RuntimeError, match="reset"):
@@ -118,7 +118,7 @@ def test_common_random_numbers_users_ignore_the_actions():
     a, b = BatchedUavAoi(scenario, 3, seed=7), BatchedUavAoi(scenario, 3, seed=7)
     _episode(a, random_actions(1, (scenario.horizon, 3, 3)))
     _episode(b, random_actions(2, (scenario.horizon, 3, 3)))
-    for field in ("pos", "count", "uid", "prev_row", "arrivals", "departures", "lower_bound"):
+    for field in ("pos", "count", "uid", "prev_row", "arrivals", "departures", "oldest_first", "lower_bound"):
         np.testing.assert_array_equal(getattr(a.population, field), getattr(b.population, field))
     assert not np.array_equal(a.aoi, b.aoi)  # ... while what the UAV did differs
 

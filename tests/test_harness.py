@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import json
 from pathlib import Path
 
 import numpy as np
@@ -11,10 +12,10 @@ import pytest
 from apdt.checkpoint import IntegrityError, config_hash
 from apdt.results import ResultsDB, check_cluster, flatten_params, tracking_uri
 from reports.build import build_report
-from reports.claims import _verdict
+from reports.claims import Reading, at_most, one_sided, within
 from reports.data import ReportError
 from reports.data import load as load_results
-from reports.stats import bootstrap_ci, iqm, slope
+from reports.stats import bootstrap_ci, iqm, paired_bootstrap, slope
 from sweeps import pipeline
 from sweeps.spec import SweepError, load, parse
 
@@ -129,17 +130,35 @@ def test_iqm_and_bootstrap_against_hand_values():
     assert slope([15, 20, 25], [1.0, 2.0, 3.0]) == pytest.approx(0.2)
 
 
-def test_verdicts():
-    def above(v):
-        return v >= 2
+def test_verdict_rules():
+    def r(low, high):
+        return Reading(0.5 * (low + high), low, high, 5)
 
-    def below(v):
-        return v < 2
+    assert one_sided(2.0)(r(2.0, 3.0)) == "holds"           # ">= 2": the CI's low end on the bar
+    assert one_sided(2.0, strict=True)(r(2.0, 3.0)) == "inconclusive"
+    assert one_sided(2.0)(r(0.5, 1.9)) == "does not hold"
+    assert one_sided(2.0)(r(1.5, 2.5)) == "inconclusive"
+    assert at_most(0.1)(r(0.0, 0.1)) == "holds" and at_most(0.1)(r(0.2, 0.3)) == "does not hold"
+    about = within(0.04, 0.16)  # C3, "about 8 %", read two-sided
+    assert about(r(0.05, 0.12)) == "holds"
+    assert about(r(0.45, 0.60)) == "does not hold"  # a 52 % gap is not "about 8 %"
+    assert about(r(0.00, 0.03)) == "does not hold"
+    assert about(r(0.10, 0.20)) == "inconclusive"
 
-    assert _verdict(2.1, 3.0, above, below) == "holds"
-    assert _verdict(0.5, 1.9, above, below) == "does not hold"
-    assert _verdict(1.5, 2.5, above, below) == "inconclusive"
-    assert _verdict(float("nan"), 2.5, above, below) == "inconclusive"
+
+def test_paired_bootstrap_keeps_the_seeds_together():
+    """Seed s of both methods meets the same users: with b = a + 1 per seed, every paired resample has
+    IQM(b) - IQM(a) = 1 exactly, so the CI has no width, although each method alone varies a lot."""
+    a = {s: float(v) for s, v in enumerate([10.0, 20.0, 30.0, 40.0, 50.0])}
+    strata = {("a", 1.0): a, ("b", 1.0): {s: v + 1.0 for s, v in a.items()}}
+    value, low, high, seeds = paired_bootstrap(lambda s: s[("b", 1.0)] - s[("a", 1.0)], strata)
+    assert (value, low, high, seeds) == (pytest.approx(1.0), pytest.approx(1.0), pytest.approx(1.0), 5)
+    unpaired = bootstrap_ci(lambda s: s[("b", 1.0)] - s[("a", 1.0)],
+                            {k: np.array(list(v.values())) for k, v in strata.items()})
+    assert unpaired[1] - unpaired[0] > 10  # resampled apart, the same data say almost nothing
+    only_common = paired_bootstrap(lambda s: s[("a", 1.0)], {("a", 1.0): {0: 1.0, 1: 3.0},
+                                                             ("b", 1.0): {1: 5.0}})
+    assert only_common[0] == 3.0 and only_common[3] == 1  # seeds that not every stratum has are left out
 
 
 # ---------------------------------------------------------------------------------------------- online runs
@@ -249,74 +268,101 @@ def test_the_report_is_built_from_the_db_and_byte_identical_when_rebuilt(tmp_pat
     build_report(root, "tiny", log=quiet)
     assert {p.name: p.read_bytes() for p in folder.iterdir()} == first
     claims = (folder / "claims.csv").read_text().splitlines()
-    assert [line.split(",")[0] for line in claims[1:]] == ["C1", "C2", "C3", "C4", "C5", "C6"]
+    assert [line.split(",")[0] for line in claims[1:]] == ["C1", "C2", "C3", "C4", "C5a", "C5b", "C6", "C7",
+                                                           "C8"]
     assert "no runs of apdt" in claims[1]
 
 
-def _synthetic(final: dict[str, tuple[float, float]], convergence: dict[str, float], episodes: int = 50):
-    """Results with 2 seeds per (algorithm, density in {15, 20}): final_aoi per seed as given at rho 20
-    and 2 more at rho 15."""
+def _synthetic(final: dict[str, tuple[float, ...]], convergence: dict[str, float], episodes: int = 50):
+    """Results with a run per seed of every (algorithm, density in {15, 20}): final_aoi per seed as
+    given at rho 20, one less at rho 15."""
     from reports.data import Results, Run
 
     runs = []
     for algorithm, values in final.items():
-        for density, shift in ((15.0, -2.0), (20.0, 0.0)):
+        for density, shift in ((15.0, -1.0), (20.0, 0.0)):
             for seed, value in enumerate(values):
                 summary = {"final_aoi": value + shift, "final_violation_rate": 0.0,
                            "convergence_episode": convergence[algorithm]}
-                curves = {k: np.zeros(episodes) for k in ("aoi", "energy_kj", "lower_bound_aoi", "violation")}
+                curves = {k: np.zeros(episodes)
+                          for k in ("aoi", "energy_kj", "oldest_first_aoi", "violation")}
                 runs.append(Run(f"{algorithm}{density}{seed}", algorithm, density, seed, "h", "sha", summary,
                                 curves, {"energy_budget_kj": 46.75}, {}))
     return Results("synthetic", runs)
 
 
-def test_claims_against_hand_values():
+FINAL = {"apdt": (8.0, 9.0, 10.0), "dt": (10.0, 11.0, 12.0), "sac-lag": (10.0, 10.0, 11.5),
+         "td3-lag": (14.0, 15.0, 16.0), "ipo": (13.0, 14.0, 15.0)}
+SETTLE = {"apdt": 4.0, "dt": 9.0, "sac-lag": 24.0, "td3-lag": 30.0, "ipo": 40.0}
+
+
+def test_claims_end_to_end_on_a_real_db(tmp_path):
+    """Runs with spread logged through the results DB (3 seeds, 2 densities, one superseded duplicate),
+    the report built, claims.csv against values and verdicts worked out by hand (FINAL, SETTLE):
+    C1 (24 + 1) / (4 + 1) = 5, every resample the same: holds. C2 1 - 9 / 10.5 = 0.1429 with per-seed
+    ratios 0.2, 0.1, 0.13: the CI straddles 0.15. C3 1 - 9 / 11 = 0.1818, every paired resample within
+    [1 - 10/12, 1 - 8/10] = [0.167, 0.2], wholly above 0.16: does not hold, larger than claimed. C4 10 / 5
+    = 2: holds. C5a violation 0: holds; C5b: does not hold. C6 the relative gaps shrink from rho 15 to
+    20 (DT: 0.2 -> 0.1818): the slope (0.1818 - 0.2) / 5 = -0.00364, does not hold. With 3 seeds every
+    verdict reads preliminary and the note says what it would read."""
+    import csv
+
+    from reports.claims import COLUMNS
+
+    root = tmp_path / "results"
+    db = ResultsDB.at(root)
+    db.experiment_id("e2e")
+    config = {"energy_budget_kj": 46.75, "fig3_density": 20.0, "data": {"expert": "td3-lag"}}
+
+    def log(algorithm, density, seed, final):
+        tags = {"algorithm": algorithm, "base_algorithm": algorithm, "density": f"{density:g}",
+                "seed": str(seed), "config_hash": f"{algorithm}{density}{seed}{final}"}
+        run = db.start_run("e2e", f"{algorithm}-{density}-{seed}", tags, {"config_full": json.dumps(config)})
+        db.log_rows(run, [(j, {"aoi": final, "energy_kj": 40.0, "oldest_first_aoi": 5.0,
+                               "lower_bound_aoi": 4.0, "violation": 0.0}) for j in range(50)])
+        db.log_summary(run, {"final_aoi": final, "final_violation_rate": 0.0,
+                             "convergence_episode": SETTLE[algorithm], "eval_aoi": final})
+        db.finish(run)
+
+    log("apdt", 20.0, 0, 100.0)  # superseded by the run of the same cell logged after it
+    for algorithm, values in FINAL.items():
+        for density, shift in ((15.0, -1.0), (20.0, 0.0)):
+            for seed, value in enumerate(values):
+                log(algorithm, density, seed, value + shift)
+    build_report(root, "e2e", log=quiet)
+    with open(root / "reports" / "e2e" / "claims.csv") as handle:
+        reader = csv.DictReader(handle)
+        assert tuple(reader.fieldnames) == COLUMNS
+        rows = {row["id"]: row for row in reader}
+    assert list(rows) == ["C1", "C2", "C3", "C4", "C5a", "C5b", "C6", "C7", "C8"]
+    expected = {"C1": (5.0, "holds"), "C2": (1 - 9 / 10.5, "inconclusive"),
+                "C3": (1 - 9 / 11, "does not hold"), "C4": (2.0, "holds"), "C5a": (0.0, "holds"),
+                "C5b": (0.0, "does not hold"), "C6": ((1 - 9 / 11 - 0.2) / 5, "does not hold")}
+    for cid, (value, would) in expected.items():
+        row = rows[cid]
+        assert float(row["value"]) == pytest.approx(value, abs=1e-3), cid
+        assert row["verdict"] == "preliminary" and row["seeds"] == "3", cid
+        assert f"would read '{would}'" in row["note"], (cid, row["note"])
+    assert float(rows["C2"]["low"]) < 0.15 < float(rows["C2"]["high"])  # straddles its threshold
+    assert float(rows["C3"]["low"]) >= 1 - 10 / 12 - 1e-9 and float(rows["C3"]["high"]) <= 0.2 + 1e-9
+    assert "larger than claimed" in rows["C3"]["note"]
+    assert rows["C1"]["direction"] == "APDT better" and rows["C6"]["direction"] == "APDT worse"
+    assert rows["C7"]["verdict"] == "inconclusive" and "no runs of apdt and apdt-flat" in rows["C7"]["note"]
+
+
+def test_claims_with_five_seeds_give_verdicts():
     from reports.claims import claims
 
-    results = _synthetic({"apdt": (8.0, 8.0), "dt": (10.0, 10.0), "td3-lag": (12.0, 12.0),
-                          "sac-lag": (11.0, 11.0), "ipo": (14.0, 14.0)},
-                         {"apdt": 4.0, "dt": 20.0, "td3-lag": 30.0, "sac-lag": 25.0, "ipo": 49.0})
+    results = _synthetic({k: (*v, *v[:2]) for k, v in FINAL.items()}, SETTLE)
     table = {c.id: c for c in claims(results, 20.0)}
-    assert "sac-lag" in table["C1"].measured_as  # best DRL: the lowest final AoI at rho = 20
-    # episodes to settle counting the first: (25 + 1) / (4 + 1)
-    assert table["C1"].value == pytest.approx(26.0 / 5.0) and table["C1"].verdict == "holds"
-    assert table["C2"].value == pytest.approx(1 - 8.0 / 11.0) and table["C2"].verdict == "holds"
-    assert table["C3"].value == pytest.approx(0.2) and table["C3"].verdict == "holds"
-    assert table["C4"].value == pytest.approx(21.0 / 5.0) and table["C4"].verdict == "holds"
-    assert table["C5"].value == 0.0 and table["C5"].verdict == "holds"
-    # the gap is the same at both densities: slope 0, "grows" does not hold
-    assert table["C6"].value == pytest.approx(0.0) and table["C6"].verdict == "does not hold"
+    assert table["C1"].verdict == "holds" and table["C1"].seeds == 5
+    assert table["C3"].verdict == "does not hold" and table["C5b"].verdict == "does not hold"
 
 
 def test_a_method_that_never_settles_makes_the_speed_claims_inconclusive():
     from reports.claims import claims
 
-    results = _synthetic({"apdt": (8.0, 8.0), "dt": (10.0, 10.0), "td3-lag": (12.0, 12.0),
-                          "sac-lag": (11.0, 11.0), "ipo": (14.0, 14.0)},
-                         {"apdt": 48.0, "dt": 49.0, "td3-lag": 30.0, "sac-lag": 25.0, "ipo": 49.0})
+    results = _synthetic({k: (*v, *v[:2]) for k, v in FINAL.items()}, {**SETTLE, "apdt": 48.0, "dt": 49.0})
     table = {c.id: c for c in claims(results, 20.0)}
     assert table["C1"].verdict == table["C4"].verdict == "inconclusive"
     assert "did not settle" in table["C4"].note
-
-
-def test_tuning_objective_and_tuned_values_reach_the_sweep(tmp_path, monkeypatch):
-    from sweeps import spec, tuning
-
-    assert tuning.objective({"final_aoi": 10.0, "final_violation_rate": 0.05}) == 10.0
-    assert tuning.objective({"final_aoi": 10.0, "final_violation_rate": 0.30}) == pytest.approx(30.0)
-    assert set(tuning.SPACES) == {"apdt", "dt", "td3-lag", "sac-lag", "ipo"}
-    base = load("quick")
-    tuned = tmp_path / "tuned" / "t.toml"
-    tuning.write_tuned(tuned, {"td3-lag": {"actor_lr": 2e-4}, "apdt": {"lr": 5e-5}},
-                       {"td3-lag": 12.0, "apdt": 9.0}, base, 3)
-    monkeypatch.setattr(spec, "SWEEPS_DIR", tmp_path)
-    raw = {"experiment": "x", "profile": "paper", "preset": "binding", "algorithms": ["td3-lag", "apdt"],
-           "densities": [20.0], "seeds": [0], "online_episodes": 2, "tuned": "tuned/t.toml",
-           "config": {"apdt": {"lr": 7e-5}}}
-    sweep = parse(raw, "f.toml")
-    assert sweep.config["td3-lag"] == {"actor_lr": 2e-4}
-    assert sweep.config["apdt"] == {"lr": 7e-5}  # the sweep's own value wins over the tuned one
-    trial = tuning.trial_sweep(base, "ipo", {"lr": 1e-4})
-    assert trial.seeds == (tuning.TUNING_SEED,) and trial.densities == (20.0,)
-    assert trial.algorithms == ("ipo",)
-    assert trial.config["ipo"]["lr"] == 1e-4 and trial.experiment == "quick-tuning"

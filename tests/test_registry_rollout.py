@@ -49,7 +49,7 @@ def test_episode_metrics_by_hand():
     assert b["energy_excess_kj"] == pytest.approx(0.105) and a["energy_excess_kj"] == 0.0
     assert a["served_fraction"] == pytest.approx(2 / 2)  # env a had users in 2 slots, served both
     assert b["served_fraction"] == pytest.approx(1 / 2)
-    assert a["lower_bound_aoi"] == pytest.approx(2.5 / 3) and b["num_users_mean"] == pytest.approx(2.0)
+    assert a["oldest_first_aoi"] == pytest.approx(2.5 / 3) and b["num_users_mean"] == pytest.approx(2.0)
     # a: the oldest chosen in 1 of its 2 occupied slots; slot 1 re-chose user 0, served in slot 0
     assert (a["oldest_choice_fraction"], a["repeat_choice_fraction"]) == (0.5, 1.0)
     # b: slot 2 chose user 2 again, but slot 1 had not served it (a retry, not a repeat)
@@ -86,7 +86,7 @@ def test_hover_oldest_settles_at_once(density):
     aoi = np.array([r["aoi"] for r in rows])
     assert aoi.std() / aoi.mean() > 0.02  # the population's noise is there ...
     summary = run_summary(aoi, np.array([r["violation"] for r in rows]),
-                          np.array([r["lower_bound_aoi"] for r in rows]))
+                          np.array([r["oldest_first_aoi"] for r in rows]))
     assert summary["convergence_episode"] == 0  # ... and the ratio sees through it
 
 
@@ -95,7 +95,7 @@ def test_hover_oldest_is_round_robin_at_the_floor_under_paper_physics():
     rows = run_episodes(scenario, registry.make("hover-oldest", scenario=scenario), 8, seed=3,
                         num_envs=8)
     for row in rows:
-        assert row["aoi"] == pytest.approx(row["lower_bound_aoi"])
+        assert row["aoi"] == pytest.approx(row["oldest_first_aoi"])
         assert row["energy_kj"] == pytest.approx(40.0) and row["served_fraction"] == 1.0
         assert row["oldest_choice_fraction"] == 1.0 and row["repeat_choice_fraction"] == 0.0
 
@@ -107,7 +107,7 @@ def test_every_policy_meets_the_same_users():
             for name in ("hover-oldest", "fly-oldest", "random")}
     for name, rows in runs.items():
         assert [r["env_seed"] for r in rows] == [r["env_seed"] for r in runs["random"]], name
-        assert [r["lower_bound_aoi"] for r in rows] == [r["lower_bound_aoi"] for r in runs["random"]]
+        assert [r["oldest_first_aoi"] for r in rows] == [r["oldest_first_aoi"] for r in runs["random"]]
     # the batch size does not change which users episode j meets
     one_by_one = run_episodes(scenario, registry.make("hover-oldest", scenario=scenario), 6, seed=5)
     assert [r["aoi"] for r in one_by_one] == [r["aoi"] for r in runs["hover-oldest"]]

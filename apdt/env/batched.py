@@ -15,7 +15,7 @@ from apdt.scenario import Scenario
 
 INFO_KEYS = ("cost", "energy_j", "energy_used_j", "energy_left_j", "flight_s", "hover_s", "target",
              "target_oldest", "served", "rate_bps", "required_bps", "mean_aoi", "num_users", "arrivals",
-             "departures", "dropped_arrivals", "lower_bound_aoi")
+             "departures", "dropped_arrivals", "oldest_first_aoi", "lower_bound_aoi")
 
 
 @njit(cache=True)
@@ -144,6 +144,7 @@ class BatchedUavAoi:
             "required_bps": f[:, 5].copy(), "mean_aoi": f[:, 6].copy(), "num_users": i[:, 2].copy(),
             "arrivals": pop.arrivals[:, self.t].copy(), "departures": pop.departures[:, self.t].copy(),
             "dropped_arrivals": pop.dropped[:, self.t].copy(),
+            "oldest_first_aoi": pop.oldest_first[:, t].copy(),
             "lower_bound_aoi": pop.lower_bound[:, t].copy(),
         }
         truncated = np.full(self.num_envs, self.t >= self.scenario.horizon)

@@ -1,4 +1,5 @@
-"""The user population: Gauss-Markov mobility, arrivals and departures, and the AoI lower bound.
+"""The user population: Gauss-Markov mobility, arrivals and departures, the oldest-first reference and a
+provable AoI lower bound.
 
 The population never depends on the UAV's actions, so a whole episode of it is generated at reset
 from its own random stream. Every policy run with the same seed therefore meets the same users
@@ -41,7 +42,8 @@ class PopulationBuffers:
     arrivals: np.ndarray    # (E, T+1) users that joined at the end of slot t-1
     departures: np.ndarray  # (E, T+1) users that left at the end of slot t-1
     dropped: np.ndarray     # (E, T+1) arrivals refused because K_max users were present
-    lower_bound: np.ndarray  # (E, T) mean AoI of the relaxation, per slot
+    oldest_first: np.ndarray  # (E, T) mean AoI when the oldest user is served every slot (a reference)
+    lower_bound: np.ndarray   # (E, T) a provable lower bound on any policy's mean AoI, per slot
 
     @classmethod
     def allocate(cls, num_envs: int, horizon: int, max_users: int) -> PopulationBuffers:
@@ -49,7 +51,7 @@ class PopulationBuffers:
         return cls(np.zeros((e, t, k, 2)), np.zeros((e, t), np.int64),
                    np.full((e, t, k), -1, np.int32), np.full((e, t, k), -1, np.int32),
                    np.zeros((e, t), np.int64), np.zeros((e, t), np.int64),
-                   np.zeros((e, t), np.int64), np.zeros((e, horizon)))
+                   np.zeros((e, t), np.int64), np.zeros((e, horizon)), np.zeros((e, horizon)))
 
 
 @njit(cache=True)
@@ -170,8 +172,10 @@ def carry_aoi(aoi_now, n_next, prev_row_next, out):
 
 
 @njit(cache=True)
-def _lower_bound(count, prev_row, out):
-    """Mean AoI when every slot the oldest present user is served, always, at no energy."""
+def _oldest_first(count, prev_row, out):
+    """Mean AoI when every slot the oldest present user is served, always, at no energy: the floor for a
+    fixed population (round robin), a reference but not a bound when users leave (serving a user who is
+    about to leave can be worse than serving another; `_lower_bound` is one)."""
     horizon = out.shape[1]
     max_users = prev_row.shape[2]
     aoi = np.empty(max_users)
@@ -198,8 +202,62 @@ def _lower_bound(count, prev_row, out):
             aoi[:] = nxt
 
 
+@njit(cache=True)
+def _distinct_service_sum(natural, rows, count, order):
+    """min over distinct positive integers v_u of sum_u min(v_u, n_u) for the users in `rows[:count]`
+    with natural AoI bounds n_u = natural[row]: the largest n takes v = 1, the next v = 2, and so on
+    (pairing small values with large bounds is optimal because min is supermodular)."""
+    for k in range(count):
+        order[k] = natural[rows[k]]
+    values = np.sort(order[:count])[::-1]
+    total = 0.0
+    for j in range(count):
+        total += min(j + 1.0, values[j])
+    return total
+
+
+@njit(cache=True)
+def _lower_bound(count, prev_row, out):
+    """A lower bound on the mean AoI of any policy, per slot, for these users (docs/model.md).
+
+    After slot t each present user's AoI is either its natural AoI (never served since it arrived:
+    its AoI on arrival plus the slots since) or t - s + 1 for the slot s it was last served in, and
+    distinct users were served in distinct slots. So the slot's sum is at least the least sum of
+    min(v_u, n_u) over distinct positive integers v_u, with n_u a lower bound on u's natural AoI
+    (`_distinct_service_sum`). Initial users start at 1; a newcomer starts at the survivors' mean,
+    which is at least that least sum over the survivors divided by their number (1 if none)."""
+    horizon = out.shape[1]
+    max_users = prev_row.shape[2]
+    natural = np.empty(max_users)
+    nxt = np.empty(max_users)
+    rows = np.arange(max_users)
+    survivors = np.empty(max_users, np.int64)
+    scratch = np.empty(max_users)
+    for e in range(count.shape[0]):
+        for k in range(max_users):
+            natural[k] = 1.0 if k < count[e, 0] else 0.0
+        for t in range(horizon):
+            n = count[e, t]
+            for k in range(n):
+                natural[k] += 1.0
+            out[e, t] = _distinct_service_sum(natural, rows, n, scratch) / n if n > 0 else 0.0
+            n_next, kept = count[e, t + 1], 0
+            for k in range(n_next):
+                if prev_row[e, t + 1, k] >= 0:
+                    survivors[kept] = prev_row[e, t + 1, k]
+                    kept += 1
+            newcomer = _distinct_service_sum(natural, survivors, kept, scratch) / kept if kept > 0 else 1.0
+            for k in range(max_users):
+                if k < n_next:
+                    source = prev_row[e, t + 1, k]
+                    nxt[k] = natural[source] if source >= 0 else newcomer
+                else:
+                    nxt[k] = 0.0
+            natural[:] = nxt
+
+
 def generate(scenario: Scenario, episode_seeds: np.ndarray, buffers: PopulationBuffers) -> None:
-    """Fill `buffers` with one episode of users per seed (and the AoI lower bound)."""
+    """Fill `buffers` with one episode of users per seed, its oldest-first reference and its lower bound."""
     seeds = stream_seeds(episode_seeds, POPULATION_STREAM)
     fixed = -1 if scenario.dynamic else scenario.num_users
     density = scenario.density or 0.0
@@ -207,6 +265,7 @@ def generate(scenario: Scenario, episode_seeds: np.ndarray, buffers: PopulationB
     _generate(seeds, physics_vector(scenario), scenario.horizon, fixed, density, rate,
               scenario.mobility == "static", buffers.pos, buffers.count, buffers.uid,
               buffers.prev_row, buffers.arrivals, buffers.departures, buffers.dropped)
+    _oldest_first(buffers.count, buffers.prev_row, buffers.oldest_first)
     _lower_bound(buffers.count, buffers.prev_row, buffers.lower_bound)
 
 
