@@ -105,6 +105,11 @@ class ResultsDB:
         location = None if self.artifacts is None else (self.artifacts / name).as_uri()
         return self.client.create_experiment(name, artifact_location=location)
 
+    def experiments(self) -> list[str]:
+        """Names of the experiments that hold at least one FINISHED run, in name order."""
+        names = [e.name for e in self.client.search_experiments()]
+        return sorted(n for n in names if self.runs(n))
+
     # ------------------------------------------------------------------ writing one run
     def finished_run(self, experiment: str, key: str) -> str | None:
         """The id of a FINISHED run with this config hash, if one exists."""

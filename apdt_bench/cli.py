@@ -29,7 +29,6 @@ def results_dir(args: argparse.Namespace) -> Path:
 
 
 def _simulate(args: argparse.Namespace) -> int:
-    from apdt import registry
     from apdt.rollout import run_episodes
     from apdt.scenario import Scenario
 
@@ -43,9 +42,11 @@ def _simulate(args: argparse.Namespace) -> int:
     if args.num_envs < 1:
         raise UsageError(f"--num-envs={args.num_envs}: must be >= 1")
     policies = [p for group in args.policy for p in group.split(",") if p]
+    if args.model is not None and len(policies) != 1:
+        raise UsageError(f"--model={args.model}: give exactly one --policy to deploy it as")
     try:
         scenario = Scenario.preset(args.preset, **overrides)
-        algos = [registry.make(name, scenario=scenario, seed=args.seed) for name in policies]
+        algos = [_policy(name, scenario, args) for name in policies]
     except ValueError as error:
         raise UsageError(str(error)) from None
 
@@ -76,6 +77,36 @@ def _simulate(args: argparse.Namespace) -> int:
               f"{m['energy_kj'].mean():>9.3f} "
               f"{m['violation'].mean():>9.2f} {m['served_fraction'].mean():>7.3f}")
     return 0
+
+
+def _policy(name: str, scenario, args: argparse.Namespace):
+    """A policy for `simulate`: a pre-trained model from --model, else the algorithm as it starts; a
+    method that needs pre-training on datasets is refused without one, a learner says it starts untrained."""
+    from apdt import registry
+    from apdt.checkpoint import IntegrityError, load_arrays
+
+    cls = registry.algorithm_class(name)
+    if args.model is None:
+        if cls.uses_datasets:
+            raise UsageError(f"--policy {name}: needs a pre-trained model; give --model PATH (a "
+                             f"<results>/models/{name}-*.npz written by `apdt sweep`)")
+        algo = registry.make(name, scenario=scenario, seed=args.seed)
+        if algo.learning:
+            print(f"{name}: starts untrained and learns during these episodes (--model PATH deploys a "
+                  "pre-trained one)")
+        return algo
+    try:
+        _, meta = load_arrays(args.model)
+    except (OSError, IntegrityError, ValueError, KeyError) as error:
+        raise UsageError(f"--model={args.model}: {error}") from None
+    if meta.get("algorithm") != cls.name:
+        raise UsageError(f"--model={args.model}: a checkpoint of {meta.get('algorithm')!r}, not of "
+                         f"{name!r} ({cls.name})")
+    algo = registry.make(name, dict(meta["config"]), scenario=scenario, seed=args.seed)
+    algo.load(args.model)
+    algo.learning = False  # deploy it as it was trained
+    print(f"{name}: pre-trained model {args.model} (learning off)")
+    return algo
 
 
 def _int_list(text: str, option: str) -> list[int]:
@@ -176,10 +207,19 @@ def _reproduce(args: argparse.Namespace) -> int:
 
 
 def _report(args: argparse.Namespace) -> int:
+    from apdt.results import ResultsDB
     from reports.build import ReportError, build_report
 
+    experiment = args.experiment
+    if experiment is None:
+        db = ResultsDB.at(results_dir(args))
+        names = db.experiments() if db.exists() else []
+        if len(names) != 1:
+            raise UsageError(f"{db.uri}: " + (f"holds the experiments {', '.join(names)}; choose one with "
+                                              "--experiment" if names else "no finished runs yet"))
+        experiment = names[0]
     try:
-        pdf = build_report(results_dir(args), args.experiment, log=lambda line: print(line, flush=True))
+        pdf = build_report(results_dir(args), experiment, log=lambda line: print(line, flush=True))
     except ReportError as error:
         raise UsageError(str(error)) from None
     print(f"report: {pdf}")
@@ -232,9 +272,16 @@ def build_parser() -> argparse.ArgumentParser:
                         help="results folder (default: $APDT_RESULTS or ./results)")
     verbs = parser.add_subparsers(dest="verb", required=True, metavar="VERB")
 
-    sim = verbs.add_parser("simulate", help="run policies in a scenario and print per-episode metrics",
-                           description="Run policies in one scenario; every policy meets the same "
-                                       "users (paired). Prints one line per episode and a summary.")
+    def verb(*names, **kwargs) -> argparse.ArgumentParser:
+        """A verb that also takes --results after it (`apdt reproduce --results DIR`)."""
+        sub = verbs.add_parser(*names, **kwargs)
+        sub.add_argument("--results", metavar="DIR", default=argparse.SUPPRESS,
+                         help="results folder (default: $APDT_RESULTS or ./results)")
+        return sub
+
+    sim = verb("simulate", help="run policies in a scenario and print per-episode metrics",
+                description="Run policies in one scenario; every policy meets the same "
+                            "users (paired). Prints one line per episode and a summary.")
     sim.add_argument("--preset", default="paper", choices=list(PRESETS),
                      help="scenario preset (default: paper)")
     population = sim.add_mutually_exclusive_group()
@@ -247,12 +294,15 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--seed", type=int, default=0, help="run seed (default: 0)")
     sim.add_argument("--num-envs", type=int, default=16,
                      help="episodes simulated side by side (default: 16); results do not depend on it")
+    sim.add_argument("--model", metavar="PATH",
+                     help="a pre-trained model (.npz from <results>/models/ or a run's checkpoint) to "
+                          "deploy as the one --policy, learning off; dt and apdt need one")
     sim.set_defaults(run=_simulate, policy=None)
 
-    col = verbs.add_parser("collect", help="train the experts and collect the offline datasets",
-                           description="For each training population: train TD3-Lag to convergence (resuming "
-                                       "from its checkpoint), then collect expert episodes with small action "
-                                       "noise and keep those within the budget, under <results>/datasets/.")
+    col = verb("collect", help="train the experts and collect the offline datasets",
+                description="For each training population: train TD3-Lag to convergence (resuming "
+                            "from its checkpoint), then collect expert episodes with small action "
+                            "noise and keep those within the budget, under <results>/datasets/.")
     col.add_argument("--preset", default="binding", choices=list(PRESETS),
                      help="scenario preset of the training scenarios (default: binding)")
     col.add_argument("--users", default="11,13,15", help="fixed populations (default: 11,13,15)")
@@ -268,33 +318,34 @@ def build_parser() -> argparse.ArgumentParser:
     col.add_argument("--num-envs", type=int, default=16, help="episodes collected side by side")
     col.set_defaults(run=_collect)
 
-    swp = verbs.add_parser("sweep", help="run a sweep definition through Ray Tune into the results DB",
-                           description="Run a sweep file (a path, or a name in sweeps/: smoke, quick, paper, "
-                                       "paper-contested): expert data, pre-training, the online grid. "
-                                       "Runs already FINISHED in the DB are not redone.")
+    swp = verb("sweep", help="run a sweep definition through Ray Tune into the results DB",
+                description="Run a sweep file (a path, or a name in sweeps/: smoke, quick, paper, "
+                            "paper-contested): expert data, pre-training, the online grid. "
+                            "Runs already FINISHED in the DB are not redone.")
     swp.add_argument("sweep_file", metavar="SWEEP_FILE", help="sweep definition (path or name in sweeps/)")
     swp.add_argument("--resume", action="store_true",
                      help="continue an interrupted sweep from its trial checkpoints")
     swp.set_defaults(run=_sweep)
 
-    rep = verbs.add_parser("reproduce", help="the whole pipeline: data, pre-training, sweeps, report",
-                           description="Every sweep of a profile, then its report (resumes what an earlier "
-                                       "call left unfinished).")
+    rep = verb("reproduce", help="the whole pipeline: data, pre-training, sweeps, report",
+                description="Every sweep of a profile, then its report (resumes what an earlier "
+                            "call left unfinished).")
     rep.add_argument("--profile", default="quick", choices=list(PROFILES),
                      help="budget profile (default: quick, <= 20 min on 2 cores); ablation and sensitivity "
                           "are the paper-budget ablation and oracle-data sweeps at rho = 20")
     rep.set_defaults(run=_reproduce)
 
-    rpt = verbs.add_parser("report", help="build the PDF report from the results DB alone",
-                           description="Figures, claims table and per-density tables of one experiment, "
-                                       "under <results>/reports/<experiment>/.")
-    rpt.add_argument("--experiment", default="quick", help="MLflow experiment (default: quick)")
+    rpt = verb("report", help="build the PDF report from the results DB alone",
+                description="Figures, claims table and per-density tables of one experiment, "
+                            "under <results>/reports/<experiment>/.")
+    rpt.add_argument("--experiment",
+                     help="MLflow experiment (default: the DB's only experiment with finished runs)")
     rpt.set_defaults(run=_report)
 
-    tun = verbs.add_parser("tune", help="Optuna search, the same trial budget for every learned algorithm",
-                           description="Tune each learned algorithm with the same number of trials (one "
-                                       "online run at the Fig. 3 density with the base sweep's budgets, on a "
-                                       "seed no sweep uses); writes the best values to sweeps/tuned/.")
+    tun = verb("tune", help="Optuna search, the same trial budget for every learned algorithm",
+                description="Tune each learned algorithm with the same number of trials (one "
+                            "online run at the Fig. 3 density with the base sweep's budgets, on a "
+                            "seed no sweep uses); writes the best values to sweeps/tuned/.")
     tun.add_argument("--sweep", default="quick",
                      help="base sweep whose budgets a trial uses (default: quick)")
     tun.add_argument("--trials", type=int, default=4, help="trials per algorithm (default: 4)")
@@ -303,8 +354,8 @@ def build_parser() -> argparse.ArgumentParser:
     tun.add_argument("--output", help="TOML to write (default: sweeps/tuned/<preset>.toml)")
     tun.set_defaults(run=_tune)
 
-    ui = verbs.add_parser("ui", help="the MLflow UI over the results DB",
-                          description="Serve the MLflow UI over the same DB (127.0.0.1 unless told).")
+    ui = verb("ui", help="the MLflow UI over the results DB",
+               description="Serve the MLflow UI over the same DB (127.0.0.1 unless told).")
     ui.add_argument("--host", default="127.0.0.1", help="bind address (default: 127.0.0.1)")
     ui.add_argument("--port", type=int, default=5000, help="port (default: 5000)")
     ui.set_defaults(run=_ui)

@@ -8,13 +8,15 @@ from apdt import registry
 from apdt.features import budget_units, cost_units, flatten, reward_units
 from apdt.registry import PretrainSetup
 from apdt.rollout import run_episodes
-from apdt.scenario import Scenario
+from apdt.scenario import Scenario, binding_budget_j
 from baselines.common.lagrange import Lagrange
 from baselines.common.replay import ReplayBuffer
 from baselines.ipo import Barrier, gae
 
 LEARNERS = ("td3-lag", "sac-lag", "ipo")
-SMALL = Scenario.preset("binding", num_users=4, horizon=20)
+# `binding`'s budget rule for 20 slots (9.35 kJ): the exploring policy breaks it about half the time,
+# so the multipliers move (with the 100-slot budget a 20-slot episode could never exceed it)
+SMALL = Scenario.preset("binding", num_users=4, horizon=20, energy_budget_j=binding_budget_j(horizon=20))
 TINY = {"hidden": 16, "num_envs": 2, "pretrain_episodes": 8, "pretrain_min_episodes": 8,
         "convergence_block": 4}
 OFF_POLICY_TINY = {**TINY, "warmup_steps": 40, "batch_size": 16, "buffer_size": 1000}
@@ -85,6 +87,8 @@ def test_same_seed_same_updates_and_metrics(name):
         np.testing.assert_array_equal(x, y, err_msg=key)
     sa.pop("pretrain_wall_s"), sb.pop("pretrain_wall_s")
     assert sa == sb
+    fresh = registry.make(name, tiny(name), scenario=SMALL).multiplier.value
+    assert a.multiplier.value > fresh and a.multiplier.value == b.multiplier.value  # the budget bound
     rows_a = run_episodes(SMALL, a, 3, seed=5)
     rows_b = run_episodes(SMALL, b, 3, seed=5)
     assert rows_a == rows_b and all("lambda" in r for r in rows_a)
@@ -106,6 +110,8 @@ def test_interrupted_pretraining_resumes_exactly(name, tmp_path):
     assert lines[0].startswith(f"{name}: resumed at episode 4")
     for (key, x), (_, y) in zip(whole.state()[0].items(), resumed.state()[0].items(), strict=True):
         np.testing.assert_array_equal(x, y, err_msg=key)
+    fresh = registry.make(name, tiny(name), scenario=SMALL).multiplier.value
+    assert whole.multiplier.value > fresh and resumed.multiplier.value == whole.multiplier.value
 
 
 @pytest.mark.parametrize("name", LEARNERS)

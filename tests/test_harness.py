@@ -9,8 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from apdt import registry
 from apdt.checkpoint import IntegrityError, config_hash
 from apdt.results import ResultsDB, check_cluster, flatten_params, tracking_uri
+from apdt.rollout import run_episodes
 from reports.build import build_report
 from reports.claims import Reading, at_most, one_sided, within
 from reports.data import ReportError
@@ -103,6 +105,13 @@ def test_sqlite_with_a_remote_cluster_is_refused():
     ({"data": {"users": [0]}}, "data.users=\\[0\\]: expected a non-empty list of integers >= 1"),
     ({"data": {"expert_steps": "5"}}, "data.expert_steps='5': must be an integer >= 1"),
     ({"plugins": {"x": "no_such_module:X"}}, "plugins.x: cannot import 'no_such_module:X'"),
+    ({"eval_episodes": -1}, "eval_episodes=-1: must be >= 0"),
+    ({"variants": {"v": {"algorithm": "nope"}}}, "variants.v: variant 'v': algorithm='nope' unknown"),
+    ({"variants": {"v": {"algorithm": "apdt", "config": {"promt": False}}}}, "variants.v: .*promt: unknown"),
+    ({"variants": {"v": {"config": {}}}}, "variants.v: expected a table with algorithm"),
+    ({"variants": {"apdt-pointer": {"algorithm": "dt"}}}, "variants.apdt-pointer: variant 'apdt-pointer': "
+                                                          "already defined"),
+    ({"variants": {"v": {"algorithm": "apdt", "densities": [15.0]}}}, "variants.v.densities: must be among"),
 ])
 def test_bad_sweep_fields_are_named(change, message):
     raw = {"experiment": "x", "profile": "smoke", "preset": "binding", "algorithms": ["td3-lag"],
@@ -114,10 +123,32 @@ def test_bad_sweep_fields_are_named(change, message):
 def test_the_profiles_sweep_files_parse():
     for name in ("smoke", "quick", "paper", "paper-contested"):
         sweep = load(name)
-        assert set(sweep.algorithms) >= {"apdt", "dt", "sac-lag", "td3-lag", "ipo", "hover-oldest",
-                                         "fly-oldest", "random"}
+        assert set(sweep.algorithms) >= {"apdt", "apdt-pointer", "dt", "dt-pointer", "sac-lag", "td3-lag",
+                                         "ipo", "hover-oldest", "fly-oldest", "random"}
+    quick = load("quick")
+    flat = {c for c in quick.cells() if c[0] == "apdt-flat"}
+    assert flat == {("apdt-flat", 20.0, 0), ("apdt-flat", 20.0, 1)}
+    assert len({c for c in quick.cells() if c[0] == "apdt-pointer"}) == 6  # every density and seed
+    ablation, sensitivity = load("ablation"), load("sensitivity")
+    assert len(ablation.seeds) == len(sensitivity.seeds) == 5 and ablation.densities == (20.0,)
+    assert sensitivity.data.expert == "hover-oldest"
     assert load("paper").preset == "binding" and load("paper-contested").preset == "contested"
     assert load("paper").data.expert_steps == 100_000 and len(load("paper").seeds) == 5
+
+
+def test_a_variant_takes_its_algorithms_config_then_its_overrides_then_its_own_table():
+    raw = {"experiment": "x", "profile": "smoke", "preset": "binding", "algorithms": ["apdt", "a-v"],
+           "densities": [15.0, 20.0], "seeds": [0], "online_episodes": 2,
+           "variants": {"a-v": {"algorithm": "apdt-pointer", "config": {"prompt": False, "lr": 1.0},
+                                "densities": [20.0]}},
+           "config": {"apdt": {"lr": 0.5, "pretrain_steps": 7}, "a-v": {"context": 3}}}
+    sweep = parse(raw, "f.toml")
+    assert sweep.algorithm_config("a-v") == {"lr": 1.0, "pretrain_steps": 7, "user_head": "pointer",
+                                             "prompt": False, "context": 3}
+    algo = registry.make("a-v", sweep.algorithm_config("a-v"), scenario=sweep.scenario(20.0))
+    assert (algo.config.user_head, algo.config.prompt, algo.config.lr) == ("pointer", False, 1.0)
+    assert registry.base_algorithm("a-v") == "apdt" and "a-v" in registry.names()
+    assert sweep.cells() == [("apdt", 15.0, 0), ("apdt", 20.0, 0), ("a-v", 20.0, 0)]
 
 
 def test_iqm_and_bootstrap_against_hand_values():
@@ -180,6 +211,12 @@ def test_online_run_logs_one_run_with_tags_params_metrics_and_is_never_redone(tm
     assert summary["final_aoi"] == pytest.approx(run.data.metrics["final_aoi"])
     artifacts = {a.path for a in db.client.list_artifacts(run.info.run_id)}
     assert {"config.json", "episodes.csv", "checkpoint.npz"} <= artifacts
+    assert run.data.tags["base_algorithm"] == "random"
+    # the evaluation episodes: their own users (role env:eval), learning off, 10 by default
+    evaluation = run_episodes(sweep.scenario(4.0), registry.make("random", scenario=sweep.scenario(4.0)),
+                              10, seed=0, role="env:eval")
+    assert run.data.metrics["eval_aoi"] == pytest.approx(np.mean([r["aoi"] for r in evaluation]))
+    assert run.data.metrics["eval_aoi"] != pytest.approx(run.data.metrics["final_aoi"])
     again = pipeline.online_run(sweep, cell, root, db, log=quiet)
     assert again["skipped"] == 1.0 and again["final_aoi"] == summary["final_aoi"]
     assert len(db.runs("tiny")) == 1

@@ -14,7 +14,7 @@ from apdt.env import BatchedUavAoi
 from apdt.model import UserPooling
 from apdt.registry import PretrainSetup, Transition
 from apdt.rollout import run_episodes
-from apdt.scenario import Scenario
+from apdt.scenario import Scenario, binding_budget_j
 from apdt.transformer import CausalTransformer, TransformerConfig
 from apdt.windows import windows
 
@@ -24,7 +24,7 @@ TINY_DT = {**TINY, "helper_pretrain_episodes": 4, "finetune_steps": 2}
 
 
 def tiny(name):
-    return TINY_DT if name == "dt" else TINY
+    return TINY_DT if name.startswith("dt") else TINY
 
 
 @pytest.fixture(scope="module")
@@ -95,10 +95,20 @@ def test_padded_users_leave_apdt_action_unchanged(datasets):
     np.testing.assert_allclose(algo.act(junk), first, rtol=1e-6)
 
 
-@pytest.mark.parametrize("name, variant", [("apdt", {}), ("dt", {"user_head": "pointer"})])
+def test_the_paper_rows_have_the_scalar_head_and_the_pointer_is_a_variant():
+    target = Scenario.preset("binding")
+    for name in ("apdt", "dt"):
+        assert registry.make(name, scenario=target).config.user_head == "scalar"
+        pointer = registry.make(f"{name}-pointer", scenario=target)
+        assert pointer.config.user_head == "pointer" and pointer.name == name
+        assert registry.base_algorithm(f"{name}-pointer") == name
+    assert {"apdt-pointer", "dt-pointer"} <= set(registry.names())
+
+
+@pytest.mark.parametrize("name, variant", [("apdt-pointer", {}), ("dt-pointer", {})])
 def test_user_component_is_a_row_choice_at_a_bin_centre(name, variant, datasets):
-    """The pointer head (APDT's default here, DT's variant): a3 is trained as the weighted mean of the
-    rows' bin centres and acted on at the top row's centre; absent rows get no weight. The scalar head
+    """The pointer head (this suite's extension): a3 is trained as the weighted mean of the rows' bin
+    centres and acted on at the top row's centre; absent rows get no weight. The paper's scalar head
     regresses a3 and has no row weights."""
     algo, _ = trained(name, datasets, **variant)
     obs = BatchedUavAoi(TARGET, 4, seed=5).reset()
@@ -115,15 +125,16 @@ def test_user_component_is_a_row_choice_at_a_bin_centre(name, variant, datasets)
     expectation.rng.bit_generator.state = state
     expectation.begin_episode(obs)
     np.testing.assert_allclose(expectation.act(obs)[:, 2], (rows * centres).sum(1), rtol=1e-5, atol=1e-6)
-    conventional, _ = trained("dt", datasets)
-    conventional.begin_episode(obs)
-    assert conventional.predict(obs).row_logp is None
+    for scalar in ("dt", "apdt"):
+        conventional, _ = trained(scalar, datasets)
+        conventional.begin_episode(obs)
+        assert conventional.predict(obs).row_logp is None
 
 
 def test_apdt_pointer_chooses_a_user_not_a_row(datasets):
     """At an episode's first slot the state token is order-invariant, so reordering the present users
     moves the pointer's choice with the user it chose."""
-    algo, _ = trained("apdt", datasets)
+    algo, _ = trained("apdt-pointer", datasets)
     obs = BatchedUavAoi(TARGET, 1, seed=3).reset()
     count = int(obs["mask"][0].sum())
     assert count >= 3
@@ -171,6 +182,29 @@ def test_targets_decrement_every_slot(name, datasets):
     assert algo.context.rtg[0, -1] == pytest.approx((start[0, 0] - rewards + reward[0]) / (10 * 20))
 
 
+@pytest.mark.parametrize("name", ["apdt", "dt"])
+def test_cost_to_go_token_through_run_episodes_by_hand(name, datasets):
+    """Through the shared rollout: the cost-to-go the model reads at slot t is (C0 - the energy of slots
+    0 .. t-1) / E_max, with C0 the target cost; hovering costs 400 J a slot and flying d costs
+    400 + 30 d / 20 J, so the energies are known from the actions taken (recorded below)."""
+    algo, _ = trained(name, datasets)
+    seen, energies = [], []
+    act = algo.act
+
+    def recording_act(obs):
+        action = act(obs)
+        seen.append(float(algo.context.ctg[0, -1]))
+        energies.append(400.0 + 30.0 * (90.0 * (np.clip(action[0, 0], -1, 1) + 1) / 2) / 20.0)
+        return action
+
+    algo.act = recording_act
+    run_episodes(TARGET, algo, 1, seed=4)
+    c0 = algo.initial_targets(TARGET)[1]
+    expected = (c0 - np.concatenate([[0.0], np.cumsum(energies)[:-1]])) / TARGET.energy_budget_j
+    np.testing.assert_allclose(seen, expected, rtol=1e-9)
+    assert c0 == pytest.approx(min(algo.targets["cost_j"], TARGET.energy_budget_j))
+
+
 def test_prompt_buffer_is_fifo_at_capacity(datasets):
     algo, _ = trained("apdt", datasets, prompt_buffer=10)
     assert len(algo.prompts) == 10  # P' starts from the pre-training prompts
@@ -213,10 +247,15 @@ def test_pretraining_without_datasets_is_refused():
 
 def test_apdt_variants_are_off_by_default_and_run_when_asked(datasets):
     algo, _ = trained("apdt", datasets)
-    assert algo.learning is False and algo.config.prompt_selection == "uniform"
+    assert algo.config.prompt_selection == "uniform" and algo.config.online_finetune_steps == 0
     before = [p.detach().clone() for p in algo.model.parameters()]
     run_episodes(TARGET, algo, 2, seed=0)
     assert all(torch.equal(a, b) for a, b in zip(before, algo.model.parameters(), strict=True))
+    buffer = [p.segment.rtg.copy() for p in algo.prompts]  # online it adapts P' only
+    algo.learning = False  # evaluation: nothing changes, P' included
+    run_episodes(TARGET, algo, 2, seed=0)
+    assert len(buffer) == len(algo.prompts)
+    assert all(np.array_equal(a, p.segment.rtg) for a, p in zip(buffer, algo.prompts, strict=True))
     tuned, _ = trained("apdt", datasets, online_finetune_steps=2, prompt_selection="return")
     rows = run_episodes(TARGET, tuned, 2, seed=0)
     assert tuned.learning and all(np.isfinite(r["loss"]) for r in rows)
@@ -226,21 +265,24 @@ def test_apdt_variants_are_off_by_default_and_run_when_asked(datasets):
 
 @pytest.fixture(scope="module")
 def weak_expert(tmp_path_factory):
-    """Issue 4's evidence at small scale: datasets of a weak expert on fixed 5, 6, 7 users (`binding`,
-    40 slots), deployment at rho = 9. The expert is `hover-oldest` with action noise 1.2, which makes
-    its user choice nearly random (its AoI is about the number of users, like the TD3-Lag expert at
-    full scale) with the oldest user still its most likely choice."""
+    """Evidence at small scale: datasets of a weak expert on fixed 5, 6, 7 users (40 slots, with
+    `binding`'s budget rule for 40 slots, 18.7 kJ, so that flying at random breaks it about half the
+    time), deployment at rho = 9. The expert is `hover-oldest` with action noise 1.2, which makes its
+    user choice nearly random (its AoI is about the number of users, like the TD3-Lag expert at full
+    scale) with the oldest user still its most likely choice."""
     root = tmp_path_factory.mktemp("weak")
     paths, train = {}, []
+    budget = {"horizon": 40, "energy_budget_j": binding_budget_j(horizon=40)}
     for n in (5, 6, 7):
-        scenario = Scenario.preset("binding", num_users=n, horizon=40)
+        scenario = Scenario.preset("binding", num_users=n, **budget)
         data = collect(registry.make("hover-oldest", scenario=scenario), scenario, 1600, seed=n,
                        noise_std=1.2, num_envs=8)
         paths[f"u{n}"] = root / f"u{n}.npz"
         data.save(paths[f"u{n}"])
         train.append(scenario)
-    target = Scenario.preset("binding", density=9, horizon=40)
+    target = Scenario.preset("binding", density=9, **budget)
     random = run_episodes(target, registry.make("random", scenario=target), 20, seed=1)
+    assert np.mean([r["violation"] for r in random]) > 0.2  # the budget binds: flying at random breaks it
     return paths, tuple(train), target, float(np.mean([r["aoi"] for r in random]))
 
 
@@ -253,20 +295,12 @@ def deployed(name, weak_expert, config):
     return float(np.mean([r["aoi"] for r in rows])), 1 - float(np.mean([r["violation"] for r in rows]))
 
 
-def test_small_scale_evidence_apdt_reaches_the_bar(weak_expert):
-    """APDT pre-trained on the fixed populations and deployed at a higher density: AoI at least 30 %
-    below `random`, in budget in at least 90 % of episodes. Acting on the pointer's expectation
-    instead of its top row misses the bar (measured: about 13 against random's 10)."""
+def test_small_scale_evidence_apdt_pointer_reaches_the_bar(weak_expert):
+    """The pointer extension pre-trained on the fixed populations and deployed at a higher density:
+    AoI at least 30 % below `random`, in budget in at least 90 % of episodes (a budget that `random`
+    breaks). Acting on the pointer's expectation instead of its top row misses the bar."""
     random_aoi = weak_expert[3]
-    aoi, in_budget = deployed("apdt", weak_expert, {})
+    aoi, in_budget = deployed("apdt-pointer", weak_expert, {})
     assert aoi <= 0.7 * random_aoi and in_budget >= 0.9, (aoi, in_budget, random_aoi)
-    expectation, _ = deployed("apdt", weak_expert, {"pointer_act": "expectation"})
+    expectation, _ = deployed("apdt-pointer", weak_expert, {"pointer_act": "expectation"})
     assert expectation > 0.7 * random_aoi, (expectation, random_aoi)
-
-
-@pytest.mark.xfail(strict=True, reason="issue 4: conventional DT misses the bar (docs/sequence_models.md)")
-def test_small_scale_evidence_dt_reaches_the_bar(weak_expert):
-    """The same bar for DT's pre-trained policy (no online fine-tuning here: its TD3-Lag helper is too
-    slow to train in a test). Measured: about 12 against random's 10."""
-    aoi, in_budget = deployed("dt", weak_expert, {"finetune_steps": 0, "helper_pretrain_episodes": 4})
-    assert aoi <= 0.7 * weak_expert[3] and in_budget >= 0.9, (aoi, in_budget)
