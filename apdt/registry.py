@@ -210,6 +210,11 @@ def names() -> list[str]:
     return [*_REGISTRY, *_VARIANTS]
 
 
+def builtin_names() -> list[str]:
+    """The names this package defines itself (not a plugin's or a sweep file's)."""
+    return list(_BUILTIN)
+
+
 def algorithm_class(name: str) -> type[Algorithm]:
     """The class a name (algorithm or variant) runs."""
     base = base_algorithm(name)
@@ -242,3 +247,6 @@ def make(name: str, config: Any = None, *, scenario: Scenario, seed: int = 0) ->
     if overrides and (config is None or isinstance(config, dict)):
         config = {**overrides, **(config or {})}
     return cls(build_config(cls, config), scenario, seed)
+
+
+_BUILTIN = tuple(names())

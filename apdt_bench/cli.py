@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
+import signal
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -227,13 +229,14 @@ def _report(args: argparse.Namespace) -> int:
 
 
 def _tune(args: argparse.Namespace) -> int:
+    from apdt import registry
     from sweeps.spec import SWEEPS_DIR
     from sweeps.tuning import SPACES, run_tuning
 
     sweep, raw = _load_sweep(args.sweep)
     algorithms = [a for a in args.algorithms.split(",") if a]
     for name in algorithms:
-        if name not in SPACES:
+        if registry.base_algorithm(name) not in SPACES:
             raise UsageError(f"--algorithms: {name!r} has no search space (tunable: {', '.join(SPACES)})")
     if args.trials < 1:
         raise UsageError(f"--trials={args.trials}: must be >= 1")
@@ -259,7 +262,23 @@ def _ui(args: argparse.Namespace) -> int:
     if uri.startswith("sqlite:"):
         command += ["--default-artifact-root", artifacts.as_uri()]
     print(f"MLflow UI on http://{args.host}:{args.port} over {uri} (Ctrl-C stops it)", flush=True)
-    return subprocess.call(command, env=env)
+    # the server runs in its own process group (mlflow, uvicorn and its workers): SIGTERM or SIGINT to
+    # this process ends the whole group, so nothing is left holding the port
+    server = subprocess.Popen(command, env=env, start_new_session=True)
+
+    def stop(signum, _frame) -> None:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(server.pid, signal.SIGTERM)
+        try:
+            server.wait(timeout=8)
+        except subprocess.TimeoutExpired:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(server.pid, signal.SIGKILL)
+        raise SystemExit(128 + signum)
+
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)
+    return server.wait()
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -350,7 +369,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="base sweep whose budgets a trial uses (default: quick)")
     tun.add_argument("--trials", type=int, default=4, help="trials per algorithm (default: 4)")
     tun.add_argument("--algorithms", default="apdt,dt,td3-lag,sac-lag,ipo",
-                     help="comma-separated (default: all five learned algorithms)")
+                     help="comma-separated algorithms or variants (default: the five learned algorithms)")
     tun.add_argument("--output", help="TOML to write (default: sweeps/tuned/<preset>.toml)")
     tun.set_defaults(run=_tune)
 

@@ -2,19 +2,23 @@
 paired bootstrap CI over seeds, a direction and a verdict.
 
 "APDT" is the paper's `apdt` (scalar user head); where `apdt-pointer` ran, its reading of the same
-claim is in the note. "Best DRL" is the one of sac-lag, td3-lag, ipo with the lowest final AoI (IQM) at
-the Fig. 3 density. The CI resamples seed indices, the same for every method of a statistic (seed s of
-every method meets the same users). Direction: the CI against the no-effect value (1 for a ratio, 0 for
+claim is in the note. "Best DRL" is the one of sac-lag, td3-lag, ipo with the lowest mean final AoI at
+the Fig. 3 density. A claim's statistic reads each method's mean over the seeds every method it needs
+has; the CI resamples seed indices, the same for every method of a statistic (seed s of every method
+meets the same users). Direction: the CI against the no-effect value (1 for a ratio, 0 for
 a reduction or a slope): "APDT better", "APDT worse" or "no difference". Verdicts [decided]:
 - C1, C2, C4, C6, C7, C8: holds when the whole CI is on the claimed side of its threshold, does not hold
-  when it is wholly on the other side, inconclusive otherwise.
+  when it is wholly on the other side, inconclusive otherwise. C6 also needs an advantage to grow: it does
+  not hold when APDT is clearly worse than best DRL or DT at every density, and is inconclusive when the
+  gap grows but APDT is not clearly ahead of both at the highest density.
 - C3 "about 8 %": holds when the CI lies within [0.04, 0.16], does not hold when it lies wholly outside
   (the note says larger or smaller than claimed), inconclusive when it straddles a bound.
 - C5a: the largest final violation rate of APDT and every DRL method over all densities is at most 10 %;
   C5b: DT's largest is above 10 %. C5a notes when the budget cannot discriminate (hover-oldest meets it
   at the AoI floor).
-- Convergence (C1, C4) compares episodes to settle counting the first (convergence_episode + 1) and is
-  inconclusive when either method's median run settles only in the last 10 % of its episodes.
+- Convergence (C1, C4) compares episodes to settle counting the first (convergence_episode + 1); it is
+  inconclusive when either method's median run settles only in the last 10 % of its episodes, and does
+  not hold when APDT ends at a clearly higher final AoI (settling sooner at a worse level).
 - Fewer than 5 common seeds: the verdict reads "preliminary" and the note says what it would read.
   A claim whose rows did not run is inconclusive.
 """
@@ -28,7 +32,7 @@ import numpy as np
 
 from apdt.metrics import VIOLATION_RATE_OK
 from reports.data import Results
-from reports.stats import paired_bootstrap, point, slope
+from reports.stats import paired_bootstrap, slope
 
 DRL = ("sac-lag", "td3-lag", "ipo")
 SETTLE_TAIL = 0.10
@@ -119,15 +123,15 @@ class _Reader:
                 for x in (densities or [self.d])}
 
     def best_drl(self) -> str | None:
-        scores = {a: point(lambda s, a=a: s[(a, self.d)],
-                           {(a, self.d): self.results.summary("final_aoi", a, self.d)})
+        """The DRL method with the lowest mean final AoI over seeds at the Fig. 3 density."""
+        scores = {a: float(np.mean(self.results.summary("final_aoi", a, self.d)))
                   for a in DRL if self.results.select(a, self.d)}
         return min(scores, key=scores.get) if scores else None
 
-    def reduction(self, apdt: str, other: str) -> Reading:
-        d = self.d
+    def reduction(self, apdt: str, other: str, density: float | None = None) -> Reading:
+        d = self.d if density is None else density
         return Reading.of(lambda s: 1.0 - s[(apdt, d)] / s[(other, d)],
-                          self.strata("final_aoi", [apdt, other]))
+                          self.strata("final_aoi", [apdt, other], [d]))
 
     def speedup(self, apdt: str, other: str) -> Reading:
         d = self.d
@@ -222,15 +226,20 @@ def claims(results: Results, fig3_density: float) -> list[Claim]:
         measured = f"{measured} ({other})" if other != "dt" else measured
         if cid in ("C1", "C4"):
             reading = r.speedup("apdt", other)
-            rule, no_effect = one_sided(4.5 if cid == "C1" else 2.0), 1.0
-            note = pointer_note(lambda a, o=other: r.speedup(a, o))
+            verdict = one_sided(4.5 if cid == "C1" else 2.0)(reading)
+            notes = [pointer_note(lambda a, o=other: r.speedup(a, o))]
             unsettled = [a for a in (other, "apdt") if r.never_settles(a)]
-            claim = _claim(cid, text, measured, claimed, reading, rule(reading), no_effect, note)
+            level = r.reduction("apdt", other)
             if unsettled:  # a ratio of "not within the run" says nothing about speed
-                claim = _claim(cid, text, measured, claimed, reading, "inconclusive", no_effect,
-                               f"{' and '.join(unsettled)} did not settle before the last "
-                               f"{SETTLE_TAIL:.0%} of the run" + (f"; {note}" if note else ""))
-            out.append(claim)
+                verdict = "inconclusive"
+                notes.insert(0, f"{' and '.join(unsettled)} did not settle before the last "
+                                f"{SETTLE_TAIL:.0%} of the run")
+            elif level.high < 0:  # settling at a worse level is not converging faster
+                verdict = "does not hold"
+                notes.insert(0, f"APDT ends at a clearly higher final AoI than {other} (1 - APDT / {other}: "
+                                f"{_fmt(level)}), so it does not converge to where {other} does")
+            out.append(_claim(cid, text, measured, claimed, reading, verdict, 1.0,
+                              "; ".join(n for n in notes if n)))
             continue
         reading = r.reduction("apdt", other)
         if cid == "C2":
@@ -268,10 +277,23 @@ def claims(results: Results, fig3_density: float) -> list[Claim]:
         out.append(_missing("C6", text, measured, claimed, "apdt, DT and a DRL method at 2+ densities"))
     else:
         reading = r.growth("apdt", [drl, "dt"])
-        note = "relative gap per unit of rho" + (
-            f"; {POINTER}: {_fmt(r.growth(POINTER, [drl, 'dt']))}" if POINTER in r.have else "")
-        out.append(_claim("C6", text, f"{measured} ({drl}, dt)", claimed, reading,
-                          one_sided(0.0, True)(reading), 0.0, note))
+        verdict = one_sided(0.0, True)(reading)
+        notes = ["relative gap per unit of rho"]
+        top = max(results.densities())
+        never = [o for o in (drl, "dt")
+                 if all(r.reduction("apdt", o, x).high < 0 for x in results.densities())]
+        ahead = all(r.reduction("apdt", o, top).low > 0 for o in (drl, "dt"))
+        if never:  # a growing relative gap that stays negative is a shrinking disadvantage
+            verdict = "does not hold"
+            notes.insert(0, f"APDT is worse than {' and '.join(never)} at every density: no advantage "
+                            "to grow")
+        elif verdict == "holds" and not ahead:
+            verdict = "inconclusive"
+            notes.insert(0, f"the gap grows, but APDT is not clearly ahead of both at rho = {top:g}")
+        if POINTER in r.have:
+            notes.append(f"{POINTER}: {_fmt(r.growth(POINTER, [drl, 'dt']))}")
+        out.append(_claim("C6", text, f"{measured} ({drl}, dt)", claimed, reading, verdict, 0.0,
+                          "; ".join(notes)))
 
     for cid, suffix in ABLATIONS.items():
         text, measured, claimed = TEXTS[cid]

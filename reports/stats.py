@@ -51,18 +51,19 @@ def bootstrap_ci(statistic: Callable[[Mapping[tuple[str, float], float]], float]
 def paired_bootstrap(statistic: Callable[[Mapping[tuple[str, float], float]], float],
                      strata: Mapping[tuple[str, float], Mapping[int, float]], reps: int = BOOTSTRAP_REPS,
                      seed: int = 0) -> tuple[float, float, float, int]:
-    """(value, low, high, seeds) of `statistic` of the per-stratum IQMs, over the seeds every stratum
+    """(value, low, high, seeds) of `statistic` of the per-stratum means, over the seeds every stratum
     has, resampling seed indices once per draw for all strata together: seed s of every method meets the
-    same users, so the pairing is kept. NaN with no common seed."""
+    same users, so the pairing is kept. The mean, not the IQM: trimming each stratum's resample on its own
+    would compare different seeds. NaN with no common seed."""
     common = sorted(set.intersection(*(set(v) for v in strata.values()))) if strata else []
     nan = float("nan")
     if not common:
         return nan, nan, nan, 0
     keys = sorted(strata)
     table = {k: np.array([strata[k][s] for s in common], float) for k in keys}
-    value = float(statistic({k: float(iqm(v)) for k, v in table.items()}))
+    value = float(statistic({k: float(v.mean()) for k, v in table.items()}))
     picks = np.random.default_rng(seed).integers(0, len(common), size=(reps, len(common)))
-    draws = {k: iqm(v[picks], axis=1) for k, v in table.items()}
+    draws = {k: v[picks].mean(axis=1) for k, v in table.items()}
     samples = np.array([statistic({k: float(draws[k][i]) for k in keys}) for i in range(reps)])
     samples = samples[np.isfinite(samples)]
     if len(samples) == 0:

@@ -17,6 +17,7 @@ import os
 import shutil
 import sys
 import tempfile
+import time
 from pathlib import Path
 from typing import Any
 
@@ -87,24 +88,39 @@ def _to_trial_log(line: str) -> None:
     print(line, flush=True)
 
 
+def _duration(seconds: float) -> str:
+    if seconds != seconds:  # nothing finished yet
+        return "?"
+    minutes, secs = divmod(int(round(seconds)), 60)
+    return f"{minutes // 60}h{minutes % 60:02d}m" if minutes >= 60 else f"{minutes}m{secs:02d}s"
+
+
 def _progress_callback(stage: str, total: int, log):
     from ray import tune
 
     class ProgressLines(tune.Callback):
-        """One driver line per trial report: which cell, how far, its latest AoI."""
+        """One driver line per trial report: which cell, how far, its latest AoI; a finished trial's
+        line says done/total, the stage's elapsed time and an ETA from the finished trials' pace."""
 
         def __init__(self) -> None:
             self.finished = 0
+            self.start = time.monotonic()
+
+        def clock(self) -> str:
+            elapsed = time.monotonic() - self.start
+            left = elapsed / self.finished * (total - self.finished) if self.finished else float("nan")
+            return f"elapsed {_duration(elapsed)}, ETA {_duration(left)}"
 
         def on_trial_result(self, iteration, trials, trial, result, **info) -> None:
             cell = ", ".join(f"{k}={v}" for k, v in trial.config["cell"].items())
             if "non_finite" in result:
                 self.finished += 1
-                log(f"[{stage} {self.finished}/{total}] {cell} FAILED: {result['non_finite']}")
+                log(f"[{stage} {self.finished}/{total}, {self.clock()}] {cell} FAILED: "
+                    f"{result['non_finite']}")
             elif result.get("done"):
                 self.finished += 1
                 extra = (f" final_aoi {result['final_aoi']:.3f}" if "final_aoi" in result else "")
-                log(f"[{stage} {self.finished}/{total}] {cell} done{extra}")
+                log(f"[{stage} {self.finished}/{total}, {self.clock()}] {cell} done{extra}")
             elif "episode" in result:
                 log(f"[{stage}] {cell}: episode {result['episode']}, aoi {result['aoi']:.3f}")
 

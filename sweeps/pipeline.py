@@ -233,9 +233,7 @@ def _finish(db: ResultsDB, run_id: str, sweep: Sweep, cell: Cell, rows: list[dic
         return np.array([r[key] for r in rows])
 
     summary = {**run_summary(column("aoi"), column("violation"), column("oldest_first_aoi")),
-               "wall_s": rows[-1]["wall_s"], **pre_summary, **evaluate(sweep, cell, algo)}
-    _check_finite(summary, f"{cell.name} summary")
-    db.log_summary(run_id, summary)
+               "wall_s": rows[-1]["wall_s"], **pre_summary}
     folder = Path(root) / "runs" / run_id
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "config.json").write_text(json.dumps(
@@ -244,10 +242,13 @@ def _finish(db: ResultsDB, run_id: str, sweep: Sweep, cell: Cell, rows: list[dic
     lines = [",".join(["episode", *keys])]
     lines += [",".join([str(j), *(repr(r.get(k, float("nan"))) for k in keys)]) for j, r in enumerate(rows)]
     (folder / "episodes.csv").write_text("\n".join(lines) + "\n")
-    algo.save(folder / "checkpoint.npz")
+    algo.save(folder / "checkpoint.npz")  # the model as the online phase left it, before the evaluation
     files = [folder / "config.json", folder / "episodes.csv", folder / "checkpoint.npz",
              folder / "checkpoint.npz.json"]
-    files += algo.artifacts(folder)
+    files += algo.artifacts(folder)  # e.g. APDT's attention in its last online episode
+    summary.update(evaluate(sweep, cell, algo))
+    _check_finite(summary, f"{cell.name} summary")
+    db.log_summary(run_id, summary)
     db.log_artifacts(run_id, files)
     db.finish(run_id, "FINISHED")
     shutil.rmtree(folder, ignore_errors=True)

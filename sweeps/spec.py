@@ -175,7 +175,9 @@ def parse(raw: dict[str, Any], source: str = "<sweep>") -> Sweep:
         except (ImportError, AttributeError, ValueError) as error:
             raise SweepError(f"{where}.plugins.{name}: cannot import {target!r} ({error})") from None
     register_plugins(plugins)
-    variants = _variants(_typed(raw, "variants", dict, where, {}), f"{where}.variants")
+    known = {*registry.builtin_names(), *plugins}  # what this file may name: not another file's rows
+    variants = _variants(_typed(raw, "variants", dict, where, {}), f"{where}.variants", known)
+    known |= set(variants)
     profile = _typed(raw, "profile", str, where)
     if profile not in PROFILES:
         raise SweepError(f"{where}.profile={profile!r}: choose one of {', '.join(PROFILES)}")
@@ -184,9 +186,9 @@ def parse(raw: dict[str, Any], source: str = "<sweep>") -> Sweep:
         raise SweepError(f"{where}.preset={preset!r}: unknown, choose one of {', '.join(PRESETS)}")
     algorithms = tuple(_typed(raw, "algorithms", list, where))
     for name in algorithms:
-        if name not in registry.names():
-            raise SweepError(f"{where}.algorithms: {name!r} unknown, "
-                             f"choose from {', '.join(registry.names())}")
+        if name not in known:
+            raise SweepError(f"{where}.algorithms: {name!r} unknown, choose from {', '.join(sorted(known))} "
+                             "(or declare it in [variants])")
     if not algorithms or len(set(algorithms)) != len(algorithms):
         raise SweepError(f"{where}.algorithms: give each algorithm once, at least one")
     densities = _typed(raw, "densities", list, where)
@@ -238,8 +240,9 @@ def parse(raw: dict[str, Any], source: str = "<sweep>") -> Sweep:
     return sweep
 
 
-def _variants(raw: dict[str, Any], where: str) -> dict[str, dict[str, Any]]:
-    """`[variants.NAME]` tables of `algorithm = "..."` and an optional `config = {...}`, registered."""
+def _variants(raw: dict[str, Any], where: str, known: set[str]) -> dict[str, dict[str, Any]]:
+    """`[variants.NAME]` tables of `algorithm = "..."` and optional `config = {...}`, `densities = [...]`,
+    checked whole, then registered, bases first (a variant may build on another of the file's)."""
     out = {}
     for name, spec in raw.items():
         if not isinstance(spec, dict) or set(spec) - {"algorithm", "config", "densities"} \
@@ -255,10 +258,19 @@ def _variants(raw: dict[str, Any], where: str) -> dict[str, dict[str, Any]]:
         out[name] = {"algorithm": spec["algorithm"], "config": dict(spec.get("config", {}))}
         if densities is not None:
             out[name]["densities"] = [float(d) for d in densities]
-        try:
-            registry.register_variant(name, spec["algorithm"], out[name]["config"])
-        except (ValueError, TypeError) as error:
-            raise SweepError(f"{where}.{name}: {error}") from None
+    pending = dict(out)
+    while pending:
+        ready = [n for n, spec in pending.items() if spec["algorithm"] in known or spec["algorithm"] in out
+                 and spec["algorithm"] not in pending]
+        if not ready:
+            name, spec = next(iter(pending.items()))
+            raise SweepError(f"{where}.{name}: variant {name!r}: algorithm={spec['algorithm']!r} unknown")
+        for name in ready:
+            try:
+                registry.register_variant(name, pending[name]["algorithm"], pending[name]["config"])
+            except (ValueError, TypeError) as error:
+                raise SweepError(f"{where}.{name}: {error}") from None
+            del pending[name]
     return out
 
 

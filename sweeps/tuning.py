@@ -34,6 +34,13 @@ SPACES: dict[str, dict[str, tuple[str, float, float]]] = {
 }
 
 
+def space(name: str) -> dict[str, tuple[str, float, float]]:
+    """The search space of an algorithm or of a variant (its base algorithm's)."""
+    from apdt import registry
+
+    return SPACES[registry.base_algorithm(name)]
+
+
 def objective(summary: dict[str, float]) -> float:
     """Final AoI, inflated tenfold per unit of violation rate above 10 % (an infeasible policy never wins)."""
     excess = max(0.0, summary["final_violation_rate"] - VIOLATION_RATE_OK)
@@ -43,7 +50,8 @@ def objective(summary: dict[str, float]) -> float:
 def trial_sweep(base: Sweep, algorithm: str, values: dict[str, Any]) -> Sweep:
     config = {**base.config, algorithm: {**base.config.get(algorithm, {}), **values}}
     return dataclasses.replace(base, experiment=f"{base.experiment}-tuning", algorithms=(algorithm,),
-                               densities=(base.fig3_density,), seeds=(TUNING_SEED,), config=config)
+                               densities=(base.fig3_density,), seeds=(TUNING_SEED,), config=config,
+                               eval_episodes=0)
 
 
 def tune_trial(config: dict[str, Any]) -> None:
@@ -53,7 +61,7 @@ def tune_trial(config: dict[str, Any]) -> None:
 
     base, root = trial_setup(config)
     algorithm = config["algorithm"]
-    values = {k: config[k] for k in SPACES[algorithm]}
+    values = {k: config[k] for k in space(algorithm)}
     sweep = trial_sweep(base, algorithm, values)
     summary = pipeline.online_run(sweep, pipeline.Cell(algorithm, sweep.fig3_density, TUNING_SEED), root,
                                   ResultsDB.at(root), log=print)
@@ -64,7 +72,7 @@ def _space(algorithm: str) -> dict[str, Any]:
     from ray import tune
 
     return {k: (tune.loguniform(lo, hi) if kind == "log" else tune.uniform(lo, hi))
-            for k, (kind, lo, hi) in SPACES[algorithm].items()}
+            for k, (kind, lo, hi) in space(algorithm).items()}
 
 
 def run_tuning(base: Sweep, raw: dict[str, Any], root: Path, algorithms: list[str], trials: int,
@@ -83,7 +91,7 @@ def run_tuning(base: Sweep, raw: dict[str, Any], root: Path, algorithms: list[st
     best: dict[str, dict[str, Any]] = {}
     scores: dict[str, float] = {}
     for algorithm in algorithms:
-        log(f"[tune] {algorithm}: {trials} trials over {', '.join(SPACES[algorithm])}")
+        log(f"[tune] {algorithm}: {trials} trials over {', '.join(space(algorithm))}")
         search = OptunaSearch(metric="objective", mode="min", seed=TUNING_SEED)
         tuner = tune.Tuner(
             tune.with_resources(tune_trial, {"cpu": 1}),
@@ -96,7 +104,7 @@ def run_tuning(base: Sweep, raw: dict[str, Any], root: Path, algorithms: list[st
                                       storage_path=str(root / "ray"), verbose=0))
         results = tuner.fit()
         top = results.get_best_result(metric="objective", mode="min")
-        best[algorithm] = {k: float(top.config[k]) for k in SPACES[algorithm]}
+        best[algorithm] = {k: float(top.config[k]) for k in space(algorithm)}
         scores[algorithm] = float(top.metrics["objective"])
         log(f"[tune] {algorithm}: best objective {scores[algorithm]:.3f} with "
             + ", ".join(f"{k}={v:.4g}" for k, v in best[algorithm].items()))

@@ -212,9 +212,10 @@ def test_online_run_logs_one_run_with_tags_params_metrics_and_is_never_redone(tm
     artifacts = {a.path for a in db.client.list_artifacts(run.info.run_id)}
     assert {"config.json", "episodes.csv", "checkpoint.npz"} <= artifacts
     assert run.data.tags["base_algorithm"] == "random"
-    # the evaluation episodes: their own users (role env:eval), learning off, 10 by default
-    evaluation = run_episodes(sweep.scenario(4.0), registry.make("random", scenario=sweep.scenario(4.0)),
-                              10, seed=0, role="env:eval")
+    # the evaluation episodes: after the 6 online ones, on their own users (role env:eval), 10 by default
+    twin = registry.make("random", scenario=sweep.scenario(4.0), seed=0)
+    run_episodes(sweep.scenario(4.0), twin, 6, seed=0)
+    evaluation = run_episodes(sweep.scenario(4.0), twin, 10, seed=0, role="env:eval")
     assert run.data.metrics["eval_aoi"] == pytest.approx(np.mean([r["aoi"] for r in evaluation]))
     assert run.data.metrics["eval_aoi"] != pytest.approx(run.data.metrics["final_aoi"])
     again = pipeline.online_run(sweep, cell, root, db, log=quiet)
@@ -403,3 +404,17 @@ def test_a_method_that_never_settles_makes_the_speed_claims_inconclusive():
     table = {c.id: c for c in claims(results, 20.0)}
     assert table["C1"].verdict == table["C4"].verdict == "inconclusive"
     assert "did not settle" in table["C4"].note
+
+
+def test_settling_at_a_worse_level_is_not_faster_and_a_shrinking_disadvantage_is_not_a_growing_advantage():
+    """APDT settles at episode 4 where the others take 9-40, but at twice their AoI: the ratio alone
+    (25 / 5 = 5 for C1) would read 'holds'. Its relative gap grows with rho (from 1 - 19/9.5 = -1.0 at
+    rho 15 to 1 - 20/10.5 = -0.90 at 20 against sac-lag): that is a shrinking disadvantage."""
+    from reports.claims import claims
+
+    worse = {**{k: (*v, *v[:2]) for k, v in FINAL.items()}, "apdt": (20.0, 20.0, 20.0, 20.0, 20.0)}
+    table = {c.id: c for c in claims(_synthetic(worse, SETTLE), 20.0)}
+    assert table["C1"].value == pytest.approx(5.0) and table["C1"].verdict == "does not hold"
+    assert "does not converge to where sac-lag does" in table["C1"].note
+    assert table["C6"].value > 0 and table["C6"].verdict == "does not hold"
+    assert "no advantage to grow" in table["C6"].note

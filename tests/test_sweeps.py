@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import sqlite3
@@ -146,6 +147,16 @@ def test_apdt_ui_serves_the_db_on_localhost(tmp_path):
             except OSError:
                 pass
         assert "seen-in-the-ui" in body
+        ui.send_signal(signal.SIGTERM)  # to `apdt ui` only, as `kill PID` would: it ends the server's group
+        ui.wait(timeout=10)
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:
+            with socket.socket() as probe:
+                if probe.connect_ex(("127.0.0.1", port)) != 0:
+                    break
+            time.sleep(0.5)
+        with socket.socket() as probe:
+            assert probe.connect_ex(("127.0.0.1", port)) != 0, "the UI's port is still served"
     finally:
-        os.killpg(ui.pid, signal.SIGTERM)
-        ui.wait(timeout=30)
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(ui.pid, signal.SIGKILL)
