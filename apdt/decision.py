@@ -79,11 +79,13 @@ class DecisionAgent(Algorithm):
     cost_token = False
     uses_prompt = False
 
+    #: config fields that take one of a few values: field -> the values
+    choices: dict[str, tuple[str, ...]] = {"user_head": USER_HEADS, "pointer_act": POINTER_ACTS}
+
     def __init__(self, config: SequenceConfig, scenario: Scenario, seed: int) -> None:
-        for field, value, allowed in (("user_head", config.user_head, USER_HEADS),
-                                      ("pointer_act", config.pointer_act, POINTER_ACTS)):
-            if value not in allowed:
-                raise ValueError(f"{self.name}.config.{field}={value!r}: must be one of "
+        for field, allowed in self.choices.items():
+            if getattr(config, field) not in allowed:
+                raise ValueError(f"{self.name}.config.{field}={getattr(config, field)!r}: must be one of "
                                  f"{', '.join(map(repr, allowed))}")
         super().__init__(config, scenario, seed)
         torch.set_num_threads(config.torch_threads)

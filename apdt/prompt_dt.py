@@ -59,12 +59,10 @@ class APDT(DecisionAgent):
     config_cls = APDTConfig
     config: APDTConfig
 
+    choices = {**DecisionAgent.choices, "prompt_selection": PROMPT_SELECTIONS,
+               "state_encoder": STATE_ENCODERS}
+
     def __init__(self, config: APDTConfig, scenario: Scenario, seed: int) -> None:
-        for field, value, allowed in (("prompt_selection", config.prompt_selection, PROMPT_SELECTIONS),
-                                      ("state_encoder", config.state_encoder, STATE_ENCODERS)):
-            if value not in allowed:
-                raise ValueError(f"{self.name}.config.{field}={value!r}: must be one of "
-                                 f"{', '.join(map(repr, allowed))}")
         super().__init__(config, scenario, seed)
         self.prompts: collections.deque[Prompt] = collections.deque(maxlen=config.prompt_buffer)
         self.episode_prompt: Window | None = None

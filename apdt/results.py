@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import time
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
@@ -183,10 +184,24 @@ class ResultsDB:
         """(step, value) of one metric, by step."""
         return sorted((m.step, m.value) for m in self.client.get_metric_history(run_id, key))
 
-    def download(self, run_id: str, name: str, dst: Path) -> Path:
+    def local_artifacts(self, experiment: str, run_id: str) -> Path | None:
+        """An embedded DB's artifact folder of a run, found under the results folder itself (so a moved or
+        copied results folder still finds its artifacts, whatever absolute path the DB recorded)."""
+        return None if self.artifacts is None else self.artifacts / experiment / run_id / "artifacts"
+
+    def artifact_names(self, experiment: str, run_id: str) -> list[str]:
+        local = self.local_artifacts(experiment, run_id)
+        if local is not None:
+            return sorted(p.name for p in local.iterdir()) if local.is_dir() else []
+        return [a.path for a in self.client.list_artifacts(run_id)]
+
+    def download(self, run_id: str, name: str, dst: Path, experiment: str | None = None) -> Path:
+        dst.mkdir(parents=True, exist_ok=True)
+        local = None if experiment is None else self.local_artifacts(experiment, run_id)
+        if local is not None:
+            return Path(shutil.copy2(local / name, dst / name))
         os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
         from mlflow.artifacts import download_artifacts
 
-        dst.mkdir(parents=True, exist_ok=True)
         return Path(download_artifacts(run_id=run_id, artifact_path=name, dst_path=str(dst),
                                        tracking_uri=self.uri))

@@ -26,7 +26,7 @@ MOBILITIES: tuple[str, ...] = ("gauss_markov", "static")
 
 @dataclass(frozen=True)
 class Scenario:
-    """One UAV/AoI system model (paper §II, docs/protocol.md §3). Units are in the field names."""
+    """One UAV/AoI system model (docs/protocol.md §3, docs/model.md). Units are in the field names."""
 
     horizon: int = 100
     """T: slots per episode."""

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import functools
 import os
 import signal
 import sys
@@ -163,7 +164,7 @@ def _load_sweep(name: str):
     return sweep, tomllib.loads(resolve(name).read_text())
 
 
-def _run_sweeps(names: list[str], root: Path, resume: bool) -> int:
+def _run_sweeps(names: list[str], root: Path, resume: bool, verbose: bool = False) -> int:
     from apdt.results import check_cluster, tracking_uri
     from sweeps.launcher import run_sweep
 
@@ -177,13 +178,14 @@ def _run_sweeps(names: list[str], root: Path, resume: bool) -> int:
         print(f"sweep {sweep.source}: experiment {sweep.experiment!r}, {len(sweep.cells())} runs "
               f"({len(sweep.algorithms)} algorithms, {len(sweep.densities)} densities, {len(sweep.seeds)} "
               f"seeds), {sweep.online_episodes} online episodes each, results in {root}", flush=True)
-        failed = run_sweep(sweep, raw, root, resume=resume, log=lambda line: print(line, flush=True))
+        failed = run_sweep(sweep, raw, root, resume=resume, verbose=verbose,
+                           log=functools.partial(print, file=sys.stdout, flush=True))
         status = status or (1 if failed else 0)
     return status
 
 
 def _sweep(args: argparse.Namespace) -> int:
-    return _run_sweeps([args.sweep_file], results_dir(args), args.resume)
+    return _run_sweeps([args.sweep_file], results_dir(args), args.resume, args.verbose)
 
 
 def _reproduce(args: argparse.Namespace) -> int:
@@ -195,7 +197,7 @@ def _reproduce(args: argparse.Namespace) -> int:
         names = profile_sweeps(args.profile)
     except SweepError as error:
         raise UsageError(str(error)) from None
-    status = _run_sweeps(names, root, resume=True)
+    status = _run_sweeps(names, root, resume=True, verbose=args.verbose)
     for name in names:
         sweep, _ = _load_sweep(name)
         try:
@@ -289,6 +291,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser = OneLineParser(prog="apdt", description="apdt-bench: re-run the APDT paper's experiments.")
     parser.add_argument("--results", metavar="DIR",
                         help="results folder (default: $APDT_RESULTS or ./results)")
+    parser.add_argument("--verbose", action="store_true",
+                        help="show Ray's and MLflow's own banners and INFO lines (otherwise they go to "
+                             "<results>/ray/driver.log)")
     verbs = parser.add_subparsers(dest="verb", required=True, metavar="VERB")
 
     def verb(*names, **kwargs) -> argparse.ArgumentParser:
@@ -296,6 +301,8 @@ def build_parser() -> argparse.ArgumentParser:
         sub = verbs.add_parser(*names, **kwargs)
         sub.add_argument("--results", metavar="DIR", default=argparse.SUPPRESS,
                          help="results folder (default: $APDT_RESULTS or ./results)")
+        sub.add_argument("--verbose", action="store_true", default=argparse.SUPPRESS,
+                         help="show Ray's and MLflow's own banners and INFO lines")
         return sub
 
     sim = verb("simulate", help="run policies in a scenario and print per-episode metrics",

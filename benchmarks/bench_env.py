@@ -2,9 +2,9 @@
 
     python benchmarks/bench_env.py [--episodes-per-env N] [--preset P]
 
-Every figure counts whole episodes, resets (population generation and the lower bound) included,
-with actions drawn before the clock starts. All rows are measured in this one run, on one thread,
-and printed with their ratio to the single gymnasium env.
+Every figure counts whole episodes, resets (population generation, the oldest-first reference and the
+lower bound) included, with actions drawn before the clock starts. All rows are measured in this one
+run, on one thread, and printed with their ratio to the single gymnasium env.
 """
 
 from __future__ import annotations
@@ -74,7 +74,7 @@ def main() -> None:
         print(f"{name:<24}{n:>6}{rate:>14,.0f}{rate / base:>11.1f}x{reset_share:>9.0%}"
               f"{rate / (1.0 - reset_share):>15,.0f}")
     print("'in reset' is the share spent generating the episode's users (Gauss-Markov mobility, arrivals,"
-          " departures) and the AoI lower bound; 'steps only' leaves it out.")
+          " departures), the oldest-first reference and the lower bound; 'steps only' leaves it out.")
 
 
 if __name__ == "__main__":

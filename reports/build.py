@@ -313,6 +313,8 @@ def build_report(root: Path, experiment: str, log: Callable[[str], None] = print
     out = Path(root).resolve() / "reports" / experiment
     out.mkdir(parents=True, exist_ok=True)
     d3 = _fig3_density(results)
+    # an embedded DB is named relative to the results folder: a moved or copied folder gives the same PDF
+    shown_uri = "mlflow.db in the results folder" if db.artifacts is not None else db.uri
     table = claims(results, d3)
     rows = claims_rows(table)
     per_density = density_rows(results)
@@ -329,7 +331,7 @@ def build_report(root: Path, experiment: str, log: Callable[[str], None] = print
             "claims page says what the verdict would read. The paper-scale profile runs 5 seeds."]
            if preliminary else [])
     pages = [("summary", table_pages(f"apdt-bench report: {experiment}", SUMMARY_HEADER, summary,
-                                     SUMMARY_WIDTHS, intro=provenance(results, db.uri) + why))]
+                                     SUMMARY_WIDTHS, intro=provenance(results, shown_uri) + why))]
     pages += [("fig3", [figure_fig3(results, d3)]),
               ("energy", [figure_energy(results, d3, results.budget_kj())]),
               ("fig4", [figure_density(results)]),
@@ -358,7 +360,11 @@ def build_report(root: Path, experiment: str, log: Callable[[str], None] = print
     if found is not None:
         pages.append(("attention", [figure_attention(*found)]))
     else:
-        log("report: no attention page (no apdt run with pooling weights at the Fig. 3 density)")
+        why = (f"no run at rho = {d3:g} kept pooling weights (an APDT row with the attention pooling); "
+               "or its artifacts are not under this results folder")
+        log(f"report: no attention figure: {why}")
+        pages.append(("no-attention", table_pages("APDT attention pooling: not available", [""], [], [10],
+                                                  intro=[why])))
     run_header = ["run id", "algorithm", "rho", "seed", "config_hash", "pretrain_key"]
     superseded = [f"superseded, left out: {', '.join(results.duplicates)}"] if results.duplicates else []
     pages.append(("runs", table_pages("Appendix: the runs", run_header, run_rows(results),

@@ -107,10 +107,9 @@ def attention(db: ResultsDB, results: Results, density: float, scratch: Path
     for run in results.runs:
         if run.density != density:
             continue
-        names = [a.path for a in db.client.list_artifacts(run.run_id)]
-        if "attention.npz" in names:
-            path = db.download(run.run_id, "attention.npz", scratch / run.run_id)
-            db.download(run.run_id, "attention.npz.json", scratch / run.run_id)
+        if "attention.npz" in db.artifact_names(results.experiment, run.run_id):
+            path = db.download(run.run_id, "attention.npz", scratch / run.run_id, results.experiment)
+            db.download(run.run_id, "attention.npz.json", scratch / run.run_id, results.experiment)
             arrays, meta = load_arrays(path)
             return arrays["weights"], {**meta, "run_id": run.run_id, "algorithm": run.algorithm,
                                        "seed": run.seed}

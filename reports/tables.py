@@ -31,7 +31,8 @@ def table_pages(title: str, header: list[str], rows: list[list[str]], widths: li
     footer = [part for line in footer for part in (_wrap(line, 160) if line else [""])]
     wrapped = [[_wrap(c, w) for c, w in zip(row, widths, strict=True)] for row in rows]
     pages, chunk, used = [], [], 0.0
-    room = PAGE_IN[1] - 0.9 - LINE_IN * (len(intro) * 1.15 + 3) - MARGIN_IN
+    header_lines = max(len(_wrap(h, w)) for h, w in zip(header, widths, strict=True))
+    room = PAGE_IN[1] - 0.9 - LINE_IN * (len(intro) * 1.15 + header_lines + 1.5) - MARGIN_IN
     for row in wrapped:
         height = LINE_IN * (max(len(c) for c in row) + 0.4)
         if chunk and used + height > room:

@@ -1,7 +1,7 @@
 """Calibrate the `contested` preset (docs/protocol.md §3.5) and print the table that docs/model.md ships.
 
 Grid: Al-Hourani environment x packet size, on `binding` at rho = 20. A candidate qualifies when
- (i)   hover-oldest's AoI is at least 15 % above the lower bound,
+ (i)   hover-oldest's AoI is at least 15 % above the oldest-first reference,
  (ii)  fly-oldest's AoI is below hover-oldest's (the budget ignored),
  (iii) fly-oldest's mean episode energy exceeds the `binding` budget,
 each with a margin (i: 25 %, ii: 10 %, iii: 3 %) so that the choice is not on a knife edge.
@@ -34,10 +34,10 @@ def evaluate(channel: str, packet_mb: float, episodes: int, seed: int) -> dict[s
     hover = mean_metrics(scenario, "hover-oldest", episodes, seed)
     fly = mean_metrics(scenario, "fly-oldest", episodes, seed)
     budget_kj = scenario.energy_budget_j / 1e3
-    row = {"channel": channel, "packet_mb": packet_mb, "lower_bound": hover["oldest_first_aoi"],
+    row = {"channel": channel, "packet_mb": packet_mb, "reference": hover["oldest_first_aoi"],
            "hover_aoi": hover["aoi"], "fly_aoi": fly["aoi"], "fly_energy_kj": fly["energy_kj"],
            "budget_kj": budget_kj}
-    row["hover_over_bound"] = row["hover_aoi"] / row["lower_bound"] - 1.0
+    row["hover_over_bound"] = row["hover_aoi"] / row["reference"] - 1.0
     row["fly_gain"] = 1.0 - row["fly_aoi"] / row["hover_aoi"]
     row["fly_over_budget"] = row["fly_energy_kj"] / budget_kj - 1.0
     row["qualifies"] = (row["hover_over_bound"] >= 0.25 and row["fly_gain"] >= 0.10
@@ -52,11 +52,11 @@ def main() -> None:
     args = parser.parse_args()
     rows = [evaluate(channel, packet, args.episodes, args.seed)
             for channel in ALHOURANI_ENVIRONMENTS for packet in PACKETS_MB]
-    print("| channel | packet Mb | lower bound | hover-oldest | fly-oldest | fly energy kJ "
+    print("| channel | packet Mb | oldest-first | hover-oldest | fly-oldest | fly energy kJ "
           "| (i) hover/LB-1 | (ii) fly gain | (iii) fly/budget-1 | ok |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['channel']} | {r['packet_mb']:g} | {r['lower_bound']:.2f} | {r['hover_aoi']:.2f} "
+        print(f"| {r['channel']} | {r['packet_mb']:g} | {r['reference']:.2f} | {r['hover_aoi']:.2f} "
               f"| {r['fly_aoi']:.2f} | {r['fly_energy_kj']:.2f} | {r['hover_over_bound']:+.1%} "
               f"| {r['fly_gain']:+.1%} | {r['fly_over_budget']:+.1%} | {'yes' if r['qualifies'] else ''} |")
     ok = [r for r in rows if r["qualifies"]]

@@ -1,7 +1,8 @@
 """Full-scale evidence for the learned baselines (issue 3): pre-train with the default budgets in the
 training scenarios (fixed 11, 13, 15 users) of a preset, then run the online phase (learning on) on
-fixed 13 users, and compare the last 20 episodes with the heuristics and the lower bound on the same
-users. Usage: python scripts/evidence_baselines.py --preset binding [--algorithms td3-lag,sac-lag,ipo]
+fixed 13 users, and compare the last 20 episodes with the heuristics and the oldest-first reference on
+the same users.
+Usage: python scripts/evidence_baselines.py --preset binding [--algorithms td3-lag,sac-lag,ipo]
 """
 
 from __future__ import annotations

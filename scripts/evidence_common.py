@@ -30,7 +30,7 @@ def print_table(title: str, results: dict[str, dict[str, float]], last_column: s
                 last_value) -> None:
     """Markdown table; `last_value(row)` fills the last column."""
     print(f"\n{title}; bar = 0.7 x random = {0.7 * results['random']['aoi']:.2f}")
-    print(f"| method | final AoI | vs random | AoI / lower bound | in budget | energy kJ | oldest chosen "
+    print(f"| method | final AoI | vs random | AoI / oldest-first | in budget | energy kJ | oldest chosen "
           f"| just-served chosen | {last_column} |")
     print("|---|---|---|---|---|---|---|---|---|")
     for name, r in results.items():

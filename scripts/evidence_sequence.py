@@ -1,6 +1,6 @@
 """Full-scale evidence for DT and APDT (issue 4): pre-train on the expert datasets of `apdt collect`
 (fixed 11, 13, 15 users), deploy at rho = 20, and compare the last 20 online episodes with TD3-Lag
-(pre-trained in the same scenarios), the heuristics and the lower bound on the same users.
+(pre-trained in the same scenarios), the heuristics and the oldest-first reference on the same users.
 Usage: python scripts/evidence_sequence.py --datasets RESULTS/datasets [--preset binding]
 """
 

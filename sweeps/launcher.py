@@ -12,7 +12,9 @@ server). Ray, not the trial, decides where a trial runs; a trial only needs the 
 
 from __future__ import annotations
 
+import contextlib
 import json
+import logging
 import os
 import shutil
 import sys
@@ -158,21 +160,42 @@ def init_ray() -> None:
                  runtime_env={"env_vars": env})
 
 
+@contextlib.contextmanager
+def banners(root: Path, verbose: bool):
+    """Ray's and MLflow's banners, hints and INFO lines: shown with --verbose, otherwise appended to
+    <results>/ray/driver.log. The suite's own lines go through `log`, which keeps its own stream."""
+    if verbose:
+        yield
+        return
+    quiet = {name: logging.getLogger(name) for name in ("ray", "mlflow", "alembic")}
+    levels = {name: logger.level for name, logger in quiet.items()}
+    for logger in quiet.values():
+        logger.setLevel(logging.ERROR)
+    (root / "ray").mkdir(parents=True, exist_ok=True)
+    try:
+        with open(root / "ray" / "driver.log", "a") as sink, contextlib.redirect_stdout(sink):
+            yield
+    finally:
+        for name, logger in quiet.items():
+            logger.setLevel(levels[name])
+
+
 def run_sweep(sweep: Sweep, raw: dict[str, Any], root: Path, resume: bool = False,
-              log=print) -> dict[str, list[str]]:
+              log=print, verbose: bool = False) -> dict[str, list[str]]:
     """All three stages; returns the failed trials, per stage (a failed data or pre-training trial stops
     the sweep: later stages need every dataset and model)."""
     root = Path(root).resolve()
     check_cluster(tracking_uri(root), os.environ.get("RAY_ADDRESS"))
-    db = ResultsDB.at(root)
-    db.experiment_id(sweep.experiment)  # create the DB schema and the experiment before any trial
-    stale = db.mark_stale(sweep.experiment)
+    with banners(root, verbose):
+        db = ResultsDB.at(root)
+        db.experiment_id(sweep.experiment)  # create the DB schema and the experiment before any trial
+        stale = db.mark_stale(sweep.experiment)
+        init_ray()
     if stale:
         log(f"{len(stale)} run(s) left RUNNING by an interrupted sweep marked KILLED")
-    init_ray()
     failed: dict[str, list[str]] = {}
     for stage in STAGES:
-        errors = run_stage(sweep, raw, root, stage, resume, log)
+        errors = run_stage(sweep, raw, root, stage, resume, log, verbose)
         if errors:
             failed[stage] = errors
             if stage != "online":
@@ -181,7 +204,7 @@ def run_sweep(sweep: Sweep, raw: dict[str, Any], root: Path, resume: bool = Fals
 
 
 def run_stage(sweep: Sweep, raw: dict[str, Any], root: Path, stage: str, resume: bool = False,
-              log=print) -> list[str]:
+              log=print, verbose: bool = False) -> list[str]:
     """One grid through Tune; returns its failed trials. Raises KeyboardInterrupt if Tune was stopped."""
     from ray import tune
 
@@ -211,7 +234,8 @@ def run_stage(sweep: Sweep, raw: dict[str, Any], root: Path, stage: str, resume:
                 callbacks=[_progress_callback(stage, len(grid), log)],
                 failure_config=tune.FailureConfig(max_failures=sweep.max_failures),
                 checkpoint_config=tune.CheckpointConfig(num_to_keep=1)))
-    results = tuner.fit()
+    with banners(Path(root), verbose):
+        results = tuner.fit()
     errors = [str(r.config.get("cell")) + f": {type(r.error).__name__}: {_last_line(r.error)}"
               for r in results if r.error is not None]
     errors += [f"{r.config.get('cell')}: NonFiniteError: {r.metrics['non_finite']}"

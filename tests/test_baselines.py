@@ -8,15 +8,16 @@ from apdt import registry
 from apdt.features import budget_units, cost_units, flatten, reward_units
 from apdt.registry import PretrainSetup
 from apdt.rollout import run_episodes
-from apdt.scenario import Scenario, binding_budget_j
+from apdt.scenario import Scenario
 from baselines.common.lagrange import Lagrange
 from baselines.common.replay import ReplayBuffer
 from baselines.ipo import Barrier, gae
 
 LEARNERS = ("td3-lag", "sac-lag", "ipo")
-# `binding`'s budget rule for 20 slots (9.35 kJ): the exploring policy breaks it about half the time,
-# so the multipliers move (with the 100-slot budget a 20-slot episode could never exceed it)
-SMALL = Scenario.preset("binding", num_users=4, horizon=20, energy_budget_j=binding_budget_j(horizon=20))
+# 8.5 kJ for 20 slots (hovering costs 8 kJ, and `binding`'s rule would give 9.35): an untrained actor
+# (d near d_max / 2) and uniform exploration both exceed it, so the multipliers move; with the 100-slot
+# budget a 20-slot episode could never exceed it and lambda would stay 0
+SMALL = Scenario.preset("binding", num_users=4, horizon=20, energy_budget_j=8_500.0)
 TINY = {"hidden": 16, "num_envs": 2, "pretrain_episodes": 8, "pretrain_min_episodes": 8,
         "convergence_block": 4}
 OFF_POLICY_TINY = {**TINY, "warmup_steps": 40, "batch_size": 16, "buffer_size": 1000}

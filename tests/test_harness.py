@@ -311,6 +311,30 @@ def test_the_report_is_built_from_the_db_and_byte_identical_when_rebuilt(tmp_pat
     assert "no runs of apdt" in claims[1]
 
 
+def test_two_copies_of_a_results_folder_rebuild_the_same_report_with_every_page(tmp_path):
+    """Artifacts are found under the results folder, not at the absolute path the DB recorded: a copy
+    elsewhere (and the original, moved) rebuild byte-identical reports, APDT's attention page included."""
+    import shutil
+
+    extra = "[config.apdt]\npretrain_steps = 3\nd_model = 16\nlayers = 1\ncontext = 4\nbatch_size = 4"
+    sweep, root, db = prepared(tmp_path / "a", algorithms=("hover-oldest", "apdt-pointer"), episodes=2,
+                               extra=extra)
+    for algorithm in sweep.algorithms:
+        pipeline.online_run(sweep, pipeline.Cell(algorithm, 4.0, 0), root, db, log=quiet)
+    lines: list[str] = []
+    original = build_report(root, "tiny", log=lines.append).read_bytes()
+    assert not any("no attention" in line for line in lines)
+    copy = tmp_path / "b" / "results"
+    shutil.copytree(root, copy)
+    moved = tmp_path / "c" / "results"
+    moved.parent.mkdir()
+    root.rename(moved)
+    for where in (copy, moved):
+        lines.clear()
+        assert build_report(where, "tiny", log=lines.append).read_bytes() == original, where
+        assert not any("no attention" in line for line in lines), lines
+
+
 def _synthetic(final: dict[str, tuple[float, ...]], convergence: dict[str, float], episodes: int = 50):
     """Results with a run per seed of every (algorithm, density in {15, 20}): final_aoi per seed as
     given at rho 20, one less at rho 15."""

@@ -214,15 +214,18 @@ def test_prompt_buffer_is_fifo_at_capacity(datasets):
     assert starts == [10, 15] + [0, 5, 10, 15] * 2  # the two oldest of the 12 fell out
 
 
-@pytest.mark.parametrize("name", ["apdt", "dt"])
-def test_same_seed_same_numbers_and_checkpoint_round_trip(name, datasets, tmp_path):
-    a, sa = trained(name, datasets)
-    b, sb = trained(name, datasets)
+@pytest.mark.parametrize("name, variant", [
+    ("apdt", {}), ("dt", {}), ("apdt-pointer", {}),
+    ("apdt", {"prompt": False}), ("apdt", {"cost_token": False}), ("apdt", {"state_encoder": "flat"}),
+])
+def test_same_seed_same_numbers_and_checkpoint_round_trip(name, variant, datasets, tmp_path):
+    a, sa = trained(name, datasets, **variant)
+    b, sb = trained(name, datasets, **variant)
     sa.pop("pretrain_wall_s"), sb.pop("pretrain_wall_s")
     sa.pop("helper_pretrain_wall_s", None), sb.pop("helper_pretrain_wall_s", None)
     assert sa == sb
     a.save(tmp_path / "a.npz")
-    c = registry.make(name, tiny(name), scenario=TARGET, seed=7)
+    c = registry.make(name, {**tiny(name), **variant}, scenario=TARGET, seed=7)
     c.load(tmp_path / "a.npz")
     rows_a = run_episodes(TARGET, a, 3, seed=2)
     assert rows_a == run_episodes(TARGET, b, 3, seed=2)

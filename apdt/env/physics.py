@@ -1,4 +1,5 @@
-"""Channel, rate and energy of one slot (paper §II), as compiled scalar functions.
+"""Channel, rate and energy of one slot (the paper's system model, docs/model.md), as compiled scalar
+functions.
 
 The simulator kernels and model-based heuristics call the same functions, so there is one formula
 for each quantity. Scenario constants travel as one float vector (`physics_vector`).
