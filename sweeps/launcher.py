@@ -142,8 +142,9 @@ def _grid(sweep: Sweep, stage: str) -> list[dict[str, Any]]:
     return [{"algorithm": a, "density": d, "seed": s} for a, d, s in sweep.cells()]
 
 
-def init_ray() -> None:
-    """A local Ray on this machine's cores, or the cluster at RAY_ADDRESS (a bare init reads it)."""
+def init_ray(verbose: bool = True) -> None:
+    """A local Ray on this machine's cores, or the cluster at RAY_ADDRESS (a bare init reads it); Ray's
+    own INFO and WARNING lines only when `verbose`."""
     import ray
 
     if ray.is_initialized():
@@ -153,11 +154,12 @@ def init_ray() -> None:
     # workers import this checkout (and any plugin folder on the driver's path) like the driver does
     paths = [p for p in sys.path if p and Path(p).is_dir()]
     env = {"PYTHONPATH": os.pathsep.join(paths)}
+    level = logging.INFO if verbose else logging.ERROR
     if os.environ.get("RAY_ADDRESS"):
-        ray.init(log_to_driver=False, runtime_env={"env_vars": env})
+        ray.init(log_to_driver=False, runtime_env={"env_vars": env}, logging_level=level)
     else:
         ray.init(num_cpus=os.cpu_count() or 1, log_to_driver=False, include_dashboard=False,
-                 runtime_env={"env_vars": env})
+                 runtime_env={"env_vars": env}, logging_level=level)
 
 
 @contextlib.contextmanager
@@ -167,6 +169,9 @@ def banners(root: Path, verbose: bool):
     if verbose:
         yield
         return
+    import mlflow  # noqa: F401  both set their loggers' levels when imported: import first, then quieten
+    import ray  # noqa: F401
+
     quiet = {name: logging.getLogger(name) for name in ("ray", "mlflow", "alembic")}
     levels = {name: logger.level for name, logger in quiet.items()}
     for logger in quiet.values():
@@ -190,7 +195,7 @@ def run_sweep(sweep: Sweep, raw: dict[str, Any], root: Path, resume: bool = Fals
         db = ResultsDB.at(root)
         db.experiment_id(sweep.experiment)  # create the DB schema and the experiment before any trial
         stale = db.mark_stale(sweep.experiment)
-        init_ray()
+        init_ray(verbose)
     if stale:
         log(f"{len(stale)} run(s) left RUNNING by an interrupted sweep marked KILLED")
     failed: dict[str, list[str]] = {}
