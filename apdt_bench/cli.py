@@ -166,7 +166,7 @@ def _load_sweep(name: str):
 
 def _run_sweeps(names: list[str], root: Path, resume: bool, verbose: bool = False) -> int:
     from apdt.results import check_cluster, tracking_uri
-    from sweeps.launcher import run_sweep
+    from sweeps.launcher import run_sweep, shutdown_ray
 
     loaded = [_load_sweep(name) for name in names]  # every file valid before anything runs
     try:
@@ -174,13 +174,17 @@ def _run_sweeps(names: list[str], root: Path, resume: bool, verbose: bool = Fals
     except ValueError as error:
         raise UsageError(str(error)) from None
     status = 0
-    for sweep, raw in loaded:
-        print(f"sweep {sweep.source}: experiment {sweep.experiment!r}, {len(sweep.cells())} runs "
-              f"({len(sweep.algorithms)} algorithms, {len(sweep.densities)} densities, {len(sweep.seeds)} "
-              f"seeds), {sweep.online_episodes} online episodes each, results in {root}", flush=True)
-        failed = run_sweep(sweep, raw, root, resume=resume, verbose=verbose,
-                           log=functools.partial(print, file=sys.stdout, flush=True))
-        status = status or (1 if failed else 0)
+    try:
+        for sweep, raw in loaded:
+            print(f"sweep {sweep.source}: experiment {sweep.experiment!r}, {len(sweep.cells())} runs "
+                  f"({len(sweep.algorithms)} algorithms, {len(sweep.densities)} densities, "
+                  f"{len(sweep.seeds)} seeds), {sweep.online_episodes} online episodes each, results in "
+                  f"{root}", flush=True)
+            failed = run_sweep(sweep, raw, root, resume=resume, verbose=verbose,
+                               log=functools.partial(print, file=sys.stdout, flush=True))
+            status = status or (1 if failed else 0)
+    finally:
+        shutdown_ray()  # and its temporary files
     return status
 
 

@@ -185,6 +185,28 @@ def banners(root: Path, verbose: bool):
             logger.setLevel(levels[name])
 
 
+def shutdown_ray() -> None:
+    """End the local Ray this process started and remove its session folder (logs, sockets, spilled
+    objects under Ray's temporary directory), so that sweeps leave nothing behind; a cluster at
+    RAY_ADDRESS is only disconnected from."""
+    import ray
+
+    if not ray.is_initialized():
+        return
+    session = None
+    if not os.environ.get("RAY_ADDRESS"):
+        with contextlib.suppress(AttributeError):
+            from ray._private import worker  # the session folder is not exposed publicly
+
+            session = Path(worker._global_node.get_session_dir_path())
+    ray.shutdown()
+    if session is not None and session.name.startswith("session_"):
+        shutil.rmtree(session, ignore_errors=True)
+        latest = session.parent / "session_latest"
+        if latest.is_symlink() and Path(os.readlink(latest)).name == session.name:
+            latest.unlink()
+
+
 def run_sweep(sweep: Sweep, raw: dict[str, Any], root: Path, resume: bool = False,
               log=print, verbose: bool = False) -> dict[str, list[str]]:
     """All three stages; returns the failed trials, per stage (a failed data or pre-training trial stops
