@@ -268,6 +268,10 @@ def _ui(args: argparse.Namespace) -> int:
     if uri.startswith("sqlite:"):
         command += ["--default-artifact-root", artifacts.as_uri()]
     print(f"MLflow UI on http://{args.host}:{args.port} over {uri} (Ctrl-C stops it)", flush=True)
+    db = ResultsDB(uri)
+    for name in db.experiments():  # MLflow 3 opens on its GenAI welcome page: here are the runs pages
+        print(f"  {name}: http://{args.host}:{args.port}/#/experiments/{db.experiment_id(name, create=False)}"
+              "/runs", flush=True)
     # the server runs in its own process group (mlflow, uvicorn and its workers): SIGTERM or SIGINT to
     # this process ends the whole group, so nothing is left holding the port
     server = subprocess.Popen(command, env=env, start_new_session=True)
