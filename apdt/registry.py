@@ -140,6 +140,7 @@ class Algorithm(abc.ABC):
 _REGISTRY: dict[str, str] = {
     "hover-oldest": "baselines.heuristics:HoverOldest",
     "fly-oldest": "baselines.heuristics:FlyOldest",
+    "paced-oldest": "baselines.heuristics:PacedOldest",
     "random": "baselines.heuristics:RandomPolicy",
     "td3-lag": "baselines.td3_lag:TD3Lag",
     "sac-lag": "baselines.sac_lag:SACLag",

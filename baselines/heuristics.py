@@ -11,7 +11,7 @@ from numba import njit
 
 from apdt.env.actions import encode_action
 from apdt.env.physics import DMAX, physics_vector, serves
-from apdt.registry import Algorithm, NoConfig, Observation
+from apdt.registry import Algorithm, NoConfig, Observation, Transition
 from apdt.seeding import derive_seed
 
 
@@ -96,3 +96,35 @@ class RandomPolicy(Algorithm):
 
     def restore(self, arrays: dict[str, np.ndarray], values: dict[str, Any]) -> None:
         self._rng.bit_generator.state = values["bit_generator"]
+
+
+class PacedOldest(FlyOldest):
+    """`fly-oldest` within the energy budget: each slot's flight is at most what the budget's surplus
+    over hovering for the rest of the episode, spread evenly over the remaining slots, pays for.
+
+    With E_used spent and R slots left (this one included), the surplus per slot is
+    s = (E_max - E_used - R P_h delta) / R, and a flight of d costs (P_f - P_h) d / v_max above hovering,
+    so the flight is min(fly-oldest's, s v_max / (P_f - P_h), d_max), and never negative. The episode's
+    energy then never exceeds E_max (unless hovering every slot already does)."""
+
+    name = "paced-oldest"
+    config_cls = FlyOldestConfig
+
+    def begin_episode(self, obs: Observation) -> None:
+        self._used = np.zeros(len(obs["uav"]))
+        self._slot = 0
+
+    def act(self, obs: Observation) -> np.ndarray:
+        s = self.scenario
+        action = super().act(obs)
+        left = s.horizon - self._slot
+        budget = s.energy_budget_j * (1.0 - 1e-9)  # spending exactly E_max must not round to above it
+        surplus = (budget - self._used - left * s.p_hover_w * s.slot_s) / left
+        allowed = np.clip(surplus * s.v_max_mps / (s.p_fly_w - s.p_hover_w), 0.0, s.d_max_m)
+        wanted = s.d_max_m * (action[:, 0] + 1.0) / 2.0
+        action[:, 0] = 2.0 * np.minimum(wanted, allowed) / s.d_max_m - 1.0
+        return action
+
+    def observe(self, transition: Transition) -> None:
+        self._used += transition.cost
+        self._slot += 1

@@ -27,13 +27,14 @@ from reports.tables import table_pages  # noqa: E402
 
 __all__ = ["ReportError", "build_report"]
 
-HEURISTICS = ("hover-oldest", "fly-oldest", "random")
+HEURISTICS = ("hover-oldest", "fly-oldest", "paced-oldest", "random")
 PDF_METADATA = {"CreationDate": None, "ModDate": None, "Producer": "apdt-bench", "Creator": "apdt report"}
 PNG_METADATA = {"Software": None}
 
 
 COLORS = {"apdt": "tab:blue", "dt": "tab:orange", "sac-lag": "tab:green", "td3-lag": "tab:red",
           "ipo": "tab:purple", "hover-oldest": "tab:brown", "fly-oldest": "tab:pink", "random": "tab:gray",
+          "paced-oldest": "darkgreen",
           "apdt-pointer": "tab:cyan", "dt-pointer": "gold"}
 EXTRA_COLORS = ("tab:olive", "navy", "teal", "maroon", "darkkhaki", "slateblue", "sienna", "black")
 

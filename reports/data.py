@@ -15,7 +15,7 @@ from apdt.results import ResultsDB
 CURVES = ("aoi", "energy_kj", "oldest_first_aoi", "lower_bound_aoi", "violation", "oldest_choice_fraction",
           "repeat_choice_fraction")
 ORDER = ("apdt", "apdt-pointer", "dt", "dt-pointer", "sac-lag", "td3-lag", "ipo", "hover-oldest",
-         "fly-oldest", "random")
+         "fly-oldest", "paced-oldest", "random")
 SUMMARIES = ("final_aoi", "final_violation_rate", "convergence_episode", "eval_aoi", "eval_violation_rate",
              "eval_energy_kj", "wall_s", "pretrain_wall_s")
 

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from apdt import registry
+from apdt.env import BatchedUavAoi
 from apdt.rollout import run_episodes
 from apdt.scenario import Scenario
 
@@ -36,3 +37,28 @@ def test_paper_budget_is_never_binding():
 
     rows = run_episodes(scenario, FullThrottle(registry.NoConfig(), scenario, 0), 4, seed=0, num_envs=4)
     assert all(r["energy_kj"] == pytest.approx(53.5) and r["violation"] == 0.0 for r in rows)
+
+
+@pytest.mark.parametrize("preset", ["paper", "binding", "contested"])
+def test_paced_oldest_meets_the_budget_at_every_density(preset):
+    for density in (15.0, 20.0, 25.0):
+        scenario = Scenario.preset(preset, density=density)
+        rows = run_episodes(scenario, registry.make("paced-oldest", scenario=scenario), 16, seed=7,
+                            num_envs=16)
+        assert np.mean([r["violation"] for r in rows]) <= 0.1, (preset, density)
+        assert max(r["energy_kj"] for r in rows) * 1e3 <= scenario.energy_budget_j, (preset, density)
+
+
+def test_paced_oldest_flies_within_its_allowance_and_beats_hovering_under_contested():
+    """`binding`'s budget over 100 slots of hovering leaves (46 750 - 40 000) / 100 = 67.5 J a slot,
+    which pays for 67.5 x 20 / (110 - 80) = 45 m of flight: the first slot flies at most 45 m, as far as
+    fly-oldest would if that is less. Under `contested` that is worth >= 25 % lower AoI than hovering."""
+    scenario = Scenario.preset("contested")
+    paced, fly = (registry.make(name, scenario=scenario) for name in ("paced-oldest", "fly-oldest"))
+    obs = BatchedUavAoi(scenario, 8, seed=3).reset()
+    paced.begin_episode(obs)
+    distance = lambda a: scenario.d_max_m * (a[:, 0] + 1) / 2  # noqa: E731
+    np.testing.assert_allclose(distance(paced.act(obs)), np.minimum(distance(fly.act(obs)), 45.0),
+                               rtol=1e-6)
+    hover = _mean(scenario, "hover-oldest", 7)["aoi"]
+    assert _mean(scenario, "paced-oldest", 7)["aoi"] <= 0.75 * hover
