@@ -40,7 +40,7 @@ class FlyOldestConfig:
 
 
 @njit(cache=True)
-def _shortest_serving_flight(uav, target, phys, step_m):
+def shortest_serving_flight(uav, target, phys, step_m):
     """Per env: the shortest flight toward the target after which it is served, else as far as
     allowed (d_max, never past the target)."""
     out = np.empty(uav.shape[0])
@@ -71,7 +71,7 @@ class FlyOldest(Algorithm):
     def act(self, obs: Observation) -> np.ndarray:
         row, count = oldest_rows(obs)
         target = obs["users"][np.arange(len(row)), row, :2]
-        distance = _shortest_serving_flight(obs["uav"], target, self._phys, self.config.step_m)
+        distance = shortest_serving_flight(obs["uav"], target, self._phys, self.config.step_m)
         delta = target - obs["uav"]
         angle = np.arctan2(delta[:, 1], delta[:, 0])
         distance = np.where(count > 0, distance, 0.0)

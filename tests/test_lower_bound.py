@@ -6,7 +6,7 @@ import itertools
 import numpy as np
 import pytest
 
-from apdt.env.population import _lower_bound, _oldest_first, carry_aoi
+from apdt.env.population import carry_aoi, lower_bound_per_slot, oldest_first_per_slot
 
 
 def population(counts: list[int], sources: list[list[int]], max_users: int = 3):
@@ -22,8 +22,8 @@ def population(counts: list[int], sources: list[list[int]], max_users: int = 3):
 def references(count, prev_row) -> tuple[np.ndarray, np.ndarray]:
     horizon = count.shape[1] - 1
     greedy, bound = np.zeros((1, horizon)), np.zeros((1, horizon))
-    _oldest_first(count, prev_row, greedy)
-    _lower_bound(count, prev_row, bound)
+    oldest_first_per_slot(count, prev_row, greedy)
+    lower_bound_per_slot(count, prev_row, bound)
     return greedy[0], bound[0]
 
 

@@ -11,7 +11,7 @@ from apdt.env.physics import physics_vector, serves
 from apdt.metrics import convergence_episode, episode_metrics, final_aoi, run_summary
 from apdt.rollout import run_episodes
 from apdt.scenario import Scenario
-from baselines.heuristics import _shortest_serving_flight
+from baselines.heuristics import shortest_serving_flight
 
 
 def test_registry_lists_the_heuristics_and_refuses_unknowns():
@@ -120,9 +120,9 @@ def test_fly_oldest_flies_the_shortest_distance_that_serves():
     hover_reach = max(r for r in np.arange(0, 400, 0.1) if serves(r, 0.0, phys))
     gap = hover_reach + 1.0  # out of reach from where the UAV hovers
     uav, target = np.array([[0.0, 0.0]]), np.array([[gap, 0.0]])
-    (d,) = _shortest_serving_flight(uav, target, phys, 1.0)
+    (d,) = shortest_serving_flight(uav, target, phys, 1.0)
     assert 0 < d < 90 and serves(gap - d, d, phys) and not serves(gap - d + 1.0, d - 1.0, phys)
-    (far,) = _shortest_serving_flight(uav, np.array([[1000.0, 0.0]]), phys, 1.0)
+    (far,) = shortest_serving_flight(uav, np.array([[1000.0, 0.0]]), phys, 1.0)
     assert far == 90.0  # nothing serves it this slot: fly the most allowed toward it
 
 

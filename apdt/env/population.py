@@ -172,10 +172,10 @@ def carry_aoi(aoi_now, n_next, prev_row_next, out):
 
 
 @njit(cache=True)
-def _oldest_first(count, prev_row, out):
+def oldest_first_per_slot(count, prev_row, out):
     """Mean AoI when every slot the oldest present user is served, always, at no energy: the floor for a
     fixed population (round robin), a reference but not a bound when users leave (serving a user who is
-    about to leave can be worse than serving another; `_lower_bound` is one)."""
+    about to leave can be worse than serving another; `lower_bound_per_slot` is one)."""
     horizon = out.shape[1]
     max_users = prev_row.shape[2]
     aoi = np.empty(max_users)
@@ -217,7 +217,7 @@ def _distinct_service_sum(natural, rows, count, order):
 
 
 @njit(cache=True)
-def _lower_bound(count, prev_row, out):
+def lower_bound_per_slot(count, prev_row, out):
     """A lower bound on the mean AoI of any policy, per slot, for these users (docs/model.md).
 
     After slot t each present user's AoI is either its natural AoI (never served since it arrived:
@@ -265,8 +265,8 @@ def generate(scenario: Scenario, episode_seeds: np.ndarray, buffers: PopulationB
     _generate(seeds, physics_vector(scenario), scenario.horizon, fixed, density, rate,
               scenario.mobility == "static", buffers.pos, buffers.count, buffers.uid,
               buffers.prev_row, buffers.arrivals, buffers.departures, buffers.dropped)
-    _oldest_first(buffers.count, buffers.prev_row, buffers.oldest_first)
-    _lower_bound(buffers.count, buffers.prev_row, buffers.lower_bound)
+    oldest_first_per_slot(buffers.count, buffers.prev_row, buffers.oldest_first)
+    lower_bound_per_slot(buffers.count, buffers.prev_row, buffers.lower_bound)
 
 
 def arrival_rate(scenario: Scenario) -> float:
