@@ -190,15 +190,19 @@ class ResultsDB:
         return None if self.artifacts is None else self.artifacts / experiment / run_id / "artifacts"
 
     def artifact_names(self, experiment: str, run_id: str) -> list[str]:
+        """The run's artifacts: under the results folder if they are there, else where the DB says."""
         local = self.local_artifacts(experiment, run_id)
-        if local is not None:
-            return sorted(p.name for p in local.iterdir()) if local.is_dir() else []
-        return [a.path for a in self.client.list_artifacts(run_id)]
+        if local is not None and local.is_dir():
+            return sorted(p.name for p in local.iterdir())
+        try:
+            return [a.path for a in self.client.list_artifacts(run_id)]
+        except OSError:  # the recorded location is gone too (a moved folder of another layout)
+            return []
 
     def download(self, run_id: str, name: str, dst: Path, experiment: str | None = None) -> Path:
         dst.mkdir(parents=True, exist_ok=True)
         local = None if experiment is None else self.local_artifacts(experiment, run_id)
-        if local is not None:
+        if local is not None and (local / name).is_file():
             return Path(shutil.copy2(local / name, dst / name))
         os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
         from mlflow.artifacts import download_artifacts

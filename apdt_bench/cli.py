@@ -274,21 +274,26 @@ def _ui(args: argparse.Namespace) -> int:
               "/runs", flush=True)
     # the server runs in its own process group (mlflow, uvicorn and its workers): SIGTERM or SIGINT to
     # this process ends the whole group, so nothing is left holding the port
-    server = subprocess.Popen(command, env=env, start_new_session=True)
+    server: subprocess.Popen | None = None
 
     def stop(signum, _frame) -> None:
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(server.pid, signal.SIGTERM)
-        try:
-            server.wait(timeout=8)
-        except subprocess.TimeoutExpired:
+        if server is not None and server.poll() is None:
             with contextlib.suppress(ProcessLookupError):
-                os.killpg(server.pid, signal.SIGKILL)
+                os.killpg(server.pid, signal.SIGTERM)
+            try:
+                server.wait(timeout=8)
+            except subprocess.TimeoutExpired:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(server.pid, signal.SIGKILL)
         raise SystemExit(128 + signum)
 
-    signal.signal(signal.SIGTERM, stop)
-    signal.signal(signal.SIGINT, stop)
-    return server.wait()
+    previous = {s: signal.signal(s, stop) for s in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        server = subprocess.Popen(command, env=env, start_new_session=True)
+        return server.wait()
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
 
 
 def build_parser() -> argparse.ArgumentParser:

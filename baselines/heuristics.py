@@ -120,7 +120,9 @@ class PacedOldest(FlyOldest):
         left = s.horizon - self._slot
         budget = s.energy_budget_j * (1.0 - 1e-9)  # spending exactly E_max must not round to above it
         surplus = (budget - self._used - left * s.p_hover_w * s.slot_s) / left
-        allowed = np.clip(surplus * s.v_max_mps / (s.p_fly_w - s.p_hover_w), 0.0, s.d_max_m)
+        extra_w = s.p_fly_w - s.p_hover_w  # flying's power above hovering; if none, flying costs nothing more
+        allowed = (np.clip(surplus * s.v_max_mps / extra_w, 0.0, s.d_max_m) if extra_w > 0
+                   else np.where(surplus >= 0, s.d_max_m, 0.0))
         wanted = s.d_max_m * (action[:, 0] + 1.0) / 2.0
         action[:, 0] = 2.0 * np.minimum(wanted, allowed) / s.d_max_m - 1.0
         return action

@@ -315,7 +315,8 @@ def build_report(root: Path, experiment: str, log: Callable[[str], None] = print
     out.mkdir(parents=True, exist_ok=True)
     d3 = _fig3_density(results)
     # an embedded DB is named relative to the results folder: a moved or copied folder gives the same PDF
-    shown_uri = "mlflow.db in the results folder" if db.artifacts is not None else db.uri
+    default = f"sqlite:///{Path(root).resolve() / 'mlflow.db'}"
+    shown_uri = "mlflow.db in the results folder" if db.uri == default else db.uri
     table = claims(results, d3)
     rows = claims_rows(table)
     per_density = density_rows(results)
@@ -371,6 +372,8 @@ def build_report(root: Path, experiment: str, log: Callable[[str], None] = print
     pages.append(("runs", table_pages("Appendix: the runs", run_header, run_rows(results),
                                       [32, 26, 5, 5, 16, 16], footer=superseded)))
     pdf = out / "report.pdf"
+    for name in ("fig3", "energy", "fig4", "attention"):  # a figure this rebuild lacks must not linger
+        (out / f"{name}.png").unlink(missing_ok=True)
     with PdfPages(pdf, metadata=PDF_METADATA) as document:
         for name, figures in pages:
             for fig in figures:

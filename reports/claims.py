@@ -139,16 +139,25 @@ class _Reader:
                   for k, per_seed in self.strata("convergence_episode", [apdt, other]).items()}
         return Reading.of(lambda s: s[(other, d)] / s[(apdt, d)], strata)
 
+    def densities_of(self, methods: list[str]) -> list[float]:
+        """The densities at which every one of `methods` has runs."""
+        return [x for x in self.results.densities() if all(self.results.select(m, x) for m in methods)]
+
     def growth(self, apdt: str, others: list[str]) -> Reading:
-        densities = self.results.densities()
+        densities = self.densities_of([apdt, *others])
+        if len(densities) < 2:
+            nan = float("nan")
+            return Reading(nan, nan, nan, 0)
 
         def statistic(s):
             return min(slope(densities, [1.0 - s[(apdt, x)] / s[(o, x)] for x in densities]) for o in others)
         return Reading.of(statistic, self.strata("final_aoi", [apdt, *others], densities))
 
     def worst_violation(self, methods: list[str]) -> Reading:
-        return Reading.of(lambda s: max(s.values()),
-                          self.strata("final_violation_rate", methods, self.results.densities()))
+        """The largest final violation rate over `methods` and the densities at which each of them ran."""
+        strata = {(a, x): self.results.by_seed("final_violation_rate", a, x) for a in methods
+                  for x in self.results.densities() if self.results.select(a, x)}
+        return Reading.of(lambda s: max(s.values()), strata)
 
     def never_settles(self, algorithm: str) -> bool:
         """Its median run's convergence episode falls in the run's last SETTLE_TAIL (it never settled)."""
@@ -273,15 +282,15 @@ def claims(results: Results, fig3_density: float) -> list[Claim]:
                           one_sided(VIOLATION_RATE_OK, strict=True)(reading), None))
 
     text, measured, claimed = TEXTS["C6"]
-    if "apdt" not in r.have or drl is None or "dt" not in r.have or len(results.densities()) < 2:
+    if drl is None or len(r.densities_of(["apdt", drl, "dt"])) < 2:
         out.append(_missing("C6", text, measured, claimed, "apdt, DT and a DRL method at 2+ densities"))
     else:
         reading = r.growth("apdt", [drl, "dt"])
         verdict = one_sided(0.0, True)(reading)
         notes = ["relative gap per unit of rho"]
-        top = max(results.densities())
-        never = [o for o in (drl, "dt")
-                 if all(r.reduction("apdt", o, x).high < 0 for x in results.densities())]
+        shared = r.densities_of(["apdt", drl, "dt"])
+        top = max(shared)
+        never = [o for o in (drl, "dt") if all(r.reduction("apdt", o, x).high < 0 for x in shared)]
         ahead = all(r.reduction("apdt", o, top).low > 0 for o in (drl, "dt"))
         if never:  # a growing relative gap that stays negative is a shrinking disadvantage
             verdict = "does not hold"
@@ -290,7 +299,9 @@ def claims(results: Results, fig3_density: float) -> list[Claim]:
         elif verdict == "holds" and not ahead:
             verdict = "inconclusive"
             notes.insert(0, f"the gap grows, but APDT is not clearly ahead of both at rho = {top:g}")
-        if POINTER in r.have:
+        if len(shared) < len(results.densities()):
+            notes.append(f"densities where apdt, {drl} and dt all ran: {', '.join(f'{x:g}' for x in shared)}")
+        if POINTER in r.have and len(r.densities_of([POINTER, drl, "dt"])) >= 2:
             notes.append(f"{POINTER}: {_fmt(r.growth(POINTER, [drl, 'dt']))}")
         out.append(_claim("C6", text, f"{measured} ({drl}, dt)", claimed, reading, verdict, 0.0,
                           "; ".join(notes)))

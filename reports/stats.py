@@ -56,12 +56,15 @@ def paired_bootstrap(statistic: Callable[[Mapping[tuple[str, float], float]], fl
     same users, so the pairing is kept. The mean, not the IQM: trimming each stratum's resample on its own
     would compare different seeds. NaN with no common seed."""
     common = sorted(set.intersection(*(set(v) for v in strata.values()))) if strata else []
+    common = [s for s in common if all(np.isfinite(v[s]) for v in strata.values())]  # a seed with a gap
     nan = float("nan")
     if not common:
         return nan, nan, nan, 0
     keys = sorted(strata)
     table = {k: np.array([strata[k][s] for s in common], float) for k in keys}
     value = float(statistic({k: float(v.mean()) for k, v in table.items()}))
+    if not np.isfinite(value):
+        return value, nan, nan, len(common)
     picks = np.random.default_rng(seed).integers(0, len(common), size=(reps, len(common)))
     draws = {k: v[picks].mean(axis=1) for k, v in table.items()}
     samples = np.array([statistic({k: float(draws[k][i]) for k in keys}) for i in range(reps)])

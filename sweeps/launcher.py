@@ -108,6 +108,9 @@ def _progress_callback(stage: str, total: int, log):
             self.finished = 0
             self.start = time.monotonic()
 
+        def setup(self, **info) -> None:  # at the start of every fit, a restored one included
+            self.finished, self.start = 0, time.monotonic()
+
         def clock(self) -> str:
             elapsed = time.monotonic() - self.start
             left = elapsed / self.finished * (total - self.finished) if self.finished else float("nan")
@@ -149,6 +152,8 @@ def init_ray(verbose: bool = True) -> None:
 
     if ray.is_initialized():
         return
+    global _STARTED_RAY
+    _STARTED_RAY = True
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     os.environ.setdefault("TUNE_WARN_EXCESSIVE_EXPERIMENT_CHECKPOINT_SYNC_THRESHOLD_S", "0")
     # workers import this checkout (and any plugin folder on the driver's path) like the driver does
@@ -160,6 +165,17 @@ def init_ray(verbose: bool = True) -> None:
     else:
         ray.init(num_cpus=os.cpu_count() or 1, log_to_driver=False, include_dashboard=False,
                  runtime_env={"env_vars": env}, logging_level=level)
+
+
+def _keeping_stream(log):
+    """`log` writing to the stdout of now, also while `banners` redirects stdout (a `print` or a lambda
+    that looks sys.stdout up when called would otherwise write into driver.log)."""
+    stream = sys.stdout
+
+    def say(line: str) -> None:
+        with contextlib.redirect_stdout(stream):
+            log(line)
+    return say
 
 
 @contextlib.contextmanager
@@ -185,14 +201,20 @@ def banners(root: Path, verbose: bool):
             logger.setLevel(levels[name])
 
 
+_STARTED_RAY = False
+"""Whether `init_ray` started the Ray this process is connected to (only that one is shut down)."""
+
+
 def shutdown_ray() -> None:
     """End the local Ray this process started and remove its session folder (logs, sockets, spilled
     objects under Ray's temporary directory), so that sweeps leave nothing behind; a cluster at
     RAY_ADDRESS is only disconnected from."""
     import ray
 
-    if not ray.is_initialized():
+    global _STARTED_RAY
+    if not (ray.is_initialized() and _STARTED_RAY):
         return
+    _STARTED_RAY = False
     session = None
     if not os.environ.get("RAY_ADDRESS"):
         with contextlib.suppress(AttributeError):
@@ -238,6 +260,7 @@ def run_stage(sweep: Sweep, raw: dict[str, Any], root: Path, stage: str, resume:
     grid = _grid(sweep, stage)
     if not grid:
         return []
+    log = _keeping_stream(log)
     name = f"{sweep.experiment}-{stage}"
     storage = Path(root) / "ray"
     trainable = tune.with_resources(online_trial if stage == "online" else prepare_trial, {"cpu": 1})
@@ -262,7 +285,7 @@ def run_stage(sweep: Sweep, raw: dict[str, Any], root: Path, stage: str, resume:
                 failure_config=tune.FailureConfig(max_failures=sweep.max_failures),
                 checkpoint_config=tune.CheckpointConfig(num_to_keep=1)))
     with banners(Path(root), verbose):
-        results = tuner.fit()
+        results = tuner.fit()  # the progress callback was given `say`, which writes where `log` did
     errors = [str(r.config.get("cell")) + f": {type(r.error).__name__}: {_last_line(r.error)}"
               for r in results if r.error is not None]
     errors += [f"{r.config.get('cell')}: NonFiniteError: {r.metrics['non_finite']}"

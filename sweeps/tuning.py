@@ -8,7 +8,9 @@ that sweep files name with `tuned = ...` (the `paper` profile does).
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
+import tomllib
 from pathlib import Path
 from typing import Any
 
@@ -124,6 +126,11 @@ def write_tuned(path: Path, best: dict[str, dict[str, Any]], scores: dict[str, f
         lines.append(f"[{algorithm}]  # objective {scores[algorithm]:.4f}")
         lines += [f"{k} = {v:.6g}" for k, v in values.items()]
         lines.append("")
+    if path.is_file():  # the tables of algorithms not tuned this time stay, as they were
+        kept = [f"[{name}]" + "".join(f"\n{k} = {json.dumps(v)}" for k, v in values.items())
+                for name, values in tomllib.loads(path.read_text()).items() if name not in best]
+        if kept:
+            lines += [f"# kept from the previous {path.name}:", *[f"{table}\n" for table in kept]]
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text("\n".join(lines))

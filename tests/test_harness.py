@@ -442,3 +442,19 @@ def test_settling_at_a_worse_level_is_not_faster_and_a_shrinking_disadvantage_is
     assert "does not converge to where sac-lag does" in table["C1"].note
     assert table["C6"].value > 0 and table["C6"].verdict == "does not hold"
     assert "no advantage to grow" in table["C6"].note
+
+
+def test_a_missing_cell_or_a_gap_does_not_void_a_claim():
+    """A seed with a missing value is left out of the pairing (not resampled around); a method missing at
+    one density leaves C5a and C6 to the densities where the methods they compare all ran."""
+    from reports.claims import claims
+
+    value, low, high, seeds = paired_bootstrap(lambda s: s[("a", 1.0)] - s[("b", 1.0)],
+                                               {("a", 1.0): {0: 3.0, 1: float("nan"), 2: 5.0},
+                                                ("b", 1.0): {0: 1.0, 1: 1.0, 2: 1.0}})
+    assert (value, seeds) == (pytest.approx(3.0), 2) and low <= 3.0 <= high
+    results = _synthetic({k: (*v, *v[:2]) for k, v in FINAL.items()}, SETTLE)
+    results.runs = [r for r in results.runs if not (r.algorithm == "ipo" and r.density == 15.0)]
+    table = {c.id: c for c in claims(results, 20.0)}
+    assert table["C5a"].verdict == "holds" and table["C5a"].seeds == 5
+    assert np.isfinite(table["C6"].value)
