@@ -97,7 +97,7 @@ def _duration(seconds: float) -> str:
     return f"{minutes // 60}h{minutes % 60:02d}m" if minutes >= 60 else f"{minutes}m{secs:02d}s"
 
 
-def _progress_callback(stage: str, total: int, log):
+def _progress_callback(stage: str, total: int, key: int):
     from ray import tune
 
     class ProgressLines(tune.Callback):
@@ -120,17 +120,17 @@ def _progress_callback(stage: str, total: int, log):
             cell = ", ".join(f"{k}={v}" for k, v in trial.config["cell"].items())
             if "non_finite" in result:
                 self.finished += 1
-                log(f"[{stage} {self.finished}/{total}, {self.clock()}] {cell} FAILED: "
+                _emit(key, f"[{stage} {self.finished}/{total}, {self.clock()}] {cell} FAILED: "
                     f"{result['non_finite']}")
             elif result.get("done"):
                 self.finished += 1
                 extra = (f" final_aoi {result['final_aoi']:.3f}" if "final_aoi" in result else "")
-                log(f"[{stage} {self.finished}/{total}, {self.clock()}] {cell} done{extra}")
+                _emit(key, f"[{stage} {self.finished}/{total}, {self.clock()}] {cell} done{extra}")
             elif "episode" in result:
-                log(f"[{stage}] {cell}: episode {result['episode']}, aoi {result['aoi']:.3f}")
+                _emit(key, f"[{stage}] {cell}: episode {result['episode']}, aoi {result['aoi']:.3f}")
 
         def on_trial_error(self, iteration, trials, trial, **info) -> None:
-            log(f"[{stage}] {trial.config['cell']} failed")
+            _emit(key, f"[{stage}] {trial.config['cell']} failed")
 
     return ProgressLines()
 
@@ -167,15 +167,17 @@ def init_ray(verbose: bool = True) -> None:
                  runtime_env={"env_vars": env}, logging_level=level)
 
 
-def _keeping_stream(log):
-    """`log` writing to the stdout of now, also while `banners` redirects stdout (a `print` or a lambda
-    that looks sys.stdout up when called would otherwise write into driver.log)."""
-    stream = sys.stdout
+_SINKS: dict[int, tuple[Any, Any]] = {}
+"""Progress sinks by key: (log, the stdout it writes to). Tune pickles its callbacks, so a callback holds
+only a key, never the log or a stream."""
 
-    def say(line: str) -> None:
-        with contextlib.redirect_stdout(stream):
-            log(line)
-    return say
+
+def _emit(key: int, line: str) -> None:
+    """`log(line)` with stdout as it was when the sink was made: also while `banners` redirects it (a
+    `print` or a lambda that looks sys.stdout up when called would otherwise write into driver.log)."""
+    log, stream = _SINKS.get(key) or (print, sys.__stdout__)  # a restored callback in a new process
+    with contextlib.redirect_stdout(stream):
+        log(line)
 
 
 @contextlib.contextmanager
@@ -255,12 +257,25 @@ def run_sweep(sweep: Sweep, raw: dict[str, Any], root: Path, resume: bool = Fals
 def run_stage(sweep: Sweep, raw: dict[str, Any], root: Path, stage: str, resume: bool = False,
               log=print, verbose: bool = False) -> list[str]:
     """One grid through Tune; returns its failed trials. Raises KeyboardInterrupt if Tune was stopped."""
-    from ray import tune
 
     grid = _grid(sweep, stage)
     if not grid:
         return []
-    log = _keeping_stream(log)
+    key = len(_SINKS) + 1
+    _SINKS[key] = (log, sys.stdout)
+    try:
+        return _run_grid(sweep, raw, root, stage, grid, resume, key, verbose)
+    finally:
+        del _SINKS[key]
+
+
+def _run_grid(sweep: Sweep, raw: dict[str, Any], root: Path, stage: str, grid: list[dict[str, Any]],
+              resume: bool, key: int, verbose: bool) -> list[str]:
+    from ray import tune
+
+    def log(line: str) -> None:
+        _emit(key, line)
+
     name = f"{sweep.experiment}-{stage}"
     storage = Path(root) / "ray"
     trainable = tune.with_resources(online_trial if stage == "online" else prepare_trial, {"cpu": 1})
@@ -281,7 +296,7 @@ def run_stage(sweep: Sweep, raw: dict[str, Any], root: Path, stage: str, resume:
             tune_config=tune.TuneConfig(reuse_actors=True),
             run_config=tune.RunConfig(
                 name=name, storage_path=str(storage), verbose=0,
-                callbacks=[_progress_callback(stage, len(grid), log)],
+                callbacks=[_progress_callback(stage, len(grid), key)],
                 failure_config=tune.FailureConfig(max_failures=sweep.max_failures),
                 checkpoint_config=tune.CheckpointConfig(num_to_keep=1)))
     with banners(Path(root), verbose):
