@@ -15,8 +15,8 @@ VIOLATION_RATE_OK = 0.10
 
 def episode_metrics(mean_aoi: np.ndarray, energy_j: np.ndarray, served: np.ndarray,
                     num_users: np.ndarray, oldest_first_aoi: np.ndarray, budget_j: float,
-                    target: np.ndarray, target_oldest: np.ndarray,
-                    lower_bound_aoi: np.ndarray | None = None) -> list[dict[str, float]]:
+                    target: np.ndarray, target_oldest: np.ndarray, lower_bound_aoi: np.ndarray
+                    ) -> list[dict[str, float]]:
     """Metrics of each env's episode from per-slot arrays of shape (num_envs, T).
 
     `served_fraction` counts served slots among the slots with at least one user present.
@@ -45,7 +45,7 @@ def episode_metrics(mean_aoi: np.ndarray, energy_j: np.ndarray, served: np.ndarr
         "energy_excess_kj": np.maximum(total_j - budget_j, 0.0) / 1e3,
         "served_fraction": served_fraction,
         "oldest_first_aoi": oldest_first_aoi.mean(axis=1),
-        **({} if lower_bound_aoi is None else {"lower_bound_aoi": lower_bound_aoi.mean(axis=1)}),
+        "lower_bound_aoi": lower_bound_aoi.mean(axis=1),
         "num_users_mean": num_users.mean(axis=1),
         "oldest_choice_fraction": share(target_oldest.astype(bool), num_users > 0),
         "repeat_choice_fraction": share(repeat, after_served),

@@ -117,6 +117,7 @@ class _Reader:
     def __init__(self, results: Results, density: float) -> None:
         self.results, self.d = results, density
         self.have = set(results.algorithms())
+        self._reductions: dict[tuple[str, str, float], Reading] = {}
 
     def strata(self, key: str, algorithms: list[str], densities: list[float] | None = None) -> dict:
         return {(a, x): self.results.by_seed(key, a, x) for a in algorithms
@@ -129,9 +130,12 @@ class _Reader:
         return min(scores, key=scores.get) if scores else None
 
     def reduction(self, apdt: str, other: str, density: float | None = None) -> Reading:
+        """1 - final_aoi(apdt) / final_aoi(other) at a density (read once, several claims use it)."""
         d = self.d if density is None else density
-        return Reading.of(lambda s: 1.0 - s[(apdt, d)] / s[(other, d)],
-                          self.strata("final_aoi", [apdt, other], [d]))
+        if (apdt, other, d) not in self._reductions:
+            self._reductions[(apdt, other, d)] = Reading.of(lambda s: 1.0 - s[(apdt, d)] / s[(other, d)],
+                                                            self.strata("final_aoi", [apdt, other], [d]))
+        return self._reductions[(apdt, other, d)]
 
     def speedup(self, apdt: str, other: str) -> Reading:
         d = self.d

@@ -39,6 +39,13 @@ def bootstrap_ci(statistic: Callable[[Mapping[tuple[str, float], float]], float]
         values = np.asarray(strata[key], float)
         picks = rng.integers(0, len(values), size=(reps, len(values)))
         draws[key] = iqm(values[picks], axis=1)
+    return _percentile_ci(statistic, draws, keys, reps)
+
+
+def _percentile_ci(statistic: Callable[[Mapping[tuple[str, float], float]], float],
+                   draws: Mapping[tuple[str, float], np.ndarray], keys: list, reps: int
+                   ) -> tuple[float, float]:
+    """The CI_LEVEL percentile interval of `statistic` over the bootstrap draws (non-finite ones left out)."""
     samples = np.array([statistic({k: float(draws[k][i]) for k in keys}) for i in range(reps)])
     samples = samples[np.isfinite(samples)]
     if len(samples) == 0:
@@ -67,13 +74,7 @@ def paired_bootstrap(statistic: Callable[[Mapping[tuple[str, float], float]], fl
         return value, nan, nan, len(common)
     picks = np.random.default_rng(seed).integers(0, len(common), size=(reps, len(common)))
     draws = {k: v[picks].mean(axis=1) for k, v in table.items()}
-    samples = np.array([statistic({k: float(draws[k][i]) for k in keys}) for i in range(reps)])
-    samples = samples[np.isfinite(samples)]
-    if len(samples) == 0:
-        return value, nan, nan, len(common)
-    tail = (1.0 - CI_LEVEL) / 2.0
-    low, high = np.quantile(samples, [tail, 1.0 - tail])
-    return value, float(low), float(high), len(common)
+    return (value, *_percentile_ci(statistic, draws, keys, reps), len(common))
 
 
 def mean_band(curves: np.ndarray, reps: int = BOOTSTRAP_REPS, seed: int = 0

@@ -42,7 +42,7 @@ def test_episode_metrics_by_hand():
     target = np.array([[0, -1], [0, 2], [-1, 2]])
     oldest = np.array([[1, 0], [0, 1], [0, 1]])
     a, b = episode_metrics(mean_aoi.T, energy.T, served.T, users.T, bound.T, budget_j=1500.0,
-                           target=target.T, target_oldest=oldest.T)
+                           target=target.T, target_oldest=oldest.T, lower_bound_aoi=bound.T)
     assert a["aoi"] == pytest.approx(2.0) and b["aoi"] == pytest.approx(3.0)
     assert a["energy_kj"] == pytest.approx(1.2) and b["energy_kj"] == pytest.approx(1.605)
     assert (a["violation"], b["violation"]) == (0.0, 1.0)

@@ -209,10 +209,10 @@ def _distinct_service_sum(natural, rows, count, order):
     (pairing small values with large bounds is optimal because min is supermodular)."""
     for k in range(count):
         order[k] = natural[rows[k]]
-    values = np.sort(order[:count])[::-1]
+    order[:count].sort()  # ascending, in place: the largest n is order[count - 1]
     total = 0.0
     for j in range(count):
-        total += min(j + 1.0, values[j])
+        total += min(j + 1.0, order[count - 1 - j])
     return total
 
 
