@@ -49,6 +49,11 @@ def save_arrays(path: str | os.PathLike, arrays: dict[str, np.ndarray], meta: di
     return digest
 
 
+def read_meta(path: str | os.PathLike) -> dict[str, Any]:
+    """The metadata recorded with a file (from its manifest, without reading the archive)."""
+    return json.loads(manifest_path(path).read_text())["meta"]
+
+
 def load_arrays(path: str | os.PathLike, expected_sha256: str | None = None
                 ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     """Read what `save_arrays` wrote, refusing a missing file or one whose hash differs."""

@@ -92,6 +92,8 @@ class _Recorder(Algorithm):
 
     def act(self, obs: Observation) -> np.ndarray:
         action = self.policy.act(obs)
+        if self.noise_std == 0.0:  # the policy's own actions, untouched
+            return action
         return np.clip(action + self.rng.normal(0.0, self.noise_std, action.shape), -1.0, 1.0)
 
     def observe(self, transition: Transition) -> None:
@@ -110,13 +112,16 @@ class _Recorder(Algorithm):
 
 
 def collect(policy: Algorithm, scenario: Scenario, steps: int, seed: int, noise_std: float = 0.05,
-            num_envs: int = 16, prompts: int = 1000, in_budget_only: bool = True) -> Dataset:
-    """Run `policy` with noise for `steps` slots; keep the in-budget episodes (or all of them)."""
+            num_envs: int = 16, prompts: int = 1000, in_budget_only: bool = True,
+            role: str = "env:expert", first_episode: int = 0) -> Dataset:
+    """Run `policy` with noise for `steps` slots; keep the in-budget episodes (or all of them). The
+    episodes meet the users of `role`'s episodes first_episode, first_episode + 1, ... (`run_episodes`)."""
     if steps < scenario.horizon:
         raise ValueError(f"expert_steps={steps}: must be at least one episode ({scenario.horizon} slots)")
     episodes = steps // scenario.horizon
     recorder = _Recorder(policy, scenario, noise_std, seed)
-    rows = run_episodes(scenario, recorder, episodes, seed=seed, num_envs=num_envs, role="env:expert")
+    rows = run_episodes(scenario, recorder, first_episode + episodes, seed=seed, num_envs=num_envs,
+                        role=role, first_episode=first_episode)
     keep = [j for j, r in enumerate(rows) if not (in_budget_only and r["violation"])]
     kept = [recorder.episodes[j] for j in keep]
     meta = {"scenario": scenario.to_dict(), "scenario_hash": scenario.config_hash(),

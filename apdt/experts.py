@@ -1,10 +1,10 @@
-"""One expert dataset per training scenario (docs/protocol.md §5): train the expert (resumable), roll it
-out with small noise, keep the in-budget episodes. Used by `apdt collect` and by the sweeps.
+"""The expert datasets (docs/protocol.md §5): one expert, pre-trained in all training scenarios together
+exactly as that algorithm's own row is (the same cached model, apdt/pretrained.py), rolled out with small
+noise in each training scenario; the in-budget episodes are kept. Used by `apdt collect` and the sweeps.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -13,72 +13,75 @@ from typing import Any
 from apdt import registry
 from apdt.checkpoint import IntegrityError, config_hash, sha256_file
 from apdt.datasets import Dataset, collect
-from apdt.registry import PretrainSetup
+from apdt.pretrained import ModelSpec, model_sha256, pretrained_model
 from apdt.scenario import Scenario
 
-EXPERT_DEFAULTS: dict[str, dict[str, Any]] = {
-    "td3-lag": {"pretrain_episodes": 1920, "pretrain_min_episodes": 1920},
-}
-"""The expert's training budget unless a profile or `--pretrain-episodes` says otherwise. TD3-Lag's own
-convergence rule (on its exploring AoI) stops it at 480 episodes, where its greedy policy, which collects
-the data, still re-serves the user it has just served in 40 % of slots (docs/baselines.md)."""
+Log = Callable[[str], None]
 
 
-def expert_settings(expert: str, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
-    return {**EXPERT_DEFAULTS.get(expert, {}), **(overrides or {})}
+def expert_spec(preset: str, users: tuple[int, ...], *, expert: str = "td3-lag",
+                config: dict[str, Any] | None = None, seed: int = 0) -> ModelSpec:
+    """The expert's model: `expert` pre-trained with `config` in the fixed populations `users`."""
+    training = tuple(Scenario.preset(preset, num_users=n) for n in users)
+    return ModelSpec(expert, dict(config or {}), seed, training)
 
 
-def expert_tag(expert: str, expert_config: dict[str, Any] | None, noise: float) -> str:
-    """Hash of what makes an expert and its data differ (its full config, the noise); builds only the
-    config, not the policy, as every run's identity asks for it."""
-    config = registry.build_config(registry.algorithm_class(expert), expert_config or None)
-    return config_hash({"expert": expert, "config": dataclasses.asdict(config), "noise": noise})
+def dataset_path(root: Path, preset: str, spec: ModelSpec, num_users: int, *, steps: int = 100_000,
+                 noise: float = 0.05) -> Path:
+    """Named by what makes it differ (the expert model's key, the budgets, the noise), so data from
+    another profile or expert is never taken for this one's."""
+    tag = config_hash({"expert_model": spec.key, "noise": noise})
+    return Path(root) / "datasets" / f"{preset}-u{num_users}-s{spec.seed}-{steps}-{tag}.npz"
 
 
-def dataset_path(root: Path, preset: str, num_users: int, *, expert: str = "td3-lag",
-                 expert_config: dict[str, Any] | None = None, steps: int = 100_000, noise: float = 0.05,
-                 seed: int = 0) -> Path:
-    """Named by what makes it differ (budgets and the expert's tag), so data from another profile or
-    expert is never taken for this one's."""
-    tag = expert_tag(expert, expert_config, noise)
-    return Path(root) / "datasets" / f"{preset}-u{num_users}-s{seed}-{steps}-{tag}.npz"
+def intact(path: Path, log: Log) -> bool:
+    """Whether a dataset is there and matches its manifest; a corrupted one is moved aside, said in one
+    line naming the file and both hashes, to be collected again."""
+    if not path.exists():
+        return False
+    try:
+        Dataset.load(path)
+        return True
+    except IntegrityError as error:
+        aside = path.with_name(path.name + ".corrupt")
+        path.replace(aside)
+        log(f"{error}; moved aside to {aside.name}, collecting it again")
+        return False
 
 
-def expert_dataset(root: Path, preset: str, num_users: int, *, expert: str = "td3-lag",
-                   expert_config: dict[str, Any] | None = None, steps: int = 100_000, noise: float = 0.05,
-                   seed: int = 0, num_envs: int = 16, log: Callable[[str], None] = print) -> Path:
-    """The dataset file of one training scenario, collected unless an intact one is already there.
-    `expert_config` overrides `EXPERT_DEFAULTS`."""
-    settings = expert_settings(expert, expert_config)
-    path = dataset_path(root, preset, num_users, expert=expert, expert_config=settings, steps=steps,
-                        noise=noise, seed=seed)
-    if path.exists():
-        try:
-            existing = Dataset.load(path)
-            log(f"{path}: exists ({existing.num_episodes} episodes), kept")
-            return path
-        except IntegrityError as error:
-            log(f"{error}; collecting again")
+def expert_datasets(root: Path, preset: str, spec: ModelSpec, *, steps: int = 100_000, noise: float = 0.05,
+                    num_envs: int = 16, log: Log = print) -> dict[str, Path]:
+    """name (u<n>) -> dataset file of each training scenario of `spec`, collected unless intact ones
+    are there; the expert model is trained first unless it is cached."""
+    paths = {f"u{s.num_users}": dataset_path(root, preset, spec, s.num_users, steps=steps, noise=noise)
+             for s in spec.training}
+    missing = {name: p for name, p in paths.items() if not intact(p, log)}
+    for path in paths.values():
+        if path not in missing.values():
+            log(f"{path}: intact, kept")
+    if not missing:
+        return paths
     start = time.perf_counter()
-    scenario = Scenario.preset(preset, num_users=num_users)
-    policy = registry.make(expert, settings or None, scenario=scenario, seed=seed)
-    # the expert's checkpoint is named by its tag too: another budget never resumes from it
-    tag = expert_tag(expert, settings, noise)
-    summary = policy.pretrain(PretrainSetup(
-        (scenario,), seed=seed, log=log,
-        checkpoint=Path(root) / "checkpoints" / f"{expert}-expert"
-        / f"{preset}-u{num_users}-s{seed}-{tag}.npz"))
+    model, summary = pretrained_model(spec, root, spec.training[0], log=log)
+    digest = model_sha256(model)
     if summary:
-        log(f"{expert} on {num_users} users: " + ", ".join(f"{k} {v:.4g}" for k, v in summary.items()))
-    policy.learning = False
-    data = collect(policy, scenario, steps, seed=seed, noise_std=noise, num_envs=num_envs)
-    data.meta["wall_s"] = time.perf_counter() - start  # training and collection (benchmarks read it)
-    data.meta.update(expert_tag=tag, expert_config=dataclasses.asdict(policy.config))
-    digest = data.save(path)
-    log(f"{path}: {data.num_episodes}/{data.meta['collected_episodes']} episodes kept "
-        f"({data.meta['kept_fraction']:.0%} within the budget), mean aoi {data.meta['mean_aoi_kept']:.3f}, "
-        f"sha256 {digest}")
-    return path
+        log(f"{spec.algorithm} expert {model.name}: " + ", ".join(f"{k} {v:.4g}" for k, v in summary.items()))
+    for scenario, (name, path) in zip(spec.training, paths.items(), strict=True):
+        if name not in missing:
+            continue
+        policy = registry.make(spec.algorithm, spec.config or None, scenario=scenario, seed=spec.seed)
+        policy.load(model)
+        policy.learning = False
+        data = collect(policy, scenario, steps, seed=spec.seed, noise_std=noise, num_envs=num_envs)
+        data.meta["wall_s"] = time.perf_counter() - start  # since the expert was asked for (benchmarks)
+        data.meta.update(expert_model=model.name, expert_model_key=spec.key, expert_sha256=digest,
+                         expert_config=spec.full_config(), expert_summary=summary)
+        file_digest = data.save(path)
+        meta = data.meta
+        log(f"{path}: {data.num_episodes}/{meta['collected_episodes']} episodes kept "
+            f"({meta['kept_fraction']:.0%} within the budget), mean aoi {meta['mean_aoi_kept']:.3f}, "
+            f"sha256 {file_digest}")
+    return paths
 
 
 def dataset_digests(paths: dict[str, Path]) -> dict[str, str]:
@@ -88,3 +91,9 @@ def dataset_digests(paths: dict[str, Path]) -> dict[str, str]:
         Dataset.load(path)  # raises IntegrityError naming the path and both hashes
         out[name] = sha256_file(path)
     return out
+
+
+def expert_sha256(paths: dict[str, Path]) -> str:
+    """The expert model's content hash the datasets' manifests name (one expert made them all)."""
+    found = {Dataset.load(p).meta.get("expert_sha256", "") for p in paths.values()}
+    return found.pop() if len(found) == 1 else ""

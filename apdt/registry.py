@@ -52,6 +52,8 @@ class PretrainSetup:
     seed: int
     datasets: dict[str, Path] = field(default_factory=dict)
     """Training-scenario name -> dataset file (for the offline sequence models)."""
+    models: dict[str, Path] = field(default_factory=dict)
+    """Algorithm -> its pre-trained model at this seed, for each name in `builds_on` (DT's helper)."""
     checkpoint: Path | None = None
     """Where pre-training saves its progress, and resumes from if a checkpoint is already there."""
     log: Callable[[str], None] = print
@@ -76,6 +78,9 @@ class Algorithm(abc.ABC):
     uses_datasets: ClassVar[bool] = False
     """Whether `pretrain` reads `PretrainSetup.datasets` (the harness then waits for the expert data and
     keys the cached model by the datasets' hashes)."""
+    builds_on: ClassVar[tuple[str, ...]] = ()
+    """Algorithms whose pre-trained model (same seed, same sweep config) `pretrain` starts from; the
+    harness trains those first and passes them in `PretrainSetup.models`."""
 
     def __init__(self, config: Any, scenario: Scenario, seed: int) -> None:
         self.config = config

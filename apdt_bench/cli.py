@@ -121,7 +121,7 @@ def _int_list(text: str, option: str) -> list[int]:
 
 def _collect(args: argparse.Namespace) -> int:
     from apdt import registry
-    from apdt.experts import expert_dataset
+    from apdt.experts import expert_datasets, expert_spec
     from apdt.scenario import Scenario
 
     users = _int_list(args.users, "--users")
@@ -131,9 +131,7 @@ def _collect(args: argparse.Namespace) -> int:
         raise UsageError(f"--noise={args.noise}: must be >= 0")
     if args.pretrain_episodes is not None and args.pretrain_episodes < 1:
         raise UsageError(f"--pretrain-episodes={args.pretrain_episodes}: must be >= 1")
-    overrides = {} if args.pretrain_episodes is None else {
-        "pretrain_episodes": args.pretrain_episodes,
-        "pretrain_min_episodes": args.pretrain_episodes}
+    overrides = {} if args.pretrain_episodes is None else {"pretrain_episodes": args.pretrain_episodes}
     try:
         scenarios = [Scenario.preset(args.preset, num_users=n) for n in users]
         if args.expert_steps < scenarios[0].horizon:
@@ -144,10 +142,9 @@ def _collect(args: argparse.Namespace) -> int:
     except ValueError as error:
         raise UsageError(str(error)) from None
 
-    root = results_dir(args)
-    for n in users:
-        expert_dataset(root, args.preset, n, expert=args.expert, expert_config=overrides or None,
-                       steps=args.expert_steps, noise=args.noise, seed=args.seed, num_envs=args.num_envs)
+    spec = expert_spec(args.preset, tuple(users), expert=args.expert, config=overrides, seed=args.seed)
+    expert_datasets(results_dir(args), args.preset, spec, steps=args.expert_steps, noise=args.noise,
+                    num_envs=args.num_envs)
     return 0
 
 
@@ -338,9 +335,10 @@ def build_parser() -> argparse.ArgumentParser:
                           "deploy as the one --policy, learning off; dt and apdt need one")
     sim.set_defaults(run=_simulate, policy=None)
 
-    col = verb("collect", help="train the experts and collect the offline datasets",
-                description="For each training population: train TD3-Lag to convergence (resuming "
-                            "from its checkpoint), then collect expert episodes with small action "
+    col = verb("collect", help="train the expert and collect the offline datasets",
+                description="Pre-train the expert (TD3-Lag) in all training populations together, as "
+                            "the td3-lag row is (cached under <results>/models/, resumed from its "
+                            "checkpoint), then in each population collect episodes with small action "
                             "noise and keep those within the budget, under <results>/datasets/.")
     col.add_argument("--preset", default="binding", choices=list(PRESETS),
                      help="scenario preset of the training scenarios (default: binding)")
@@ -352,7 +350,7 @@ def build_parser() -> argparse.ArgumentParser:
     col.add_argument("--expert", default="td3-lag", metavar="NAME",
                      help="the expert policy (default: td3-lag, the paper's); any registered algorithm")
     col.add_argument("--pretrain-episodes", type=int,
-                     help="the expert's training episodes (default for td3-lag: 1920)")
+                     help="the expert's pre-training episodes over all populations (default: 1920)")
     col.add_argument("--seed", type=int, default=0, help="run seed (default: 0)")
     col.add_argument("--num-envs", type=int, default=16, help="episodes collected side by side")
     col.set_defaults(run=_collect)

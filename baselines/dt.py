@@ -1,23 +1,22 @@
 """DT, the conventional decision transformer (Chen et al. 2021) as the paper runs it: (R-hat, s, a)
 tokens, zero-padded flat states, no cost token, no prompt. Pre-trained on the expert datasets; online,
-after each of its own episodes it fine-tunes on an episode that a TD3-Lag agent (pre-trained in the same
-training scenarios, still learning) generates in the target scenario.
+after each of its own episodes it fine-tunes on an episode that a TD3-Lag agent generates in the target
+scenario: the `td3-lag` row's own pre-trained model for the seed, still learning as that row does.
 """
 
 from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
 from apdt import registry
+from apdt.checkpoint import read_meta
 from apdt.datasets import Dataset, collect
 from apdt.decision import DecisionAgent, SequenceConfig
-from apdt.registry import PretrainSetup
+from apdt.registry import Algorithm, PretrainSetup
 from apdt.scenario import Scenario
-from apdt.seeding import derive_seed
 from apdt.windows import sample_windows
 
 
@@ -27,53 +26,62 @@ class DTConfig(SequenceConfig):
     """Gradient steps on the TD3-Lag episodes after each online episode (0: no fine-tuning)."""
     finetune_episodes: int = 20
     """FIFO of the most recent TD3-Lag episodes that fine-tuning samples from."""
-    helper_pretrain_episodes: int = 960
-    """Pre-training budget of the TD3-Lag agent that generates the fine-tuning episodes."""
 
 
 class DT(DecisionAgent):
     name = "dt"
     config_cls = DTConfig
     config: DTConfig
+    builds_on = ("td3-lag",)
+    """The helper is the `td3-lag` row's pre-trained model for the same seed and sweep config."""
 
     def __init__(self, config: DTConfig, scenario: Scenario, seed: int) -> None:
         super().__init__(config, scenario, seed)
         self.learning = config.finetune_steps > 0
-        self.helper = registry.make("td3-lag", {"pretrain_episodes": config.helper_pretrain_episodes,
-                                                "pretrain_min_episodes": min(
-                                                    480, config.helper_pretrain_episodes)},
-                                    scenario=scenario, seed=seed)
+        self.helper: Algorithm | None = None
         self.helper_episodes: list[Dataset] = []
         self.online_episode = 0
 
+    def _make_helper(self, config: dict) -> Algorithm:
+        return registry.make("td3-lag", config, scenario=self.scenario, seed=self.seed)
+
     def pretrain(self, setup: PretrainSetup) -> dict[str, float]:
         summary = super().pretrain(setup)
-        scenarios = tuple(Dataset.load(p).scenario() for p in setup.datasets.values())
-        checkpoint = None if setup.checkpoint is None else Path(f"{setup.checkpoint}.td3-lag.npz")
-        helper = self.helper.pretrain(dataclasses.replace(setup, scenarios=scenarios, checkpoint=checkpoint))
-        return {**summary, **{f"helper_{k}": v for k, v in helper.items()}}
+        path = setup.models["td3-lag"]
+        self.helper = self._make_helper(read_meta(path)["config"])
+        self.helper.load(path)
+        return summary
 
     def state(self):
         arrays, values = super().state()
-        helper_arrays, values["helper"] = self.helper.state()
-        arrays.update({f"helper.{k}": v for k, v in helper_arrays.items()})
+        values["helper"] = None
+        if self.helper is not None:
+            helper_arrays, values["helper"] = self.helper.state()
+            values["helper_config"] = dataclasses.asdict(self.helper.config)
+            arrays.update({f"helper.{k}": v for k, v in helper_arrays.items()})
         values["online_episode"] = self.online_episode
         return arrays, values
 
     def restore(self, arrays, values) -> None:
         super().restore({k: v for k, v in arrays.items() if not k.startswith("helper.")}, values)
-        self.helper.restore({k[7:]: v for k, v in arrays.items() if k.startswith("helper.")},
-                            values["helper"])
+        if values["helper"] is not None:
+            self.helper = self._make_helper(values["helper_config"])
+            self.helper.restore({k[7:]: v for k, v in arrays.items() if k.startswith("helper.")},
+                                values["helper"])
         self.online_episode = values["online_episode"]
 
     def end_episode(self) -> dict[str, float]:
-        """Fine-tune on a fresh TD3-Lag episode in the target scenario (the paper's DT protocol)."""
+        """Fine-tune on the helper's episode in the target scenario (the paper's DT protocol). The helper
+        learns online and meets episode j's users, exactly as the `td3-lag` row does: its episodes are
+        that row's (tested)."""
         if not self.learning:
             return {}
-        seed = derive_seed(self.seed, "env:dt-helper") + self.online_episode
+        if self.helper is None:
+            raise RuntimeError("dt: no TD3-Lag helper; pre-train (or load) the model first")
+        episode = collect(self.helper, self.scenario, self.scenario.horizon, seed=self.seed, noise_std=0.0,
+                          num_envs=1, prompts=0, in_budget_only=False, role="env:target",
+                          first_episode=self.online_episode)
         self.online_episode += 1
-        episode = collect(self.helper, self.scenario, self.scenario.horizon, seed=seed, noise_std=0.0,
-                          num_envs=1, prompts=0, in_budget_only=False)
         self.helper_episodes = (self.helper_episodes + [episode])[-self.config.finetune_episodes:]
         pool = Dataset.concat(self.helper_episodes)
         losses = []

@@ -27,10 +27,6 @@ from baselines.common.nets import GaussianPolicy, mlp
 class IPOConfig(LearnerConfig):
     num_envs: int = 16
     """Episodes per batched rollout; each rollout is one PPO update."""
-    pretrain_episodes: int = 3840
-    """On-policy updates are cheap and each sees its data once: four times the off-policy budget."""
-    pretrain_min_episodes: int = 1920
-    """The convergence rule is not checked before this many episodes."""
     lr: float = 3e-4
     """Adam step size of the policy and both value networks."""
     gae_lambda: float = 0.95

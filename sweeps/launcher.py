@@ -1,7 +1,8 @@
 """Runs a sweep through Ray Tune (docs/protocol.md §6): three grids, one CPU per trial, into one MLflow DB.
 
-    prepare   one trial per training scenario (expert training and collection), and one per (algorithm,
-              seed) for the methods that pre-train without the datasets (cached by content hash)
+    prepare   one trial for the expert data (the expert's model at the data seed, then one dataset per
+              training scenario), and one per (algorithm, seed) for the methods that pre-train without
+              the datasets (cached by content hash; the expert's own (algorithm, seed) is the data trial's)
     pretrain  one trial per (algorithm, seed) of the methods that learn from the datasets
     online    one trial per (algorithm, density, seed), checkpointed, retried, resumable
 
@@ -43,13 +44,13 @@ def trial_setup(config: dict[str, Any]) -> tuple[Sweep, Path]:
 
 
 def prepare_trial(config: dict[str, Any]) -> None:
-    """One expert dataset, or one cached pre-trained model."""
+    """The expert data, or one cached pre-trained model."""
     from ray import tune
 
     sweep, root = trial_setup(config)
     cell = config["cell"]
-    if "users" in cell:
-        pipeline.collect_data(sweep, root, cell["users"], log=_to_trial_log)
+    if "data" in cell:
+        pipeline.collect_data(sweep, root, log=_to_trial_log)
         tune.report({"done": 1})
     else:
         _, summary = pipeline.pretrained_model(sweep, cell["algorithm"], cell["seed"], root,
@@ -136,10 +137,13 @@ def _progress_callback(stage: str, total: int, key: int):
 
 
 def _grid(sweep: Sweep, stage: str) -> list[dict[str, Any]]:
-    pretraining = [{"algorithm": a, "seed": s} for a in sweep.algorithms for s in sweep.seeds]
-    if stage == "prepare":  # the data first: the longest trials start first
-        return [{"users": n} for n in sweep.data.users] + [
-            c for c in pretraining if not pipeline.needs_datasets(c["algorithm"])]
+    helpers = [b for a in sweep.algorithms for b in pipeline.builds_on(a) if b not in sweep.algorithms]
+    pretraining = [{"algorithm": a, "seed": s} for a in [*sweep.algorithms, *dict.fromkeys(helpers)]
+                   for s in sweep.seeds]
+    if stage == "prepare":  # the data first: the longest trial starts first
+        expert = {"algorithm": sweep.data.expert, "seed": sweep.data.seed}
+        return [{"data": sweep.data.expert}] + [
+            c for c in pretraining if not pipeline.needs_datasets(c["algorithm"]) and c != expert]
     if stage == "pretrain":
         return [c for c in pretraining if pipeline.needs_datasets(c["algorithm"])]
     return [{"algorithm": a, "density": d, "seed": s} for a, d, s in sweep.cells()]

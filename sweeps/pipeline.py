@@ -1,8 +1,9 @@
 """The three stages of an experiment, free of Ray so each can be called (and tested) directly:
 
-1. `collect_data`: one expert dataset per training scenario.
-2. `pretrained_model`: pre-training of one (algorithm, seed), cached by the content hash of
-   (algorithm, config, datasets, training scenarios, seed) and reused by every density.
+1. `collect_data`: the expert (the cached pre-trained model of `[data] expert` at the data seed) and one
+   dataset per training scenario.
+2. `pretrained_model`: pre-training of one (algorithm, seed), cached by the content hash of (algorithm,
+   config, datasets, training scenarios, seed, models it builds on) and reused by every density.
 3. `online_run`: one (algorithm, density, seed) cell: deploy the pre-trained model for `online_episodes`
    episodes, logging per-episode metrics to MLflow in batches and checkpointing every few episodes, so a
    crashed or interrupted trial continues where it stopped; a finished run is never redone.
@@ -12,7 +13,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import shutil
 import time
 from collections.abc import Callable
@@ -22,11 +22,12 @@ from typing import Any
 
 import numpy as np
 
-from apdt import registry
+from apdt import pretrained, registry
 from apdt.checkpoint import config_hash
-from apdt.experts import dataset_digests, dataset_path, expert_dataset, expert_settings
+from apdt.experts import dataset_digests, dataset_path, expert_datasets, expert_sha256
 from apdt.metrics import evaluation_summary, run_summary
-from apdt.registry import Algorithm, PretrainSetup
+from apdt.pretrained import ModelSpec, NonFiniteError, check_finite, model_sha256  # noqa: F401 (re-exported)
+from apdt.registry import Algorithm
 from apdt.results import ResultsDB, flatten_params, git_sha, package_versions
 from apdt.rollout import run_episodes
 from apdt.seeding import seed_everything
@@ -35,28 +36,25 @@ from sweeps.spec import Sweep
 Log = Callable[[str], None]
 
 
-class NonFiniteError(RuntimeError):
-    """A NaN or infinite loss or metric: the run fails loudly and never counts as a result."""
-
-
-def _check_finite(values: dict[str, float], where: str) -> None:
-    bad = [k for k, v in values.items() if isinstance(v, float) and not math.isfinite(v)]
-    if bad:
-        raise NonFiniteError(f"{where}: non-finite {', '.join(f'{k}={values[k]}' for k in bad)}")
-
-
 # ---------------------------------------------------------------------------------------------- data
+def expert_model_spec(sweep: Sweep) -> ModelSpec:
+    """The expert: `[data] expert` with the sweep's config for it, pre-trained at the data seed in the
+    training scenarios; for `td3-lag` this is the `td3-lag` row's model at that seed (one training)."""
+    d = sweep.data
+    return ModelSpec(d.expert, sweep.algorithm_config(d.expert), d.seed, sweep.training_scenarios())
+
+
 def data_paths(sweep: Sweep, root: Path) -> dict[str, Path]:
-    d = sweep.data
-    settings = expert_settings(d.expert, d.expert_config)
-    return {f"u{n}": dataset_path(root, sweep.preset, n, expert=d.expert, expert_config=settings,
-                                  steps=d.expert_steps, noise=d.noise, seed=d.seed) for n in d.users}
+    d, spec = sweep.data, expert_model_spec(sweep)
+    return {f"u{n}": dataset_path(root, sweep.preset, spec, n, steps=d.expert_steps, noise=d.noise)
+            for n in d.users}
 
 
-def collect_data(sweep: Sweep, root: Path, num_users: int, log: Log = print) -> Path:
+def collect_data(sweep: Sweep, root: Path, log: Log = print) -> dict[str, Path]:
+    """Every training scenario's dataset, with the expert trained first unless it is cached."""
     d = sweep.data
-    return expert_dataset(root, sweep.preset, num_users, expert=d.expert, expert_config=d.expert_config,
-                          steps=d.expert_steps, noise=d.noise, seed=d.seed, log=log)
+    return expert_datasets(root, sweep.preset, expert_model_spec(sweep), steps=d.expert_steps,
+                           noise=d.noise, log=log)
 
 
 # ---------------------------------------------------------------------------------------------- pretraining
@@ -66,44 +64,32 @@ def _build(sweep: Sweep, algorithm: str, seed: int, density: float | None = None
                          scenario=sweep.scenario(density), seed=seed)
 
 
-def pretrain_key(sweep: Sweep, algorithm: str, seed: int, digests: dict[str, str]) -> str:
-    """Content hash of what pre-training depends on; the target density is not part of it."""
-    algo = _build(sweep, algorithm, seed)
-    return config_hash({"algorithm": algorithm, "config": dataclasses.asdict(algo.config), "seed": seed,
-                        "training": [s.config_hash() for s in sweep.training_scenarios()],
-                        "datasets": digests if algo.uses_datasets else {}})
+def model_spec(sweep: Sweep, algorithm: str, seed: int, root: Path) -> ModelSpec:
+    """What the pre-trained model of (algorithm, seed) depends on; the target density is not part of it."""
+    cls = registry.algorithm_class(algorithm)
+    digests = dataset_digests(data_paths(sweep, root)) if cls.uses_datasets else {}
+    return ModelSpec(algorithm, sweep.algorithm_config(algorithm), seed, sweep.training_scenarios(),
+                     digests, {b: model_spec(sweep, b, seed, root).key for b in cls.builds_on})
 
 
 def needs_datasets(algorithm: str) -> bool:
     return registry.algorithm_class(algorithm).uses_datasets
 
 
-def model_path(root: Path, algorithm: str, key: str) -> Path:
-    return Path(root) / "models" / f"{algorithm}-{key}.npz"
+def builds_on(algorithm: str) -> tuple[str, ...]:
+    return registry.algorithm_class(algorithm).builds_on
 
 
 def pretrained_model(sweep: Sweep, algorithm: str, seed: int, root: Path, log: Log = print
                      ) -> tuple[Path, dict[str, float]]:
-    """The cached pre-trained model of (algorithm, seed), trained (resumably) if it is not there yet."""
-    paths = data_paths(sweep, root) if needs_datasets(algorithm) else {}
-    key = pretrain_key(sweep, algorithm, seed, dataset_digests(paths))
-    path = model_path(root, algorithm, key)
-    summary_file = path.with_suffix(".summary.json")
-    if path.exists() and summary_file.exists():
-        return path, json.loads(summary_file.read_text())
-    seed_everything(seed)
-    algo = _build(sweep, algorithm, seed)
-    start = time.perf_counter()
-    summary = algo.pretrain(PretrainSetup(sweep.training_scenarios(), seed=seed, datasets=paths,
-                                          checkpoint=path.with_suffix(".partial.npz"), log=log))
-    summary = {f"pretrain_{k}" if not k.startswith("pretrain") else k: float(v) for k, v in summary.items()}
-    summary["pretrain_wall_s"] = time.perf_counter() - start
-    _check_finite(summary, f"{algorithm} seed {seed} pre-training")
-    algo.save(path)
-    summary_file.write_text(json.dumps(summary, sort_keys=True))
-    for partial in path.parent.glob(f"{path.stem}.partial*"):  # progress checkpoints, now superseded
-        partial.unlink()
-    return path, summary
+    """The cached pre-trained model of (algorithm, seed), verified, or trained (resumably) if it is not
+    there or not intact; the models it builds on first."""
+    cls = registry.algorithm_class(algorithm)
+    models = {b: pretrained_model(sweep, b, seed, root, log)[0] for b in cls.builds_on}
+    return pretrained.pretrained_model(model_spec(sweep, algorithm, seed, root), root,
+                                       sweep.scenario(sweep.fig3_density),
+                                       datasets=data_paths(sweep, root) if cls.uses_datasets else {},
+                                       models=models, log=log)
 
 
 # ---------------------------------------------------------------------------------------------- online runs
@@ -122,8 +108,9 @@ class Cell:
 
 def run_identity(sweep: Sweep, cell: Cell, root: Path) -> tuple[str, dict[str, Any], dict[str, str]]:
     """(config_hash, tags, params) of a cell: the hash covers everything that determines its numbers."""
-    digests = dataset_digests(data_paths(sweep, root))
-    pre_key = pretrain_key(sweep, cell.algorithm, cell.seed, digests)
+    paths = data_paths(sweep, root)
+    digests = dataset_digests(paths)
+    pre_key = model_spec(sweep, cell.algorithm, cell.seed, root).key
     algo_config = dataclasses.asdict(_build(sweep, cell.algorithm, cell.seed).config)
     config = {"experiment": sweep.experiment, "profile": sweep.profile, "preset": sweep.preset,
               "algorithm": cell.algorithm, "density": cell.density, "seed": cell.seed,
@@ -137,6 +124,7 @@ def run_identity(sweep: Sweep, cell: Cell, root: Path) -> tuple[str, dict[str, A
             "density": f"{cell.density:g}", "seed": str(cell.seed),
             "profile": sweep.profile, "git_sha": git_sha(), "config_hash": key,
             "dataset_sha256": config_hash(digests), "preset": sweep.preset, "pretrain_key": pre_key,
+            "expert_sha256": expert_sha256(paths),
             "sweep_file": Path(sweep.source).name, **package_versions(),
             **{f"dataset_sha256.{k}": v for k, v in digests.items()}}
     return key, tags, {**flatten_params(config), "config_full": json.dumps(config, sort_keys=True)}
@@ -171,8 +159,9 @@ def online_run(sweep: Sweep, cell: Cell, root: Path, db: ResultsDB, *,
     if done is not None:
         log(f"{cell.name}: finished before as run {done}, not redone")
         return {**db.client.get_run(done).data.metrics, "skipped": 1.0}
-    seed_everything(cell.seed)
     model, pre_summary = pretrained_model(sweep, cell.algorithm, cell.seed, root, log)
+    tags["pretrained_sha256"] = model_sha256(model)  # for td3-lag at the data seed: the expert's
+    seed_everything(cell.seed)
     algo = _build(sweep, cell.algorithm, cell.seed, cell.density)
     if checkpoint_in is not None and (checkpoint_in / "progress.json").exists():
         progress = Progress.load(checkpoint_in, algo)
@@ -191,7 +180,7 @@ def online_run(sweep: Sweep, cell: Cell, root: Path, db: ResultsDB, *,
 
         def on_episode(j: int, row: dict[str, float]) -> None:
             row = {k: float(v) for k, v in row.items() if k != "env_seed"}
-            _check_finite(row, f"{cell.name} episode {j}")
+            check_finite(row, f"{cell.name} episode {j}")
             row["wall_s"] = time.perf_counter() - start
             progress.rows.append(row)
             pending.append((j, row))
@@ -247,7 +236,7 @@ def _finish(db: ResultsDB, run_id: str, sweep: Sweep, cell: Cell, rows: list[dic
              folder / "checkpoint.npz.json"]
     files += algo.artifacts(folder)  # e.g. APDT's attention in its last online episode
     summary.update(evaluate(sweep, cell, algo))
-    _check_finite(summary, f"{cell.name} summary")
+    check_finite(summary, f"{cell.name} summary")
     db.log_summary(run_id, summary)
     db.log_artifacts(run_id, files)
     db.finish(run_id, "FINISHED")

@@ -31,15 +31,14 @@ class DataSpec:
     users: tuple[int, ...] = (11, 13, 15)
     """Fixed populations of the training scenarios (the paper's)."""
     expert: str = "td3-lag"
-    """Algorithm trained per training scenario and rolled out to collect the datasets."""
+    """Algorithm whose pre-trained model (the sweep's config for it, at `seed`) is rolled out in each
+    training scenario to collect the datasets; `td3-lag`: the `td3-lag` row's model at that seed."""
     expert_steps: int = 100_000
     """Slots collected per training scenario (the paper: 100 000)."""
     noise: float = 0.05
     """Std of the Gaussian action noise while collecting."""
     seed: int = 0
     """Seed of the expert data; the same datasets serve every run seed."""
-    expert_config: dict[str, Any] = field(default_factory=dict)
-    """Config overrides of the expert (e.g. a smaller training budget in the quick profiles)."""
 
 
 @dataclass(frozen=True)
@@ -74,6 +73,9 @@ class Sweep:
     `[config.<name>]`; `densities` (default: all of the sweep's) restricts where it runs."""
     eval_episodes: int = 10
     """Episodes after the online phase with learning off and deterministic actions (0: none)."""
+    pretrain_episodes: int | None = None
+    """One pre-training budget for every DRL method (each algorithm whose config has this field: TD3-Lag,
+    SAC-Lag, IPO, the expert); None: their default, 1 920."""
     source: str = ""
     """The file this came from."""
 
@@ -98,10 +100,19 @@ class Sweep:
         for link, own in registry.lineage(name):
             merged.update(own)
             merged.update(self.config.get(link, {}))
+        if self.pretrain_episodes is not None and has_drl_budget(name):
+            merged["pretrain_episodes"] = self.pretrain_episodes
         return merged
 
     def as_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
+
+
+def has_drl_budget(name: str) -> bool:
+    """Whether an algorithm pre-trains for a number of episodes (the DRL methods), which the sweep's one
+    `pretrain_episodes` then sets."""
+    fields = dataclasses.fields(registry.algorithm_class(name).config_cls)
+    return any(f.name == "pretrain_episodes" for f in fields)
 
 
 def register_plugins(plugins: dict[str, str]) -> None:
@@ -220,6 +231,17 @@ def parse(raw: dict[str, Any], source: str = "<sweep>") -> Sweep:
         if set(spec.get("densities", densities)) - set(densities):
             raise SweepError(f"{where}.variants.{name}.densities: must be among the densities "
                              f"{list(densities)}")
+    budget = _typed(raw, "pretrain_episodes", int, where, None)
+    if budget is not None and budget < 1:
+        raise SweepError(f"{where}.pretrain_episodes={budget}: must be >= 1")
+    for name, values in config.items():
+        if "pretrain_episodes" in values and name in registry.names() and has_drl_budget(name):
+            raise SweepError(f"{where}.config.{name}.pretrain_episodes: set the top-level pretrain_episodes "
+                             "instead (one budget for every DRL method)")
+    for name, spec in variants.items():
+        if "pretrain_episodes" in spec["config"] and has_drl_budget(name):
+            raise SweepError(f"{where}.variants.{name}.config.pretrain_episodes: set the top-level "
+                             "pretrain_episodes instead (one budget for every DRL method)")
     fig3 = float(_typed(raw, "fig3_density", (int, float), where, 20.0))
     if fig3 not in densities:
         raise SweepError(f"{where}.fig3_density={fig3:g}: must be one of the densities {list(densities)}")
@@ -229,10 +251,11 @@ def parse(raw: dict[str, Any], source: str = "<sweep>") -> Sweep:
         config=config, tuned=tuned, fig3_density=fig3,
         checkpoint_every=_typed(raw, "checkpoint_every", int, where, 10),
         max_failures=_typed(raw, "max_failures", int, where, 2), plugins=plugins, variants=variants,
-        eval_episodes=eval_episodes, source=source)
-    for name in sorted({*algorithms, data.expert}):  # every config builds, or the sweep does not start
-        overrides = (data.expert_config if name == data.expert and name not in algorithms
-                     else sweep.algorithm_config(name))
+        eval_episodes=eval_episodes, pretrain_episodes=budget, source=source)
+    needed = {*algorithms, data.expert,
+              *(b for a in algorithms for b in registry.algorithm_class(a).builds_on)}
+    for name in sorted(needed):  # every config builds, or the sweep does not start
+        overrides = sweep.algorithm_config(name)
         try:
             registry.build_config(registry.algorithm_class(name), overrides or None)
         except (ValueError, TypeError) as error:
@@ -288,7 +311,7 @@ def _data(raw: dict[str, Any], where: str) -> DataSpec:
         raise SweepError(f"{where}.expert_steps={steps!r}: must be an integer >= 1")
     if not isinstance(noise, (int, float)) or isinstance(noise, bool) or noise < 0:
         raise SweepError(f"{where}.noise={noise!r}: must be a number >= 0")
-    for key, kind in (("expert", str), ("seed", int), ("expert_config", dict)):
+    for key, kind in (("expert", str), ("seed", int)):
         if key in raw:
             _typed(raw, key, kind, where)
     spec = DataSpec(**{**raw, "users": tuple(users)})

@@ -18,8 +18,7 @@ LEARNERS = ("td3-lag", "sac-lag", "ipo")
 # (d near d_max / 2) and uniform exploration both exceed it, so the multipliers move; with the 100-slot
 # budget a 20-slot episode could never exceed it and lambda would stay 0
 SMALL = Scenario.preset("binding", num_users=4, horizon=20, energy_budget_j=8_500.0)
-TINY = {"hidden": 16, "num_envs": 2, "pretrain_episodes": 8, "pretrain_min_episodes": 8,
-        "convergence_block": 4}
+TINY = {"hidden": 16, "num_envs": 2, "pretrain_episodes": 8, "greedy_eval_every": 4}
 OFF_POLICY_TINY = {**TINY, "warmup_steps": 40, "batch_size": 16, "buffer_size": 1000}
 
 
@@ -136,12 +135,12 @@ def test_lagrangian_actor_loss_is_the_scaled_form():
 def test_convergence_rule_by_hand():
     from baselines.common.learner import LearnerConfig, converged
 
-    config = LearnerConfig(convergence_block=4, pretrain_min_episodes=8, convergence_tolerance=0.03)
+    config = LearnerConfig(convergence_tolerance=0.03)
 
-    def history(aoi, violation=0.0):
-        return [{"aoi": a, "violation": violation} for a in aoi]
+    def evaluations(ratios, violation=0.0):
+        return [{"ratio": r, "violation": violation} for r in ratios]
 
-    assert converged(history([10.0] * 4 + [10.2] * 4), config)              # 2 % apart
-    assert not converged(history([10.0] * 4 + [11.0] * 4), config)          # 10 % apart
-    assert not converged(history([10.0] * 8, violation=0.5), config)        # over budget too often
-    assert not converged(history([10.0] * 6), config)                       # before the minimum
+    assert converged(evaluations([1.50, 1.53]), config)                      # 2 % apart
+    assert not converged(evaluations([1.50, 1.65]), config)                  # 10 % apart
+    assert not converged(evaluations([1.5, 1.5], violation=0.5), config)     # over budget too often
+    assert not converged(evaluations([1.5]), config)                         # one evaluation only

@@ -10,7 +10,7 @@ from apdt.checkpoint import IntegrityError
 from apdt.datasets import PROMPT_LEN, Dataset, collect
 from apdt.env.actions import decode_action
 from apdt.env.physics import physics_vector
-from apdt.experts import dataset_path, expert_settings
+from apdt.experts import dataset_path, expert_spec
 from apdt.scenario import Scenario
 from apdt_bench.cli import main
 
@@ -75,7 +75,7 @@ def test_cli_collect_writes_datasets_and_keeps_them(tmp_path, capsys):
         (path,) = (tmp_path / "datasets").glob(f"binding-u{n}-s0-300-*.npz")
         assert Dataset.load(path).num_episodes == 3 and Dataset.load(path).meta["policy"] == "hover-oldest"
     assert main(argv) == 0
-    assert capsys.readouterr().out.count("exists (3 episodes), kept") == 2
+    assert capsys.readouterr().out.count(": intact, kept") == 2
 
 
 @pytest.mark.parametrize("argv, message", [
@@ -96,12 +96,12 @@ def test_cli_collect_bad_input(argv, message, tmp_path, capsys):
 
 def test_dataset_names_tell_experts_apart(tmp_path):
     """Data from another expert budget or noise is never taken for this one's (same preset, users, steps)."""
-    assert expert_settings("td3-lag") == {"pretrain_episodes": 1920, "pretrain_min_episodes": 1920}
-    assert expert_settings("td3-lag", {"pretrain_episodes": 240})["pretrain_episodes"] == 240
-    assert expert_settings("hover-oldest") == {}
-    names = {dataset_path(tmp_path, "binding", 11, expert_config=config, noise=noise).name
-             for config, noise in [(expert_settings("td3-lag"), 0.05), (None, 0.05),
-                                   (expert_settings("td3-lag"), 0.1)]}
-    assert len(names) == 3 and all(n.startswith("binding-u11-s0-100000-") for n in names)
-    same = dataset_path(tmp_path, "binding", 11, expert_config=expert_settings("td3-lag"))
-    assert same.name in names
+    default = expert_spec("binding", (11, 13, 15))
+    assert default.full_config()["pretrain_episodes"] == 1920  # the DRL rows' budget
+    shorter = expert_spec("binding", (11, 13, 15), config={"pretrain_episodes": 240})
+    other_users = expert_spec("binding", (11, 13))
+    names = {dataset_path(tmp_path, "binding", spec, 11, noise=noise).name
+             for spec, noise in [(default, 0.05), (shorter, 0.05), (default, 0.1), (other_users, 0.05)]}
+    assert len(names) == 4 and all(n.startswith("binding-u11-s0-100000-") for n in names)
+    explicit = expert_spec("binding", (11, 13, 15), config={"pretrain_episodes": 1920})
+    assert dataset_path(tmp_path, "binding", explicit, 11).name in names  # the same model, the same data

@@ -11,6 +11,7 @@ import pytest
 
 from apdt import registry
 from apdt.checkpoint import IntegrityError, config_hash
+from apdt.datasets import Dataset
 from apdt.results import ResultsDB, check_cluster, flatten_params, tracking_uri
 from apdt.rollout import run_episodes
 from reports.build import build_report
@@ -31,6 +32,7 @@ fig3_density = 4.0
 seeds = [0]
 online_episodes = {episodes}
 checkpoint_every = 2
+{top}
 [plugins]
 crash-once = "tests.plugins:CrashOnce"
 nan-loss = "tests.plugins:NanLoss"
@@ -45,10 +47,10 @@ expert_steps = 200
 """
 
 
-def tiny_sweep(tmp_path: Path, algorithms=("hover-oldest", "random"), episodes=6, extra="") -> Path:
+def tiny_sweep(tmp_path: Path, algorithms=("hover-oldest", "random"), episodes=6, extra="", top="") -> Path:
     tmp_path.mkdir(parents=True, exist_ok=True)
     path = tmp_path / "tiny.toml"
-    text = TINY.format(algorithms=list(algorithms), episodes=episodes, extra=extra)
+    text = TINY.format(algorithms=list(algorithms), episodes=episodes, extra=extra, top=top)
     path.write_text(text.replace("'", '"'))
     return path
 
@@ -56,8 +58,7 @@ def tiny_sweep(tmp_path: Path, algorithms=("hover-oldest", "random"), episodes=6
 def prepared(tmp_path: Path, **kwargs):
     sweep = load(tiny_sweep(tmp_path, **kwargs))
     root = tmp_path / "results"
-    for n in sweep.data.users:
-        pipeline.collect_data(sweep, root, n, log=lambda line: None)
+    pipeline.collect_data(sweep, root, log=lambda line: None)
     db = ResultsDB.at(root)
     db.experiment_id(sweep.experiment)
     return sweep, root, db
@@ -225,8 +226,7 @@ def test_online_run_logs_one_run_with_tags_params_metrics_and_is_never_redone(tm
 
 def test_pretrained_models_are_cached_by_content_and_shared_by_densities(tmp_path):
     sweep, root, db = prepared(tmp_path, algorithms=("td3-lag",),
-                               extra="[config.td3-lag]\npretrain_episodes = 8\npretrain_min_episodes = 8\n"
-                                     "num_envs = 4\n")
+                               top="pretrain_episodes = 8", extra="[config.td3-lag]\nnum_envs = 4\n")
     first, _ = pipeline.pretrained_model(sweep, "td3-lag", 0, root, log=quiet)
     stamp = first.stat().st_mtime_ns
     again, _ = pipeline.pretrained_model(sweep, "td3-lag", 0, root, log=quiet)
@@ -244,13 +244,14 @@ class CrashError(RuntimeError):
 
 def test_an_interrupted_run_resumes_from_its_checkpoint_to_the_same_numbers(tmp_path):
     """td3-lag learns online: resuming reproduces the uninterrupted run exactly, episodes logged once."""
-    extra = "[config.td3-lag]\npretrain_episodes = 8\npretrain_min_episodes = 8\nnum_envs = 4\n"
-    sweep, root, db = prepared(tmp_path / "a", algorithms=("td3-lag",), extra=extra)
+    kw = {"algorithms": ("td3-lag",), "extra": "[config.td3-lag]\nnum_envs = 4\n",
+          "top": "pretrain_episodes = 8"}
+    sweep, root, db = prepared(tmp_path / "a", **kw)
     cell = pipeline.Cell("td3-lag", 4.0, 0)
     reference = pipeline.online_run(sweep, cell, root, db, log=quiet)
     ref_aoi = db.history(db.runs("tiny")[0].info.run_id, "aoi")
 
-    sweep, root, db = prepared(tmp_path / "b", algorithms=("td3-lag",), extra=extra)
+    sweep, root, db = prepared(tmp_path / "b", **kw)
     saved = tmp_path / "ckpt"
 
     def crash_after_first_checkpoint(progress, algo, row):
@@ -458,3 +459,31 @@ def test_a_missing_cell_or_a_gap_does_not_void_a_claim():
     table = {c.id: c for c in claims(results, 20.0)}
     assert table["C5a"].verdict == "holds" and table["C5a"].seeds == 5
     assert np.isfinite(table["C6"].value)
+
+
+# ---------------------------------------------------------------------------------------------- one expert
+def test_the_expert_is_the_rows_own_model_at_the_data_seed_and_its_runs_carry_its_hash(tmp_path):
+    """The datasets come from the cached model of `[data] expert` at the data seed, the same file the
+    row of that algorithm and seed starts from; the run's tags name it and the manifest's hash."""
+    sweep, root, db = prepared(tmp_path, algorithms=("hover-oldest", "random"))
+    expert_model = pipeline.model_spec(sweep, "hover-oldest", sweep.data.seed, root)
+    assert pipeline.expert_model_spec(sweep).key == expert_model.key
+    pipeline.online_run(sweep, pipeline.Cell("hover-oldest", 4.0, 0), root, db, log=quiet)
+    tags = db.runs("tiny")[0].data.tags
+    manifest = Dataset.load(pipeline.data_paths(sweep, root)["u3"]).meta
+    assert tags["pretrained_sha256"] == tags["expert_sha256"] == manifest["expert_sha256"]
+    assert manifest["expert_model"] == pipeline.pretrained_model(sweep, "hover-oldest", 0, root)[0].name
+
+
+def test_one_pretraining_budget_for_every_drl_method(tmp_path):
+    sweep, root, _ = prepared(tmp_path, algorithms=("td3-lag", "sac-lag", "ipo", "dt"),
+                              top="pretrain_episodes = 8")
+    budgets = {a: pipeline.model_spec(sweep, a, 0, root).full_config().get("pretrain_episodes")
+               for a in ("td3-lag", "sac-lag", "ipo")}
+    assert budgets == {"td3-lag": 8, "sac-lag": 8, "ipo": 8}
+    # DT builds on the td3-lag model of its seed: DT's model key names that model's
+    dt = pipeline.model_spec(sweep, "dt", 1, root)
+    assert dt.builds_on == {"td3-lag": pipeline.model_spec(sweep, "td3-lag", 1, root).key}
+    with pytest.raises(SweepError, match=r"config.sac-lag.pretrain_episodes: set the top-level"):
+        load(tiny_sweep(tmp_path / "bad", algorithms=("sac-lag",),
+                        extra="[config.sac-lag]\npretrain_episodes = 8\n"))

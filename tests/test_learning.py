@@ -17,8 +17,7 @@ SHORT = {"td3-lag": {"pretrain_episodes": 160}, "sac-lag": {"pretrain_episodes":
 
 @pytest.mark.parametrize("name", sorted(SHORT))
 def test_learner_beats_random_by_30_percent_within_budget(name):
-    algo = registry.make(name, {**SHORT[name], "pretrain_min_episodes": 10_000}, scenario=SCENARIO,
-                         seed=0)
+    algo = registry.make(name, SHORT[name], scenario=SCENARIO, seed=0)
     algo.pretrain(PretrainSetup((SCENARIO,), seed=0, log=lambda _: None))
     online = run_episodes(SCENARIO, algo, 20, seed=1)
     baseline = run_episodes(SCENARIO, registry.make("random", scenario=SCENARIO, seed=1), 20, seed=1)

@@ -2,6 +2,9 @@
 targets' decrement, the prompt buffer, checkpoints and determinism."""
 
 import copy
+import functools
+import tempfile
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,7 +23,7 @@ from apdt.windows import windows
 
 TARGET = Scenario.preset("binding", density=4, horizon=20)
 TINY = {"pretrain_steps": 30, "context": 4, "d_model": 16, "layers": 1, "batch_size": 8}
-TINY_DT = {**TINY, "helper_pretrain_episodes": 4, "finetune_steps": 2}
+TINY_DT = {**TINY, "finetune_steps": 2}
 
 
 def tiny(name):
@@ -39,11 +42,39 @@ def datasets(tmp_path_factory):
     return paths
 
 
+TRAIN = tuple(Scenario.preset("binding", num_users=n, horizon=20) for n in (3, 4))
+TINY_TD3 = {"hidden": 16, "num_envs": 2, "pretrain_episodes": 8, "warmup_steps": 40, "batch_size": 16,
+            "buffer_size": 1000}
+
+
+@functools.cache
+def td3_model(seed: int) -> Path:
+    """The `td3-lag` model of a seed, which DT's helper starts from (trained once per test session)."""
+    path = Path(tempfile.mkdtemp(prefix="td3-lag-")) / f"td3-lag-s{seed}.npz"
+    td3 = registry.make("td3-lag", TINY_TD3, scenario=TARGET, seed=seed)
+    td3.pretrain(PretrainSetup(TRAIN, seed=seed, log=lambda _: None))
+    td3.save(path)
+    return path
+
+
 def trained(name, datasets, seed=0, **overrides):
     algo = registry.make(name, {**tiny(name), **overrides}, scenario=TARGET, seed=seed)
-    train = tuple(Scenario.preset("binding", num_users=n, horizon=20) for n in (3, 4))
-    summary = algo.pretrain(PretrainSetup(train, seed=seed, datasets=datasets, log=lambda _: None))
+    models = {b: td3_model(seed) for b in algo.builds_on}
+    summary = algo.pretrain(PretrainSetup(TRAIN, seed=seed, datasets=datasets, models=models,
+                                          log=lambda _: None))
     return algo, summary
+
+
+def test_dt_helper_episodes_are_the_td3_lag_rows_own(datasets):
+    """DT's helper is the `td3-lag` model of the seed, learning online on the users of DT's own episodes:
+    its episodes are exactly those of the `td3-lag` row deployed from that model."""
+    dt, _ = trained("dt", datasets)
+    helper_aoi = [r["helper_aoi"] for r in run_episodes(TARGET, dt, 3, seed=0)]
+    row = registry.make("td3-lag", TINY_TD3, scenario=TARGET, seed=0)
+    row.load(td3_model(0))
+    row_aoi = [r["aoi"] for r in run_episodes(TARGET, row, 3, seed=0)]
+    np.testing.assert_allclose(helper_aoi, row_aoi, rtol=1e-6)
+    assert len(set(row_aoi)) == 3  # learning and meeting new users: not a constant
 
 
 def test_causal_mask_later_tokens_never_change_earlier_outputs():
@@ -222,7 +253,6 @@ def test_same_seed_same_numbers_and_checkpoint_round_trip(name, variant, dataset
     a, sa = trained(name, datasets, **variant)
     b, sb = trained(name, datasets, **variant)
     sa.pop("pretrain_wall_s"), sb.pop("pretrain_wall_s")
-    sa.pop("helper_pretrain_wall_s", None), sb.pop("helper_pretrain_wall_s", None)
     assert sa == sb
     a.save(tmp_path / "a.npz")
     c = registry.make(name, {**tiny(name), **variant}, scenario=TARGET, seed=7)

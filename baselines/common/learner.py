@@ -17,6 +17,7 @@ import torch
 
 from apdt.env import BatchedUavAoi
 from apdt.features import budget_units, cost_units, flat_dim, flatten, reward_units
+from apdt.metrics import convergence_episode
 from apdt.registry import Algorithm, Observation, PretrainSetup, Transition
 from apdt.rollout import rollout
 from apdt.scenario import Scenario
@@ -34,14 +35,14 @@ class LearnerConfig:
     """Discount factor (AoI rewards credit a choice within a few slots; docs/baselines.md)."""
     num_envs: int = 8
     """Episodes simulated side by side during pre-training."""
-    pretrain_episodes: int = 960
-    """Most pre-training episodes, over all training scenarios together."""
-    pretrain_min_episodes: int = 480
-    """The convergence rule is not checked before this many episodes (learning curves plateau early)."""
-    convergence_block: int = 96
-    """Episodes per block of the convergence rule (a multiple of num_envs x scenarios keeps blocks even)."""
+    pretrain_episodes: int = 1920
+    """Pre-training episodes over all training scenarios together, always all of them (no early stop):
+    one budget for every DRL method, the expert's (docs/baselines.md)."""
+    greedy_eval_every: int = 96
+    """Pre-training episodes between evaluations of the greedy policy (the convergence diagnostic)."""
     convergence_tolerance: float = 0.03
-    """Converged when a block's mean AoI is within this fraction of the previous block's ..."""
+    """Diagnostic: converged when the last greedy evaluation's AoI / lower bound is within this fraction
+    of the one before ..."""
     convergence_violation: float = 0.10
     """... and at most this fraction of its episodes exceed the budget."""
     checkpoint_every: int = 96
@@ -146,24 +147,41 @@ class OnlineLearner(Algorithm):
         self.restore_extra(arrays, values["extra"])
 
 
-def converged(history: list[dict[str, float]], config: LearnerConfig) -> bool:
-    """The stated rule: the last block's mean AoI is within the tolerance of the previous block's and
-    at most `convergence_violation` of the last block's episodes exceed the budget."""
-    block = config.convergence_block
-    if len(history) < max(2 * block, config.pretrain_min_episodes):
+def converged(evaluations: list[dict[str, float]], config: LearnerConfig) -> bool:
+    """The diagnostic rule on the greedy evaluations: the last one's AoI over the lower bound is within
+    the tolerance of the one before, and at most `convergence_violation` of its episodes exceed the
+    budget. Logged with the run; it never stops pre-training."""
+    if len(evaluations) < 2:
         return False
-    last, prev = history[-block:], history[-2 * block:-block]
-    last_aoi = np.mean([r["aoi"] for r in last])
-    prev_aoi = np.mean([r["aoi"] for r in prev])
-    violation = np.mean([r["violation"] for r in last])
-    return bool(abs(last_aoi - prev_aoi) <= config.convergence_tolerance * prev_aoi
-                and violation <= config.convergence_violation)
+    last, prev = evaluations[-1], evaluations[-2]
+    return bool(abs(last["ratio"] - prev["ratio"]) <= config.convergence_tolerance * prev["ratio"]
+                and last["violation"] <= config.convergence_violation)
+
+
+def greedy_evaluation(algo: OnlineLearner, scenarios: tuple[Scenario, ...], seed: int) -> dict[str, float]:
+    """One batched episode of the greedy policy (learning off) in each training scenario, on users of
+    their own seed role, the same users at every evaluation; draws nothing from the learner's streams,
+    so evaluating does not change what pre-training learns."""
+    learning, algo.learning = algo.learning, False
+    rows = []
+    try:
+        for i, scenario in enumerate(scenarios):
+            algo.use_scenario(scenario)
+            env = BatchedUavAoi(scenario, algo.config.num_envs, seed=0)
+            rows += rollout(env, algo, seed=derive_seed(seed, f"env:pretrain-eval:{i}"))
+    finally:
+        algo.learning = learning
+    aoi = float(np.mean([r["aoi"] for r in rows]))
+    bound = float(np.mean([r["lower_bound_aoi"] for r in rows]))
+    return {"aoi": aoi, "lower_bound_aoi": bound, "ratio": aoi / max(bound, 1e-9),
+            "violation": float(np.mean([r["violation"] for r in rows]))}
 
 
 def pretrain_in_scenarios(algo: OnlineLearner, setup: PretrainSetup) -> dict[str, float]:
-    """Round robin over the training scenarios, one batched episode per round, until the convergence
-    rule holds or `pretrain_episodes` are spent. With `setup.checkpoint` it saves every
-    `checkpoint_every` episodes and, if a checkpoint is there, resumes from it exactly."""
+    """Round robin over the training scenarios, one batched episode per round, for `pretrain_episodes`;
+    the greedy policy is evaluated every `greedy_eval_every` episodes and at the end (the convergence
+    diagnostic). With `setup.checkpoint` it saves every `checkpoint_every` episodes and, if a checkpoint
+    is there, resumes from it exactly."""
     config = algo.config
     checkpoint = algo.resume(setup.checkpoint)
     if algo.resumed_from:
@@ -171,9 +189,18 @@ def pretrain_in_scenarios(algo: OnlineLearner, setup: PretrainSetup) -> dict[str
     envs = [BatchedUavAoi(s, config.num_envs, seed=0) for s in setup.scenarios]
     bases = [derive_seed(setup.seed, f"env:train:{i}") for i in range(len(setup.scenarios))]
     history = algo.progress["history"]
+    evaluations = algo.progress.setdefault("greedy", [])
     start = time.perf_counter()
     saved_at = len(history)
-    while len(history) < config.pretrain_episodes and not converged(history, config):
+
+    def evaluate() -> None:
+        evaluations.append({"episode": len(history),
+                            **greedy_evaluation(algo, setup.scenarios, setup.seed)})
+        e = evaluations[-1]
+        setup.log(f"{algo.name} greedy at ep {len(history):>5}: aoi {e['aoi']:7.3f} "
+                  f"(x{e['ratio']:.3f} the lower bound) violation {e['violation']:4.2f}")
+
+    while len(history) < config.pretrain_episodes:
         r = algo.progress["round"]
         which, lap = r % len(envs), r // len(envs)
         algo.use_scenario(setup.scenarios[which])
@@ -186,15 +213,25 @@ def pretrain_in_scenarios(algo: OnlineLearner, setup: PretrainSetup) -> dict[str
                   f"violation {np.mean([x['violation'] for x in rows]):4.2f} "
                   f"lambda {algo.multiplier.value:7.3f} "
                   + " ".join(f"{k} {v:.4g}" for k, v in algo.losses.items()))
+        if len(history) >= (len(evaluations) + 1) * config.greedy_eval_every:
+            evaluate()
         if checkpoint is not None and len(history) - saved_at >= config.checkpoint_every:
             algo.save(checkpoint)
             saved_at = len(history)
+    if not evaluations or evaluations[-1]["episode"] != len(history):
+        evaluate()
     if checkpoint is not None:
         algo.save(checkpoint)
     algo.use_scenario(algo.target_scenario)
-    block = history[-config.convergence_block:]
+    curve = np.array([e["ratio"] for e in evaluations])
+    settled = convergence_episode(curve, window=2) if len(curve) > 1 else 0
+    last = evaluations[-1]
+    block = history[-config.greedy_eval_every:]
     return {"pretrain_episodes": float(len(history)),
-            "pretrain_converged": float(converged(history, config)),
-            "pretrain_final_aoi": float(np.mean([r["aoi"] for r in block])) if block else float("nan"),
-            "pretrain_final_violation": float(np.mean([r["violation"] for r in block])) if block else 0.0,
+            "pretrain_converged": float(converged(evaluations, config)),
+            "pretrain_settled_episode": float(evaluations[min(settled, len(evaluations) - 1)]["episode"]),
+            "pretrain_greedy_aoi": last["aoi"], "pretrain_greedy_ratio": last["ratio"],
+            "pretrain_greedy_violation": last["violation"],
+            "pretrain_final_aoi": float(np.mean([r["aoi"] for r in block])),
+            "pretrain_final_violation": float(np.mean([r["violation"] for r in block])),
             "pretrain_wall_s": time.perf_counter() - start}
