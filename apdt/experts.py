@@ -96,4 +96,4 @@ def dataset_digests(paths: dict[str, Path]) -> dict[str, str]:
 def expert_sha256(paths: dict[str, Path]) -> str:
     """The expert model's content hash the datasets' manifests name (one expert made them all)."""
     found = {Dataset.load(p).meta.get("expert_sha256", "") for p in paths.values()}
-    return found.pop() if len(found) == 1 else ""
+    return found.pop() if len(found) == 1 else "none"

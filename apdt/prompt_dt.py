@@ -12,6 +12,7 @@ from __future__ import annotations
 import collections
 from dataclasses import dataclass
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 
@@ -30,6 +31,7 @@ FINETUNE_EPISODES = 20
 
 @dataclass(frozen=True)
 class APDTConfig(SequenceConfig):
+    may_be_zero: ClassVar[tuple[str, ...]] = ("online_finetune_steps",)
     prompt: bool = True
     """Prepend a K-slot prompt (the paper); False is the no-prompt ablation (K = 0)."""
     cost_token: bool = True

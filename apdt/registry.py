@@ -18,6 +18,8 @@ from __future__ import annotations
 import abc
 import dataclasses
 import importlib
+import math
+import typing
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -230,18 +232,48 @@ def algorithm_class(name: str) -> type[Algorithm]:
     return getattr(importlib.import_module(module), attr)
 
 
+MAX_COUNT = 10_000_000
+"""The largest integer setting accepted (episodes, steps, sizes): more is a typo, not a budget."""
+
+
+def check_setting(where: str, value: Any, hint: Any, may_be_zero: bool, may_be_negative: bool) -> None:
+    """One config value against its field's type: ints are counts (>= 1, or >= 0 where a field says so,
+    at most MAX_COUNT), floats finite and >= 0 unless the field may be negative; raises ValueError."""
+    if hint is bool:
+        ok, expected = isinstance(value, bool), "true or false"
+    elif hint is int:
+        low = 0 if may_be_zero else 1
+        ok = isinstance(value, int) and not isinstance(value, bool) and low <= value <= MAX_COUNT
+        expected = f"an integer in [{low}, {MAX_COUNT}]"
+    elif hint is float:
+        ok = (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+              and (may_be_negative or value >= 0))
+        expected = "a finite number" + ("" if may_be_negative else " >= 0")
+    elif hint is str:
+        ok, expected = isinstance(value, str), "a string"
+    else:
+        return
+    if not ok:
+        raise ValueError(f"{where}={value!r}: expected {expected}")
+
+
 def build_config(cls: type[Algorithm], config: Any = None) -> Any:
-    """A config dataclass from None (defaults), a dict of overrides, or an instance."""
+    """A config dataclass from None (defaults), a dict of overrides (each checked against its field's
+    type and range), or an instance. A config class may name `may_be_zero` and `may_be_negative` fields."""
     if config is None:
         return cls.config_cls()
     if isinstance(config, cls.config_cls):
         return config
     if not isinstance(config, dict):
         raise ValueError(f"{cls.name}.config: expected a dict or {cls.config_cls.__name__}")
+    hints = typing.get_type_hints(cls.config_cls)
+    zero = getattr(cls.config_cls, "may_be_zero", ())
+    negative = getattr(cls.config_cls, "may_be_negative", ())
     known = {f.name for f in dataclasses.fields(cls.config_cls)}
-    for key in config:
+    for key, value in config.items():
         if key not in known:
             raise ValueError(f"{cls.name}.config.{key}: unknown field")
+        check_setting(f"{cls.name}.config.{key}", value, hints[key], key in zero, key in negative)
     return cls.config_cls(**config)
 
 

@@ -8,6 +8,7 @@ makes an interrupted sweep resumable without lost or duplicated runs.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -26,12 +27,59 @@ def tracking_uri(results: Path) -> str:
     return os.environ.get("MLFLOW_TRACKING_URI") or f"sqlite:///{Path(results).resolve() / 'mlflow.db'}"
 
 
+def uri_origin(uri: str) -> str:
+    """Where a tracking URI came from, for messages: the variable, or the default."""
+    if os.environ.get("MLFLOW_TRACKING_URI") == uri:
+        return f"MLFLOW_TRACKING_URI={uri!r}"
+    return f"the results DB {uri!r} (the default without MLFLOW_TRACKING_URI)"
+
+
 def check_cluster(uri: str, ray_address: str | None) -> None:
     """A SQLite file is not reachable from the workers of a remote Ray cluster: refuse the pair."""
     local = ray_address in (None, "", "local", "auto") or ray_address.startswith(("127.0.0.1", "localhost"))
     if uri.startswith("sqlite:") and not local:
-        raise ValueError(f"MLFLOW_TRACKING_URI={uri!r}: a SQLite DB cannot be shared with the Ray cluster at "
+        raise ValueError(f"{uri_origin(uri)}: a SQLite DB cannot be shared with the Ray cluster at "
                          f"RAY_ADDRESS={ray_address!r}; point MLFLOW_TRACKING_URI at a tracking server")
+
+
+class ResultsUnavailableError(RuntimeError):
+    """The results DB cannot be used as it is (corrupt, empty, unreachable); the message says what to do."""
+
+
+SERVER_TIMEOUT_S = 10.0
+"""How long a tracking server gets to answer its health check."""
+
+
+def check_db(uri: str, reading: bool) -> None:
+    """Before MLflow touches it: an embedded DB that exists must be a readable MLflow DB (an empty file
+    too, when only reading: the report never writes a schema into it); a server must answer."""
+    import sqlite3
+    import urllib.error
+    import urllib.request
+
+    if uri.startswith("sqlite:"):
+        path = Path(uri.removeprefix("sqlite:///"))
+        if not path.exists() or (path.stat().st_size == 0 and not reading):
+            return
+        try:
+            with contextlib.closing(sqlite3.connect(f"file:{path}?mode=ro", uri=True)) as db:
+                if db.execute("PRAGMA quick_check").fetchone()[0] != "ok":
+                    raise sqlite3.DatabaseError("quick_check failed")
+                db.execute("SELECT count(*) FROM experiments").fetchone()
+        except sqlite3.Error as error:
+            raise ResultsUnavailableError(
+                f"{path}: not a readable MLflow DB ({error}); restore it, or move it aside to start a new "
+                "one") from None
+        return
+    if uri.startswith(("http://", "https://")):
+        try:
+            with urllib.request.urlopen(f"{uri.rstrip('/')}/health", timeout=SERVER_TIMEOUT_S):
+                pass
+        except (urllib.error.URLError, OSError) as error:
+            reason = getattr(error, "reason", error)
+            raise ResultsUnavailableError(
+                f"{uri_origin(uri)}: no tracking server answers ({reason}); start it, or unset "
+                "MLFLOW_TRACKING_URI to use the results folder's own DB") from None
 
 
 def flatten_params(config: Mapping[str, Any], prefix: str = "") -> dict[str, str]:

@@ -31,6 +31,20 @@ def results_dir(args: argparse.Namespace) -> Path:
     return Path(args.results or os.environ.get("APDT_RESULTS") or "results").resolve()
 
 
+@contextlib.contextmanager
+def writing(root: Path):
+    """The results folder's one-writer lock, or a one-line usage error naming the holder."""
+    from apdt_bench.lock import FolderBusyError, writer_lock
+
+    stack = contextlib.ExitStack()
+    try:
+        stack.enter_context(writer_lock(root))
+    except FolderBusyError as error:
+        raise UsageError(str(error)) from None
+    with stack:
+        yield
+
+
 def _simulate(args: argparse.Namespace) -> int:
     from apdt.rollout import run_episodes
     from apdt.scenario import Scenario
@@ -143,35 +157,41 @@ def _collect(args: argparse.Namespace) -> int:
         raise UsageError(str(error)) from None
 
     spec = expert_spec(args.preset, tuple(users), expert=args.expert, config=overrides, seed=args.seed)
-    expert_datasets(results_dir(args), args.preset, spec, steps=args.expert_steps, noise=args.noise,
-                    num_envs=args.num_envs)
+    root = results_dir(args)
+    with writing(root):
+        expert_datasets(root, args.preset, spec, steps=args.expert_steps, noise=args.noise,
+                        num_envs=args.num_envs)
     return 0
 
 
 def _load_sweep(name: str):
     """(Sweep, its raw table) or a UsageError naming the file and field."""
-    import tomllib
-
-    from sweeps.spec import SweepError, load, resolve
+    from sweeps.spec import SweepError, parse, read_table, resolve
 
     try:
-        sweep = load(name)
+        path = resolve(name)
+        raw = read_table(path)
+        return parse(raw, str(path)), raw
     except SweepError as error:
         raise UsageError(str(error)) from None
-    return sweep, tomllib.loads(resolve(name).read_text())
 
 
 def _run_sweeps(names: list[str], root: Path, resume: bool, verbose: bool = False) -> int:
-    from apdt.results import check_cluster, tracking_uri
-    from sweeps.launcher import run_sweep, shutdown_ray
+    from apdt.results import check_cluster, check_db, tracking_uri
+    from sweeps.launcher import banners, init_ray, run_sweep, shutdown_ray
 
     loaded = [_load_sweep(name) for name in names]  # every file valid before anything runs
     try:
         check_cluster(tracking_uri(root), os.environ.get("RAY_ADDRESS"))
     except ValueError as error:
         raise UsageError(str(error)) from None
+    check_db(tracking_uri(root), reading=False)
     status = 0
-    try:
+    with contextlib.ExitStack() as stack:
+        stack.callback(shutdown_ray)  # and its temporary files
+        with banners(root, verbose):
+            init_ray(verbose)  # a cluster that refuses: one line, nothing written
+        stack.enter_context(writing(root))
         for sweep, raw in loaded:
             print(f"sweep {sweep.source}: experiment {sweep.experiment!r}, {len(sweep.cells())} runs "
                   f"({len(sweep.algorithms)} algorithms, {len(sweep.densities)} densities, "
@@ -180,8 +200,6 @@ def _run_sweeps(names: list[str], root: Path, resume: bool, verbose: bool = Fals
             failed = run_sweep(sweep, raw, root, resume=resume, verbose=verbose,
                                log=functools.partial(print, file=sys.stdout, flush=True))
             status = status or (1 if failed else 0)
-    finally:
-        shutdown_ray()  # and its temporary files
     return status
 
 
@@ -212,9 +230,10 @@ def _reproduce(args: argparse.Namespace) -> int:
 
 
 def _report(args: argparse.Namespace) -> int:
-    from apdt.results import ResultsDB
+    from apdt.results import ResultsDB, ResultsUnavailableError, check_db, tracking_uri
     from reports.build import ReportError, build_report
 
+    check_db(tracking_uri(results_dir(args)), reading=True)  # read only: never a schema written
     experiment = args.experiment
     if experiment is None:
         db = ResultsDB.at(results_dir(args))
@@ -227,12 +246,17 @@ def _report(args: argparse.Namespace) -> int:
         pdf = build_report(results_dir(args), experiment, log=lambda line: print(line, flush=True))
     except ReportError as error:
         raise UsageError(str(error)) from None
+    except OSError as error:  # e.g. a read-only results folder
+        raise ResultsUnavailableError(f"{error.filename or results_dir(args)}: cannot write the report "
+                                      f"({error.strerror}); make the folder writable or copy it") from None
     print(f"report: {pdf}")
     return 0
 
 
 def _tune(args: argparse.Namespace) -> int:
     from apdt import registry
+    from apdt.results import check_db, tracking_uri
+    from sweeps.launcher import shutdown_ray
     from sweeps.spec import SWEEPS_DIR
     from sweeps.tuning import SPACES, run_tuning
 
@@ -244,8 +268,12 @@ def _tune(args: argparse.Namespace) -> int:
     if args.trials < 1:
         raise UsageError(f"--trials={args.trials}: must be >= 1")
     output = Path(args.output) if args.output else SWEEPS_DIR / "tuned" / f"{sweep.preset}.toml"
-    run_tuning(sweep, raw, results_dir(args), algorithms, args.trials, output,
-               log=lambda line: print(line, flush=True))
+    root = results_dir(args)
+    check_db(tracking_uri(root), reading=False)
+    with writing(root), contextlib.ExitStack() as stack:
+        stack.callback(shutdown_ray)
+        run_tuning(sweep, raw, root, algorithms, args.trials, output,
+                   log=lambda line: print(line, flush=True))
     print(f"tuned values: {output}")
     return 0
 
@@ -253,9 +281,10 @@ def _tune(args: argparse.Namespace) -> int:
 def _ui(args: argparse.Namespace) -> int:
     import subprocess
 
-    from apdt.results import ResultsDB, tracking_uri
+    from apdt.results import ResultsDB, check_db, tracking_uri
 
     uri = tracking_uri(results_dir(args))
+    check_db(uri, reading=True)
     if not ResultsDB(uri).exists():
         raise UsageError(f"{uri}: no results DB yet (run `apdt reproduce` or `apdt sweep` first)")
     env = {**os.environ, "MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false"}
@@ -412,6 +441,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except Exception as error:  # the environment's faults (DB, cluster): one line, what to do
+        from apdt.results import ResultsUnavailableError
+        from sweeps.launcher import ClusterError
+
+        if not isinstance(error, ResultsUnavailableError | ClusterError):
+            raise
+        print(f"apdt {args.verb}: error: {error}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

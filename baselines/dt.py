@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
@@ -22,6 +23,7 @@ from apdt.windows import sample_windows
 
 @dataclass(frozen=True)
 class DTConfig(SequenceConfig):
+    may_be_zero: ClassVar[tuple[str, ...]] = ("finetune_steps",)
     finetune_steps: int = 20
     """Gradient steps on the TD3-Lag episodes after each online episode (0: no fine-tuning)."""
     finetune_episodes: int = 20

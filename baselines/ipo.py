@@ -14,6 +14,7 @@ value coefficient 0.5, gradient norm 0.5); one update per batched episode.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 import torch
@@ -25,6 +26,7 @@ from baselines.common.nets import GaussianPolicy, mlp
 
 @dataclass(frozen=True)
 class IPOConfig(LearnerConfig):
+    may_be_negative: ClassVar[tuple[str, ...]] = ("init_log_std",)
     num_envs: int = 16
     """Episodes per batched rollout; each rollout is one PPO update."""
     lr: float = 3e-4

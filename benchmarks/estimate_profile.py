@@ -3,10 +3,10 @@
 Reads the trial times Ray Tune recorded for a finished sweep
 (`<results>/ray/<experiment>-<stage>/*/result.json`, `time_total_s` per trial), prints them per stage,
 and scales them to another sweep file: online runs by the number of episodes (and DT's fine-tuning
-steps), pre-training by the budget fields (`pretrain_episodes`, `pretrain_steps`,
-`helper_pretrain_episodes`, the largest ratio: an upper bound, as the learners' convergence rule may stop
-them earlier), expert data by the larger of its training and collection ratios; densities between the
-measured ones are interpolated. The total assumes every core busy.
+steps), pre-training by the budget fields (`pretrain_episodes`, `pretrain_steps`, the larger ratio), the
+expert data trial (the expert's pre-training at the data seed, then the collection) by the larger of its
+training and collection ratios; densities between the measured ones are interpolated. The expert's own
+(algorithm, data seed) model is the data trial's, not trained again. The total assumes every core busy.
 Usage: python benchmarks/estimate_profile.py RESULTS [--sweep quick] [--to paper] [--cores 2]
 """
 
@@ -20,10 +20,9 @@ from pathlib import Path
 import numpy as np
 
 from apdt import registry
-from apdt.experts import expert_settings
 from sweeps.spec import Sweep, load
 
-BUDGETS = ("pretrain_episodes", "pretrain_steps", "helper_pretrain_episodes")
+BUDGETS = ("pretrain_episodes", "pretrain_steps")
 
 
 def trial_times(root: Path, experiment: str) -> dict[str, list[tuple[dict, float]]]:
@@ -37,15 +36,14 @@ def trial_times(root: Path, experiment: str) -> dict[str, list[tuple[dict, float
     return out
 
 
-def resolved(sweep: Sweep, name: str, expert: bool = False) -> dict:
-    """The algorithm's full config in `sweep` (as its expert with `expert`: the [data] budgets)."""
+def resolved(sweep: Sweep, name: str) -> dict:
+    """The algorithm's full config in `sweep`."""
     cls = registry.algorithm_class(name)
-    given = expert_settings(name, sweep.data.expert_config) if expert else sweep.algorithm_config(name)
-    return vars(registry.build_config(cls, given or None))
+    return vars(registry.build_config(cls, sweep.algorithm_config(name) or None))
 
 
-def ratio(source: Sweep, target: Sweep, name: str, fields=BUDGETS, expert: bool = False) -> float:
-    a, b = resolved(source, name, expert), resolved(target, name, expert)
+def ratio(source: Sweep, target: Sweep, name: str, fields=BUDGETS) -> float:
+    a, b = resolved(source, name), resolved(target, name)
     ratios = [b[f] / a[f] for f in fields if f in a and a[f]]
     return max(ratios, default=1.0)
 
@@ -65,7 +63,7 @@ def main() -> None:
     data: list[float] = []
     for stage, rows in times.items():
         for cell, seconds in rows:
-            if "users" in cell:
+            if "data" in cell:
                 data.append(seconds)
             elif "density" in cell:
                 per_alg[cell["algorithm"]][float(cell["density"])].append(seconds)
@@ -78,12 +76,14 @@ def main() -> None:
 
     d = target.data
     same_expert = d.expert == source.data.expert
-    expert_ratio = max(d.expert_steps / source.data.expert_steps,
-                       ratio(source, target, d.expert, expert=True) if same_expert else 1.0)
-    estimate = {"expert data": np.mean(data) * expert_ratio * len(d.users) if data else 0.0}
-    for name in target.algorithms:
+    expert_ratio = max(d.expert_steps / source.data.expert_steps * len(d.users) / len(source.data.users),
+                       ratio(source, target, d.expert) if same_expert else 1.0)
+    estimate = {"expert data": np.mean(data) * expert_ratio if data else 0.0}
+    helpers = [b for a in target.algorithms for b in registry.algorithm_class(a).builds_on]
+    for name in dict.fromkeys([*target.algorithms, *helpers]):
         budget = ratio(source, target, name)
-        estimate[f"pre-training {name}"] = (np.mean(pre[name]) * budget * len(target.seeds)
+        trained = len([s for s in target.seeds if (name, s) != (d.expert, d.seed)])
+        estimate[f"pre-training {name}"] = (np.mean(pre[name]) * budget * trained
                                             if pre.get(name) else 0.0)
         measured = per_alg.get(name)
         if not measured:
@@ -100,7 +100,7 @@ def main() -> None:
     for key, seconds in estimate.items():
         print(f"  {key:<26} {seconds / 3600:7.2f} core-h")
     print(f"  total                      {total / 3600:7.2f} core-h = {total / args.cores / 3600:.1f} h on "
-          f"{args.cores} cores (upper bound for the learners' pre-training)")
+          f"{args.cores} cores")
 
 
 if __name__ == "__main__":

@@ -205,7 +205,7 @@ def density_rows(results: Results) -> list[list[str]]:
                       _fmt(results.final_mean("energy_kj", algorithm, d), 2),
                       _fmt(results.final_mean("oldest_choice_fraction", algorithm, d), 2),
                       _fmt(results.final_mean("repeat_choice_fraction", algorithm, d), 2),
-                      _fmt(np.mean([r.summary.get("wall_s", np.nan) for r in runs]), 1)]
+                      _fmt(np.mean([r.summary.get("run_wall_s", np.nan) for r in runs]), 1)]
             rows.append(cells)
     return rows
 
@@ -271,6 +271,7 @@ def provenance(results: Results, uri: str) -> list[str]:
              f"expert data: {data.get('expert', '?')}, {data.get('expert_steps', '?')} slots per training "
              f"scenario, users {data.get('users', '?')}; datasets " + ", ".join(
                  f"{k[15:]} {v[:12]}" for k, v in sorted(tags.items()) if k.startswith("dataset_sha256.")),
+             f"tuned values: {tags.get('tuned', 'not recorded')}",
              "versions: " + ", ".join(f"{k[8:]} {v}" for k, v in sorted(tags.items())
                                       if k.startswith("version."))]
     if results.duplicates:

@@ -30,7 +30,7 @@ def problems(root: Path, sweep_name: str) -> list[str]:
         steps = [s for s, _ in db.history(run.info.run_id, "aoi")]
         if steps != list(range(sweep.online_episodes)):
             found.append(f"{run.info.run_name}: aoi logged at steps {steps}")
-        keys = ("final_aoi", "final_violation_rate", "convergence_episode", "wall_s")
+        keys = ("final_aoi", "final_violation_rate", "convergence_episode", "run_wall_s")
         if sweep.eval_episodes:
             keys += ("eval_aoi", "eval_violation_rate", "eval_energy_kj")
         for key in keys:

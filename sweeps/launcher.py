@@ -14,6 +14,7 @@ server). Ray, not the trial, decides where a trial runs; a trial only needs the 
 from __future__ import annotations
 
 import contextlib
+import io
 import json
 import logging
 import os
@@ -24,6 +25,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from apdt.checkpoint import IntegrityError
 from apdt.results import ResultsDB, check_cluster, tracking_uri
 from sweeps import pipeline
 from sweeps.spec import Sweep, parse, register_plugins
@@ -80,8 +82,8 @@ def online_trial(config: dict[str, Any]) -> None:
             with checkpoint.as_directory() as folder:
                 summary = pipeline.online_run(sweep, cell, root, db, checkpoint_in=Path(folder),
                                               checkpoint_out=save, log=_to_trial_log)
-    except pipeline.NonFiniteError as error:  # deterministic: a retry would fail the same way
-        tune.report({"done": 1, "non_finite": str(error)})
+    except (pipeline.NonFiniteError, IntegrityError) as error:  # a retry would fail the same way
+        tune.report({"done": 1, "non_finite": f"{type(error).__name__}: {error}"})
         return
     tune.report({"done": 1, **summary})
 
@@ -149,6 +151,10 @@ def _grid(sweep: Sweep, stage: str) -> list[dict[str, Any]]:
     return [{"algorithm": a, "density": d, "seed": s} for a, d, s in sweep.cells()]
 
 
+class ClusterError(RuntimeError):
+    """The Ray cluster at RAY_ADDRESS refused the connection; the message says what to do."""
+
+
 def init_ray(verbose: bool = True) -> None:
     """A local Ray on this machine's cores, or the cluster at RAY_ADDRESS (a bare init reads it); Ray's
     own INFO and WARNING lines only when `verbose`."""
@@ -164,11 +170,20 @@ def init_ray(verbose: bool = True) -> None:
     paths = [p for p in sys.path if p and Path(p).is_dir()]
     env = {"PYTHONPATH": os.pathsep.join(paths)}
     level = logging.INFO if verbose else logging.ERROR
-    if os.environ.get("RAY_ADDRESS"):
+    address = os.environ.get("RAY_ADDRESS")
+    if not address:  # a new local instance, even when another Ray already runs on this machine
+        ray.init(address="local", num_cpus=os.cpu_count() or 1, log_to_driver=False,
+                 include_dashboard=False, runtime_env={"env_vars": env}, logging_level=level)
+        return
+    try:
         ray.init(log_to_driver=False, runtime_env={"env_vars": env}, logging_level=level)
-    else:
-        ray.init(num_cpus=os.cpu_count() or 1, log_to_driver=False, include_dashboard=False,
-                 runtime_env={"env_vars": env}, logging_level=level)
+    except Exception as error:  # noqa: BLE001  Ray raises many kinds; the user needs one line
+        _STARTED_RAY = False
+        lines = str(error).strip().splitlines() or [type(error).__name__]
+        hint = ("; the cluster needs its token: set RAY_AUTH_MODE=token and RAY_AUTH_TOKEN"
+                if "auth" in str(error).lower() or "token" in str(error).lower() else
+                "; check that the cluster is up (`ray status`) and the address")
+        raise ClusterError(f"RAY_ADDRESS={address!r}: cannot connect ({lines[-1][:200]}){hint}") from None
 
 
 _SINKS: dict[int, tuple[Any, Any]] = {}
@@ -182,6 +197,32 @@ def _emit(key: int, line: str) -> None:
     log, stream = _SINKS.get(key) or (print, sys.__stdout__)  # a restored callback in a new process
     with contextlib.redirect_stdout(stream):
         log(line)
+
+
+class _LazyLog(io.TextIOBase):
+    """A log file opened (and its folder made) on the first write: a step that prints nothing, such as a
+    refused cluster connection, creates nothing."""
+
+    def __init__(self, path: Path) -> None:
+        self.path, self.handle = path, None
+
+    def writable(self) -> bool:
+        return True
+
+    def write(self, text: str) -> int:
+        if self.handle is None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self.handle = open(self.path, "a")  # noqa: SIM115  closed by close()
+        return self.handle.write(text)
+
+    def flush(self) -> None:
+        if self.handle is not None:
+            self.handle.flush()
+
+    def close(self) -> None:
+        if self.handle is not None:
+            self.handle.close()
+            self.handle = None
 
 
 @contextlib.contextmanager
@@ -198,11 +239,12 @@ def banners(root: Path, verbose: bool):
     levels = {name: logger.level for name, logger in quiet.items()}
     for logger in quiet.values():
         logger.setLevel(logging.ERROR)
-    (root / "ray").mkdir(parents=True, exist_ok=True)
+    sink = _LazyLog(root / "ray" / "driver.log")
     try:
-        with open(root / "ray" / "driver.log", "a") as sink, contextlib.redirect_stdout(sink):
+        with contextlib.redirect_stdout(sink):
             yield
     finally:
+        sink.close()
         for name, logger in quiet.items():
             logger.setLevel(levels[name])
 
@@ -242,12 +284,14 @@ def run_sweep(sweep: Sweep, raw: dict[str, Any], root: Path, resume: bool = Fals
     root = Path(root).resolve()
     check_cluster(tracking_uri(root), os.environ.get("RAY_ADDRESS"))
     with banners(root, verbose):
+        init_ray(verbose)  # first: a cluster that refuses leaves no DB behind
         db = ResultsDB.at(root)
         db.experiment_id(sweep.experiment)  # create the DB schema and the experiment before any trial
         stale = db.mark_stale(sweep.experiment)
-        init_ray(verbose)
     if stale:
         log(f"{len(stale)} run(s) left RUNNING by an interrupted sweep marked KILLED")
+    if pipeline.verify_cache(sweep, root, log):
+        log("the corrupted files above are rebuilt by this sweep")
     failed: dict[str, list[str]] = {}
     for stage in STAGES:
         errors = run_stage(sweep, raw, root, stage, resume, log, verbose)
@@ -255,6 +299,10 @@ def run_sweep(sweep: Sweep, raw: dict[str, Any], root: Path, resume: bool = Fals
             failed[stage] = errors
             if stage != "online":
                 break
+    with banners(root, verbose):  # every trial has ended: a RUNNING run now is a killed worker's
+        left = db.mark_stale(sweep.experiment)
+    if left:
+        log(f"{len(left)} run(s) whose worker died marked KILLED (not results; the next sweep redoes them)")
     return failed
 
 
@@ -307,7 +355,7 @@ def _run_grid(sweep: Sweep, raw: dict[str, Any], root: Path, stage: str, grid: l
         results = tuner.fit()  # the progress callback was given `say`, which writes where `log` did
     errors = [str(r.config.get("cell")) + f": {type(r.error).__name__}: {_last_line(r.error)}"
               for r in results if r.error is not None]
-    errors += [f"{r.config.get('cell')}: NonFiniteError: {r.metrics['non_finite']}"
+    errors += [f"{r.config.get('cell')}: {r.metrics['non_finite']}"
                for r in results if r.error is None and "non_finite" in (r.metrics or {})]
     unfinished = [r for r in results if r.error is None and not (r.metrics or {}).get("done")]
     if unfinished:  # Tune stopped early (Ctrl-C): the next stage must not start

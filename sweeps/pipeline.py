@@ -24,7 +24,7 @@ import numpy as np
 
 from apdt import pretrained, registry
 from apdt.checkpoint import config_hash
-from apdt.experts import dataset_digests, dataset_path, expert_datasets, expert_sha256
+from apdt.experts import dataset_digests, dataset_path, expert_datasets, expert_sha256, intact
 from apdt.metrics import evaluation_summary, run_summary
 from apdt.pretrained import ModelSpec, NonFiniteError, check_finite, model_sha256  # noqa: F401 (re-exported)
 from apdt.registry import Algorithm
@@ -55,6 +55,18 @@ def collect_data(sweep: Sweep, root: Path, log: Log = print) -> dict[str, Path]:
     d = sweep.data
     return expert_datasets(root, sweep.preset, expert_model_spec(sweep), steps=d.expert_steps,
                            noise=d.noise, log=log)
+
+
+def verify_cache(sweep: Sweep, root: Path, log: Log = print) -> int:
+    """Hash-check, in the driver, the sweep's datasets and every cached model before any trial reuses
+    them; a corrupted file is moved aside (one line naming it and both hashes) and rebuilt by the
+    stages. Returns how many were moved aside."""
+    moved = sum(1 for p in data_paths(sweep, root).values() if p.exists() and not intact(p, log))
+    for path in sorted((Path(root) / "models").glob("*.npz")):
+        finished = path.with_suffix(".summary.json").exists()  # not a progress checkpoint
+        if finished and pretrained.verified_summary(path, log) is None:
+            moved += 1
+    return moved
 
 
 # ---------------------------------------------------------------------------------------------- pretraining
@@ -109,6 +121,9 @@ class Cell:
 def run_identity(sweep: Sweep, cell: Cell, root: Path) -> tuple[str, dict[str, Any], dict[str, str]]:
     """(config_hash, tags, params) of a cell: the hash covers everything that determines its numbers."""
     paths = data_paths(sweep, root)
+    # a method without data runs before the data exist too (`apdt tune`); then its tags name none
+    have = needs_datasets(cell.algorithm) or all(p.exists() for p in paths.values())
+    paths = paths if have else {}
     digests = dataset_digests(paths)
     pre_key = model_spec(sweep, cell.algorithm, cell.seed, root).key
     algo_config = dataclasses.asdict(_build(sweep, cell.algorithm, cell.seed).config)
@@ -125,6 +140,7 @@ def run_identity(sweep: Sweep, cell: Cell, root: Path) -> tuple[str, dict[str, A
             "profile": sweep.profile, "git_sha": git_sha(), "config_hash": key,
             "dataset_sha256": config_hash(digests), "preset": sweep.preset, "pretrain_key": pre_key,
             "expert_sha256": expert_sha256(paths),
+            "tuned": f"{sweep.tuned}, tuned at {sweep.tuned_at}" if sweep.tuned else "none (defaults)",
             "sweep_file": Path(sweep.source).name, **package_versions(),
             **{f"dataset_sha256.{k}": v for k, v in digests.items()}}
     return key, tags, {**flatten_params(config), "config_full": json.dumps(config, sort_keys=True)}
@@ -222,7 +238,7 @@ def _finish(db: ResultsDB, run_id: str, sweep: Sweep, cell: Cell, rows: list[dic
         return np.array([r[key] for r in rows])
 
     summary = {**run_summary(column("aoi"), column("violation"), column("oldest_first_aoi")),
-               "wall_s": rows[-1]["wall_s"], **pre_summary}
+               "run_wall_s": rows[-1]["wall_s"], **pre_summary}  # `wall_s` is per episode
     folder = Path(root) / "runs" / run_id
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "config.json").write_text(json.dumps(

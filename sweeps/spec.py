@@ -20,10 +20,24 @@ from apdt.scenario import PRESETS, Scenario
 
 SWEEPS_DIR = Path(__file__).resolve().parent
 PROFILES = ("smoke", "quick", "paper", "ablation", "sensitivity")
+TUNED_AT = "# tuned at: "
+"""The line of a tuned file that states the budgets its values were tuned at (the report shows it)."""
 
 
 class SweepError(ValueError):
     """A sweep file that cannot run; the message names the file and the field."""
+
+
+MAX_SEED = 2**31 - 1
+"""Seeds are 31-bit (derive_seed's range): a larger one is refused, not wrapped."""
+MAX_CELLS = 10_000
+"""The most online runs one sweep file may define (the paper profile has 385)."""
+MAX_EPISODES = 100_000
+"""The most online or evaluation episodes per run (the paper's runs have 200)."""
+MAX_EXPERT_STEPS = 10_000_000
+"""The most slots of expert data per training scenario (the paper's: 100 000)."""
+MAX_FILE_BYTES = 1 << 20
+"""A sweep file larger than this is refused before it is parsed."""
 
 
 @dataclass(frozen=True)
@@ -59,6 +73,8 @@ class Sweep:
     """Per-algorithm config overrides (tuned values merged in, file values win)."""
     tuned: str | None = None
     """TOML of tuned per-algorithm values, relative to `sweeps/` (written by `apdt tune`)."""
+    tuned_at: str = ""
+    """What the tuned file says its values were tuned at (its `# tuned at:` line); set by parsing."""
     fig3_density: float = 20.0
     """The density of Fig. 3 (the paper's rho = 20)."""
     checkpoint_every: int = 10
@@ -124,11 +140,8 @@ def profile_sweeps(profile: str) -> list[str]:
     """The sweep files of a profile, by name, in file-name order."""
     found = []
     for path in sorted(SWEEPS_DIR.glob("*.toml")):
-        try:
-            if tomllib.loads(path.read_text()).get("profile") == profile:
-                found.append(path.stem)
-        except tomllib.TOMLDecodeError as error:
-            raise SweepError(f"{path}: not valid TOML ({error})") from None
+        if read_table(path).get("profile") == profile:
+            found.append(path.stem)
     return found
 
 
@@ -143,13 +156,24 @@ def resolve(name_or_path: str | Path) -> Path:
     raise SweepError(f"{name_or_path}: no such sweep file (nor {candidate})")
 
 
-def load(name_or_path: str | Path) -> Sweep:
-    path = resolve(name_or_path)
+def read_table(path: Path) -> dict[str, Any]:
+    """The TOML table of a sweep file, or a SweepError naming it: too large, not UTF-8, not TOML."""
     try:
-        raw = tomllib.loads(path.read_text())
+        size = path.stat().st_size
+        if size > MAX_FILE_BYTES:
+            raise SweepError(f"{path}: {size} bytes, more than a sweep file can be ({MAX_FILE_BYTES})")
+        return tomllib.loads(path.read_bytes().decode("utf-8"))
+    except UnicodeDecodeError as error:
+        raise SweepError(f"{path}: not UTF-8 text (byte {error.start})") from None
     except tomllib.TOMLDecodeError as error:
         raise SweepError(f"{path}: not valid TOML ({error})") from None
-    return parse(raw, str(path))
+    except OSError as error:
+        raise SweepError(f"{path}: cannot read ({error.strerror})") from None
+
+
+def load(name_or_path: str | Path) -> Sweep:
+    path = resolve(name_or_path)
+    return parse(read_table(path), str(path))
 
 
 def _int_at_least(value: Any, low: int) -> bool:
@@ -171,7 +195,7 @@ def _typed(raw: dict, key: str, kind: type | tuple[type, ...], where: str, defau
 def parse(raw: dict[str, Any], source: str = "<sweep>") -> Sweep:
     """Validate a parsed TOML table; every error names `source` and the field."""
     where = source
-    known = {f.name for f in dataclasses.fields(Sweep)} - {"source"}
+    known = {f.name for f in dataclasses.fields(Sweep)} - {"source", "tuned_at"}
     for key in raw:
         if key not in known:
             raise SweepError(f"{where}: unknown field {key!r}")
@@ -207,33 +231,39 @@ def parse(raw: dict[str, Any], source: str = "<sweep>") -> Sweep:
         raise SweepError(f"{where}.densities={densities!r}: expected a non-empty list of numbers")
     densities = tuple(float(d) for d in densities)
     seeds = tuple(_typed(raw, "seeds", list, where))
-    if (not seeds or not all(_int_at_least(s, 0) for s in seeds)
+    if (not seeds or not all(_int_at_least(s, 0) and s <= MAX_SEED for s in seeds)
             or len(set(seeds)) != len(seeds) or len(set(densities)) != len(densities)):
-        raise SweepError(f"{where}.seeds={list(seeds)!r}, densities: distinct values, seeds integers >= 0")
+        shown = repr(list(seeds)) if len(seeds) <= 8 else f"[{len(seeds)} values]"
+        raise SweepError(f"{where}.seeds={shown}, densities: distinct values, seeds integers in "
+                         f"[0, {MAX_SEED}]")
+    if len(seeds) * len(densities) * len(algorithms) > MAX_CELLS:
+        raise SweepError(f"{where}: {len(algorithms)} algorithms x {len(densities)} densities x "
+                         f"{len(seeds)} seeds = {len(seeds) * len(densities) * len(algorithms)} runs, "
+                         f"more than {MAX_CELLS}")
     for density in densities:
         try:
             Scenario.preset(preset, density=density)
         except ValueError as error:
             raise SweepError(f"{where}.densities: {error}") from None
     episodes = _typed(raw, "online_episodes", int, where)
-    if episodes < 1:
-        raise SweepError(f"{where}.online_episodes={episodes}: must be >= 1")
+    if not 1 <= episodes <= MAX_EPISODES:
+        raise SweepError(f"{where}.online_episodes={episodes}: must be in [1, {MAX_EPISODES}]")
     eval_episodes = _typed(raw, "eval_episodes", int, where, 10)
-    if eval_episodes < 0:
-        raise SweepError(f"{where}.eval_episodes={eval_episodes}: must be >= 0")
-    data = _data(_typed(raw, "data", dict, where, {}), f"{where}.data")
+    if not 0 <= eval_episodes <= MAX_EPISODES:
+        raise SweepError(f"{where}.eval_episodes={eval_episodes}: must be in [0, {MAX_EPISODES}]")
+    data = _data(_typed(raw, "data", dict, where, {}), f"{where}.data", preset)
     tuned = _typed(raw, "tuned", str, where, None)
-    config = _merged_config(raw, tuned, where)
-    for key, low in (("checkpoint_every", 1), ("max_failures", 0)):
-        if key in raw and not _int_at_least(raw[key], low):
-            raise SweepError(f"{where}.{key}={raw[key]!r}: must be an integer >= {low}")
+    config, tuned_at = _merged_config(raw, tuned, where)
+    for key, low, high in (("checkpoint_every", 1, MAX_EPISODES), ("max_failures", 0, 100)):
+        if key in raw and not (_int_at_least(raw[key], low) and raw[key] <= high):
+            raise SweepError(f"{where}.{key}={raw[key]!r}: must be an integer in [{low}, {high}]")
     for name, spec in variants.items():
         if set(spec.get("densities", densities)) - set(densities):
             raise SweepError(f"{where}.variants.{name}.densities: must be among the densities "
                              f"{list(densities)}")
     budget = _typed(raw, "pretrain_episodes", int, where, None)
-    if budget is not None and budget < 1:
-        raise SweepError(f"{where}.pretrain_episodes={budget}: must be >= 1")
+    if budget is not None and not 1 <= budget <= MAX_EPISODES:
+        raise SweepError(f"{where}.pretrain_episodes={budget}: must be in [1, {MAX_EPISODES}]")
     for name, values in config.items():
         if "pretrain_episodes" in values and name in registry.names() and has_drl_budget(name):
             raise SweepError(f"{where}.config.{name}.pretrain_episodes: set the top-level pretrain_episodes "
@@ -251,8 +281,12 @@ def parse(raw: dict[str, Any], source: str = "<sweep>") -> Sweep:
         config=config, tuned=tuned, fig3_density=fig3,
         checkpoint_every=_typed(raw, "checkpoint_every", int, where, 10),
         max_failures=_typed(raw, "max_failures", int, where, 2), plugins=plugins, variants=variants,
-        eval_episodes=eval_episodes, pretrain_episodes=budget, source=source)
-    needed = {*algorithms, data.expert,
+        eval_episodes=eval_episodes, pretrain_episodes=budget, tuned_at=tuned_at, source=source)
+    for name in config:
+        if name not in known:
+            raise SweepError(f"{where}.config.{name}: unknown algorithm, choose from "
+                             f"{', '.join(sorted(known))}")
+    needed = {*algorithms, data.expert, *config,
               *(b for a in algorithms for b in registry.algorithm_class(a).builds_on)}
     for name in sorted(needed):  # every config builds, or the sweep does not start
         overrides = sweep.algorithm_config(name)
@@ -297,31 +331,43 @@ def _variants(raw: dict[str, Any], where: str, known: set[str]) -> dict[str, dic
     return out
 
 
-def _data(raw: dict[str, Any], where: str) -> DataSpec:
+def _data(raw: dict[str, Any], where: str, preset: str) -> DataSpec:
     known = {f.name for f in dataclasses.fields(DataSpec)}
     for key in raw:
         if key not in known:
             raise SweepError(f"{where}: unknown field {key!r}")
     users = raw.get("users", list(DataSpec.users))
-    if (not isinstance(users, list) or not users
-            or not all(_int_at_least(n, 1) for n in users)):
-        raise SweepError(f"{where}.users={users!r}: expected a non-empty list of integers >= 1")
+    if (not isinstance(users, list) or not users or len(users) > 100
+            or not all(_int_at_least(n, 1) for n in users) or len(set(users)) != len(users)):
+        raise SweepError(f"{where}.users={users!r}: expected a non-empty list of distinct integers >= 1")
+    for n in users:
+        try:
+            Scenario.preset(preset, num_users=n)
+        except ValueError as error:
+            raise SweepError(f"{where}.users: {error}") from None
     steps, noise = raw.get("expert_steps", DataSpec.expert_steps), raw.get("noise", DataSpec.noise)
-    if not _int_at_least(steps, 1):
-        raise SweepError(f"{where}.expert_steps={steps!r}: must be an integer >= 1")
-    if not isinstance(noise, (int, float)) or isinstance(noise, bool) or noise < 0:
-        raise SweepError(f"{where}.noise={noise!r}: must be a number >= 0")
+    if not _int_at_least(steps, 1) or steps > MAX_EXPERT_STEPS:
+        raise SweepError(f"{where}.expert_steps={steps!r}: must be an integer in [1, {MAX_EXPERT_STEPS}]")
+    if steps < Scenario.preset(preset).horizon:
+        raise SweepError(f"{where}.expert_steps={steps}: must be at least one episode "
+                         f"({Scenario.preset(preset).horizon} slots)")
+    if not isinstance(noise, (int, float)) or isinstance(noise, bool) or not 0 <= noise <= 10:
+        raise SweepError(f"{where}.noise={noise!r}: must be a number in [0, 10]")
     for key, kind in (("expert", str), ("seed", int)):
         if key in raw:
             _typed(raw, key, kind, where)
+    if not 0 <= raw.get("seed", 0) <= MAX_SEED:
+        raise SweepError(f"{where}.seed={raw['seed']}: must be in [0, {MAX_SEED}]")
     spec = DataSpec(**{**raw, "users": tuple(users)})
     if spec.expert not in registry.names():
         raise SweepError(f"{where}.expert={spec.expert!r}: unknown algorithm")
     return spec
 
 
-def _merged_config(raw: dict[str, Any], tuned: str | None, where: str) -> dict[str, dict[str, Any]]:
+def _merged_config(raw: dict[str, Any], tuned: str | None, where: str
+                   ) -> tuple[dict[str, dict[str, Any]], str]:
     merged: dict[str, dict[str, Any]] = {}
+    tuned_at = ""
     if tuned is not None:
         path = SWEEPS_DIR / tuned
         if not path.is_file():
@@ -330,6 +376,8 @@ def _merged_config(raw: dict[str, Any], tuned: str | None, where: str) -> dict[s
             table = tomllib.loads(path.read_text())
         except tomllib.TOMLDecodeError as error:
             raise SweepError(f"{where}.tuned: {path} is not valid TOML ({error})") from None
+        lines = [line for line in path.read_text().splitlines() if line.startswith(TUNED_AT)]
+        tuned_at = lines[0][len(TUNED_AT):] if lines else "not stated"
         for name, values in table.items():
             if not isinstance(values, dict):
                 raise SweepError(f"{where}.tuned: {path}: {name!r} is not a table")
@@ -338,4 +386,4 @@ def _merged_config(raw: dict[str, Any], tuned: str | None, where: str) -> dict[s
         if not isinstance(values, dict):
             raise SweepError(f"{where}.config.{name}: expected a table of field = value")
         merged.setdefault(name, {}).update(values)
-    return merged
+    return merged, tuned_at

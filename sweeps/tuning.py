@@ -1,8 +1,11 @@
 """`apdt tune`: Optuna (TPE, through Ray Tune's OptunaSearch) over a few settings of every learned
-algorithm, with the same trial budget for each (docs/protocol.md §6). A trial is one online run at the
-Fig. 3 density with the base sweep's budgets (pre-training included), on a seed no sweep uses, so the
-tuned values are not fitted to the evaluation seeds. The best values go to a TOML file in `sweeps/tuned/`
-that sweep files name with `tuned = ...` (the `paper` profile does).
+algorithm, with the same trial budget for each (docs/protocol.md §6). A trial is one online run per
+tuning seed (two seeds no sweep uses, so the values are not fitted to the evaluation seeds) at the Fig. 3
+density with the base sweep's budgets, pre-training included; its objective is the mean over the seeds.
+Tuning starts from the defaults (the base sweep's own tuned file is not read) and goes in dependency
+order: the methods without data first; then the expert data, from the tuned TD3-Lag; then DT (whose
+helper is that TD3-Lag) and APDT. The best values go to a TOML file in `sweeps/tuned/`, with the budgets
+they were tuned at, which sweep files name with `tuned = ...`.
 """
 
 from __future__ import annotations
@@ -17,10 +20,10 @@ from typing import Any
 from apdt.metrics import VIOLATION_RATE_OK
 from apdt.results import ResultsDB, git_sha, tracking_uri
 from sweeps import pipeline
-from sweeps.spec import Sweep
+from sweeps.spec import TUNED_AT, Sweep
 
-TUNING_SEED = 1000
-"""The seed of every tuning trial (sweeps use 0-4)."""
+TUNING_SEEDS = (1000, 1001)
+"""The seeds of every tuning trial (sweeps use 0-4)."""
 
 #: name -> field -> (kind, low, high); kinds: "log" (log-uniform) or "float" (uniform).
 SPACES: dict[str, dict[str, tuple[str, float, float]]] = {
@@ -52,7 +55,7 @@ def objective(summary: dict[str, float]) -> float:
 def trial_sweep(base: Sweep, algorithm: str, values: dict[str, Any]) -> Sweep:
     config = {**base.config, algorithm: {**base.config.get(algorithm, {}), **values}}
     return dataclasses.replace(base, experiment=f"{base.experiment}-tuning", algorithms=(algorithm,),
-                               densities=(base.fig3_density,), seeds=(TUNING_SEED,), config=config,
+                               densities=(base.fig3_density,), seeds=TUNING_SEEDS, config=config,
                                eval_episodes=0)
 
 
@@ -65,9 +68,36 @@ def tune_trial(config: dict[str, Any]) -> None:
     algorithm = config["algorithm"]
     values = {k: config[k] for k in space(algorithm)}
     sweep = trial_sweep(base, algorithm, values)
-    summary = pipeline.online_run(sweep, pipeline.Cell(algorithm, sweep.fig3_density, TUNING_SEED), root,
-                                  ResultsDB.at(root), log=print)
-    tune.report({"objective": objective(summary), **summary})
+    db = ResultsDB.at(root)
+    scores = []
+    for seed in TUNING_SEEDS:
+        summary = pipeline.online_run(sweep, pipeline.Cell(algorithm, sweep.fig3_density, seed), root, db,
+                                      log=print)
+        scores.append(objective(summary))
+    tune.report({"objective": sum(scores) / len(scores),
+                 **{f"objective_seed{s}": v for s, v in zip(TUNING_SEEDS, scores, strict=True)}})
+
+
+def tuning_order(algorithms: list[str]) -> list[str]:
+    """Methods without data first (the expert data need the tuned TD3-Lag), then the rest; an algorithm
+    after those it builds on."""
+    from apdt import registry
+
+    def rank(name: str) -> tuple[int, int]:
+        cls = registry.algorithm_class(name)
+        return (int(cls.uses_datasets), len(cls.builds_on))
+
+    return sorted(algorithms, key=rank)
+
+
+def budget_line(base: Sweep) -> str:
+    """The budgets the values are tuned at, as the tuned file and the report state them."""
+    steps = sorted({f"{name} {values['pretrain_steps']}" for name, values in base.config.items()
+                    if "pretrain_steps" in values})
+    return (f"the `{Path(base.source).stem}` budgets: pretrain_episodes "
+            f"{base.pretrain_episodes or 'default (1920)'}, pretrain_steps "
+            f"{', '.join(steps) or 'default'}, expert_steps {base.data.expert_steps}, online_episodes "
+            f"{base.online_episodes}; {len(TUNING_SEEDS)} seeds per trial")
 
 
 def _space(algorithm: str) -> dict[str, Any]:
@@ -84,17 +114,24 @@ def run_tuning(base: Sweep, raw: dict[str, Any], root: Path, algorithms: list[st
     from ray.tune.search.optuna import OptunaSearch
 
     from sweeps.launcher import init_ray, run_stage
+    from sweeps.spec import parse
 
     root = Path(root).resolve()
     uri = tracking_uri(root)
+    raw = json.loads(json.dumps({k: v for k, v in raw.items() if k != "tuned"}))  # from the defaults
+    base = parse(raw, base.source)
     ResultsDB.at(root).experiment_id(f"{base.experiment}-tuning")  # DB and experiment before any trial
     init_ray()
-    run_stage(dataclasses.replace(base, algorithms=()), raw, root, "prepare", log=log)  # datasets only
     best: dict[str, dict[str, Any]] = {}
     scores: dict[str, float] = {}
-    for algorithm in algorithms:
-        log(f"[tune] {algorithm}: {trials} trials over {', '.join(space(algorithm))}")
-        search = OptunaSearch(metric="objective", mode="min", seed=TUNING_SEED)
+    have_data = False
+    for algorithm in tuning_order(algorithms):
+        if pipeline.needs_datasets(algorithm) and not have_data:  # from the TD3-Lag tuned so far
+            run_stage(dataclasses.replace(base, algorithms=()), raw, root, "prepare", log=log)
+            have_data = True
+        log(f"[tune] {algorithm}: {trials} trials over {', '.join(space(algorithm))}, "
+            f"{len(TUNING_SEEDS)} seeds each")
+        search = OptunaSearch(metric="objective", mode="min", seed=TUNING_SEEDS[0])
         tuner = tune.Tuner(
             tune.with_resources(tune_trial, {"cpu": 1}),
             param_space={"sweep": raw, "source": base.source, "results": str(root), "tracking_uri": uri,
@@ -110,6 +147,8 @@ def run_tuning(base: Sweep, raw: dict[str, Any], root: Path, algorithms: list[st
         scores[algorithm] = float(top.metrics["objective"])
         log(f"[tune] {algorithm}: best objective {scores[algorithm]:.3f} with "
             + ", ".join(f"{k}={v:.4g}" for k, v in best[algorithm].items()))
+        raw.setdefault("config", {}).setdefault(algorithm, {}).update(best[algorithm])  # later trials
+        base = parse(raw, base.source)
     write_tuned(output, best, scores, base, trials)
     return best
 
@@ -118,10 +157,10 @@ def write_tuned(path: Path, best: dict[str, dict[str, Any]], scores: dict[str, f
                 trials: int) -> None:
     name = Path(base.source).stem
     lines = [f"# Written by `apdt tune --sweep {name} --trials {trials}` at git {git_sha()[:12]}:",
-             f"# {trials} Optuna (TPE) trials per algorithm, each one online run at "
-             f"rho = {base.fig3_density:g}",
-             f"# (seed {TUNING_SEED}) with the `{name}` budgets; objective = final AoI x "
-             "(1 + 10 x violation rate above 10 %).", ""]
+             f"# {trials} Optuna (TPE) trials per algorithm, each one online run per seed "
+             f"{', '.join(map(str, TUNING_SEEDS))} at rho = {base.fig3_density:g};",
+             "# objective = mean over the seeds of final AoI x (1 + 10 x violation rate above 10 %).",
+             f"{TUNED_AT}{budget_line(base)}", ""]
     for algorithm, values in best.items():
         lines.append(f"[{algorithm}]  # objective {scores[algorithm]:.4f}")
         lines += [f"{k} = {v:.6g}" for k, v in values.items()]

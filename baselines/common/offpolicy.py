@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import copy
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
@@ -19,6 +19,7 @@ from baselines.common.replay import ReplayBuffer
 
 @dataclass(frozen=True)
 class OffPolicyConfig(LearnerConfig):
+    may_be_zero: ClassVar[tuple[str, ...]] = ("warmup_steps",)
     buffer_size: int = 200_000
     """Replay capacity in transitions."""
     batch_size: int = 128

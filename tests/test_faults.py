@@ -1,0 +1,169 @@
+"""Faults a sweep meets (docs/harness.md, the fault table): a second writer, kill -9 and resume, corrupted
+cached models, bad sweep files and an unusable results DB. Each runs the real `apdt` command."""
+
+from __future__ import annotations
+
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from apdt.results import ResultsDB
+from tests.test_harness import tiny_sweep
+from tests.test_sweeps import REPO, finished_count, finished_steps
+
+TD3 = "[config.td3-lag]\nnum_envs = 4\nhidden = 16\nwarmup_steps = 200\n"
+
+
+def command(root: Path, *argv: str) -> list[str]:
+    return [sys.executable, "-m", "apdt_bench.cli", "--results", str(root), *argv]
+
+
+def environment() -> dict[str, str]:
+    env = {**os.environ, "PYTHONPATH": str(REPO), "RAY_USAGE_STATS_ENABLED": "0"}
+    env.pop("MLFLOW_TRACKING_URI", None)
+    env.pop("RAY_ADDRESS", None)
+    return env
+
+
+def running_steps(path: Path) -> int:
+    """Episodes a RUNNING run has logged so far (read with sqlite3, as the sweep writes)."""
+    try:
+        with sqlite3.connect(f"file:{path}?mode=ro", uri=True) as connection:
+            return connection.execute(
+                "SELECT count(DISTINCT m.step) FROM metrics m JOIN runs r ON m.run_uuid = r.run_uuid "
+                "WHERE r.status = 'RUNNING' AND m.key = 'aoi'").fetchone()[0]
+    except sqlite3.Error:
+        return 0
+
+
+def wait_for(condition, seconds: float = 240) -> None:
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline and not condition():
+        time.sleep(0.2)
+    assert condition(), "timed out"
+
+
+def test_a_second_writer_is_refused_in_one_line_and_no_run_doubles(tmp_path):
+    path = tiny_sweep(tmp_path, algorithms=("slow", "hover-oldest"), extra="[config.slow]\nsleep_s = 0.3\n")
+    root = tmp_path / "results"
+    first = subprocess.Popen(command(root, "sweep", str(path)), env=environment(),
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    lock = root / ".writer.lock"
+    wait_for(lambda: lock.exists() and lock.read_text().strip() == str(first.pid))
+    time.sleep(1.0)
+    second = subprocess.run(command(root, "sweep", str(path)), env=environment(), capture_output=True,
+                            text=True, timeout=120)
+    assert second.returncode == 2
+    assert second.stderr.strip().splitlines() == [
+        f"apdt sweep: error: {root}: in use by another apdt process (pid {first.pid}); wait for it to end "
+        "or use another --results"]
+    assert first.wait(timeout=240) == 0
+    assert set(finished_steps(ResultsDB.at(root), "tiny")) == {"slow-rho4-s0", "hover-oldest-rho4-s0"}
+
+
+def test_kill_9_mid_sweep_then_resume_matches_an_uninterrupted_sweep(tmp_path):
+    """SIGKILL of the whole process group while a learning td3-lag run is halfway: the same command again
+    marks the stale run, finishes every cell once with each step logged once, and td3-lag's history is
+    the uninterrupted sweep's."""
+    def sweep_file(folder: Path) -> Path:
+        path = tiny_sweep(folder, algorithms=("hover-oldest", "td3-lag"), episodes=40, extra=TD3,
+                          top="pretrain_episodes = 8")
+        path.write_text(path.read_text().replace("checkpoint_every = 2", "checkpoint_every = 5"))
+        return path
+
+    reference_root = tmp_path / "reference"
+    done = subprocess.run(command(reference_root, "sweep", str(sweep_file(tmp_path / "a"))),
+                          env=environment(), capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    reference = ResultsDB.at(reference_root)
+
+    root, path = tmp_path / "results", sweep_file(tmp_path / "b")
+    first = subprocess.Popen(command(root, "sweep", str(path)), env=environment(),
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    wait_for(lambda: finished_count(root / "mlflow.db") >= 1 and running_steps(root / "mlflow.db") >= 10)
+    os.killpg(first.pid, signal.SIGKILL)
+    first.wait(timeout=60)
+    db = ResultsDB.at(root)
+    assert [r.info.run_name for r in db.runs("tiny", "RUNNING")] == ["td3-lag-rho4-s0"], "killed too late"
+    again = subprocess.run(command(root, "sweep", str(path), "--resume"), env=environment(),
+                           capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0, again.stdout[-2000:] + again.stderr[-2000:]
+    assert "1 run(s) left RUNNING by an interrupted sweep marked KILLED" in again.stdout
+    steps = finished_steps(db, "tiny")  # fails on a cell FINISHED twice
+    assert steps == {"hover-oldest-rho4-s0": list(range(40)), "td3-lag-rho4-s0": list(range(40))}
+    assert db.runs("tiny", "RUNNING") == []
+
+    def history(results: ResultsDB) -> list[tuple[int, float]]:
+        (run,) = [r for r in results.runs("tiny") if r.info.run_name == "td3-lag-rho4-s0"]
+        return results.history(run.info.run_id, "aoi")
+
+    assert history(db) == history(reference)
+
+
+def test_corrupted_cached_models_are_said_moved_aside_and_rebuilt(tmp_path):
+    path = tiny_sweep(tmp_path, algorithms=("td3-lag", "random"), extra=TD3, top="pretrain_episodes = 8")
+    root = tmp_path / "results"
+    assert subprocess.run(command(root, "sweep", str(path)), env=environment(), capture_output=True,
+                          timeout=300).returncode == 0
+    models = sorted((root / "models").glob("*.npz"))
+    assert models
+    for model in models:
+        raw = bytearray(model.read_bytes())
+        raw[len(raw) // 2] ^= 0xFF
+        model.write_bytes(bytes(raw))
+    path.write_text(path.read_text().replace("online_episodes = 6", "online_episodes = 7"))  # new runs
+    again = subprocess.run(command(root, "sweep", str(path)), env=environment(), capture_output=True,
+                           text=True, timeout=300)
+    assert again.returncode == 0, again.stderr[-2000:]
+    assert "Traceback" not in again.stdout + again.stderr
+    for model in models:
+        assert f"{model}: corrupted, expected sha256" in again.stdout
+        assert (model.parent / f"{model.name}.corrupt").exists()
+        # rebuilt; the expert's (hover-oldest) only once a dataset must be collected again
+        assert model.exists() != model.name.startswith("hover-oldest-")
+
+
+@pytest.mark.parametrize("content, message", [
+    (bytes(range(256)) * 8, "not UTF-8 text"),
+    (b"seeds = [" + b", ".join(str(i).encode() for i in range(300_000)) + b"]\n", "bytes, more than a sweep"),
+    (b"experiment = \n", "not valid TOML"),
+])
+def test_a_sweep_file_that_is_not_one_exits_2_in_one_line_writing_nothing(tmp_path, content, message):
+    path = tmp_path / "bad.toml"
+    path.write_bytes(content)
+    root = tmp_path / "results"
+    result = subprocess.run(command(root, "sweep", str(path)), env=environment(), capture_output=True,
+                            text=True, timeout=60)
+    assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1
+    assert message in result.stderr and not root.exists()
+
+
+def test_an_unusable_db_or_server_is_one_line_and_nothing_is_written(tmp_path):
+    truncated = tmp_path / "truncated"
+    truncated.mkdir()
+    (truncated / "mlflow.db").write_bytes(b"SQLite format 3\x00" + bytes(4000))
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    (empty / "mlflow.db").write_bytes(b"")
+    sweep = ["sweep", str(tiny_sweep(tmp_path / "s"))]
+    server = {"MLFLOW_TRACKING_URI": "http://127.0.0.1:9"}
+    cases = [(truncated, {}, "not a readable MLflow DB", [["report"], sweep]),
+             (empty, {}, "not a readable MLflow DB", [["report"]]),  # a sweep starts an empty DB afresh
+             (tmp_path / "none", server, "no tracking server answers", [["report"], sweep])]
+    for root, extra, message, commands in cases:
+        for argv in commands:
+            start = time.monotonic()
+            result = subprocess.run(command(root, *argv), env={**environment(), **extra}, capture_output=True,
+                                    text=True, timeout=60)
+            assert time.monotonic() - start < 30
+            assert result.returncode == 1 and len(result.stderr.strip().splitlines()) == 1, result.stderr
+            assert message in result.stderr
+    assert (empty / "mlflow.db").stat().st_size == 0  # the report never writes a schema
+    assert sorted(p.name for p in truncated.iterdir()) == ["mlflow.db"]
+    assert not (tmp_path / "none").exists()
