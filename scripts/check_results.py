@@ -38,6 +38,7 @@ def problems(root: Path, sweep_name: str) -> list[str]:
                 found.append(f"{run.info.run_name}: summary {key} missing")
         if "base_algorithm" not in run.data.tags:
             found.append(f"{run.info.run_name}: tag base_algorithm missing")
+    found += fairness(sweep, runs)
     folder = root / "reports" / sweep.experiment
     for name in ("report.pdf", "claims.csv", "claims.md", "fig3.png", "fig4.png", "energy.png"):
         if not (folder / name).is_file() or (folder / name).stat().st_size == 0:
@@ -47,6 +48,23 @@ def problems(root: Path, sweep_name: str) -> list[str]:
             ids = [row["id"] for row in csv.DictReader(handle)]
         if ids != list(CLAIM_IDS):
             found.append(f"claims.csv ids {ids}")
+    return found
+
+
+def fairness(sweep, runs) -> list[str]:
+    """One budget for the DRL rows (equal `pretrain_episodes` params), and the expert's model is the
+    `td3-lag` row's at the data seed (its `pretrained_sha256` tag is the datasets' `expert_sha256`)."""
+    found = []
+    budgets = {r.data.params.get("config.pretrain_episodes") for r in runs
+               if r.data.tags["base_algorithm"] in ("td3-lag", "sac-lag", "ipo")}
+    if len(budgets) > 1:
+        found.append(f"DRL rows' pretrain_episodes differ: {sorted(budgets)}")
+    for run in runs:
+        tags = run.data.tags
+        if tags["algorithm"] == sweep.data.expert and tags["seed"] == str(sweep.data.seed) \
+                and tags.get("pretrained_sha256") != tags.get("expert_sha256"):
+            found.append(f"{run.info.run_name}: pretrained_sha256 {tags.get('pretrained_sha256')} is not the "
+                         f"datasets' expert_sha256 {tags.get('expert_sha256')}")
     return found
 
 

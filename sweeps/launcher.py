@@ -155,6 +155,22 @@ class ClusterError(RuntimeError):
     """The Ray cluster at RAY_ADDRESS refused the connection; the message says what to do."""
 
 
+def _probe(address: str, timeout_s: float = 5.0) -> None:
+    """A TCP connection to host:port of RAY_ADDRESS first: Ray's own client retries a closed port for
+    minutes before it fails."""
+    import socket
+
+    host, _, port = address.removeprefix("ray://").rpartition(":")
+    if not host or not port.isdigit():
+        return  # "auto" and the like: Ray finds the address itself
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout_s).close()
+    except OSError as error:
+        reason = error.strerror or error
+        raise ClusterError(f"RAY_ADDRESS={address!r}: nothing answers at {host}:{port} ({reason}); start the "
+                           "cluster (`ray start --head`) or unset RAY_ADDRESS to run locally") from None
+
+
 def init_ray(verbose: bool = True) -> None:
     """A local Ray on this machine's cores, or the cluster at RAY_ADDRESS (a bare init reads it); Ray's
     own INFO and WARNING lines only when `verbose`."""
@@ -175,6 +191,7 @@ def init_ray(verbose: bool = True) -> None:
         ray.init(address="local", num_cpus=os.cpu_count() or 1, log_to_driver=False,
                  include_dashboard=False, runtime_env={"env_vars": env}, logging_level=level)
         return
+    _probe(address)
     try:
         ray.init(log_to_driver=False, runtime_env={"env_vars": env}, logging_level=level)
     except Exception as error:  # noqa: BLE001  Ray raises many kinds; the user needs one line

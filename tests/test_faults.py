@@ -155,7 +155,9 @@ def test_an_unusable_db_or_server_is_one_line_and_nothing_is_written(tmp_path):
     server = {"MLFLOW_TRACKING_URI": "http://127.0.0.1:9"}
     cases = [(truncated, {}, "not a readable MLflow DB", [["report"], sweep]),
              (empty, {}, "not a readable MLflow DB", [["report"]]),  # a sweep starts an empty DB afresh
-             (tmp_path / "none", server, "no tracking server answers", [["report"], sweep])]
+             (tmp_path / "none", server, "no tracking server answers", [["report"], sweep]),
+             (tmp_path / "none", {"RAY_ADDRESS": "127.0.0.1:1"}, "RAY_ADDRESS='127.0.0.1:1': nothing answers",
+              [sweep])]
     for root, extra, message, commands in cases:
         for argv in commands:
             start = time.monotonic()

@@ -82,10 +82,15 @@ def test_tracking_uri_defaults_to_sqlite_under_results_and_honours_the_env(tmp_p
     assert tracking_uri(tmp_path) == "http://127.0.0.1:5000"
 
 
-def test_sqlite_with_a_remote_cluster_is_refused():
+def test_sqlite_with_a_remote_cluster_is_refused_naming_where_the_uri_came_from(monkeypatch):
     check_cluster("sqlite:////x/mlflow.db", None)
     check_cluster("http://tracking:5000", "ray://head:10001")
-    with pytest.raises(ValueError, match="MLFLOW_TRACKING_URI=.*RAY_ADDRESS='ray://head:10001'"):
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    with pytest.raises(ValueError, match=r"the results DB 'sqlite:////x/mlflow.db' \(the default without "
+                                         r"MLFLOW_TRACKING_URI\): .*RAY_ADDRESS='ray://head:10001'"):
+        check_cluster("sqlite:////x/mlflow.db", "ray://head:10001")
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", "sqlite:////x/mlflow.db")
+    with pytest.raises(ValueError, match="MLFLOW_TRACKING_URI='sqlite:////x/mlflow.db': .*RAY_ADDRESS="):
         check_cluster("sqlite:////x/mlflow.db", "ray://head:10001")
 
 
