@@ -111,6 +111,23 @@ class _Recorder(Algorithm):
         return self.policy.end_episode()
 
 
+def record(policy: Algorithm, scenario: Scenario, episodes: int, seed: int, role: str = "env:target",
+           first_episode: int = 0) -> tuple[list[Dataset], list[dict[str, float]]]:
+    """Episodes first_episode .. episodes - 1 of `policy` exactly as `run_episodes` plays them (one env,
+    the policy's own actions, learning as it is), each as a one-episode Dataset, and their metric rows."""
+    recorder = _Recorder(policy, scenario, 0.0, seed)
+    rows = run_episodes(scenario, recorder, episodes, seed=seed, role=role, first_episode=first_episode)
+    out = []
+    for episode in recorder.episodes:
+        arrays = {k: v[None] for k, v in episode.items()}
+        out.append(Dataset(uav=arrays["uav"].astype(np.float32), users=arrays["users"].astype(np.float32),
+                           mask=arrays["mask"].astype(bool), actions=arrays["actions"].astype(np.float32),
+                           rewards=arrays["rewards"].astype(np.float32),
+                           costs=arrays["costs"].astype(np.float32), prompts=np.zeros((0, 2), np.int64),
+                           meta={}))
+    return out, rows
+
+
 def collect(policy: Algorithm, scenario: Scenario, steps: int, seed: int, noise_std: float = 0.05,
             num_envs: int = 16, prompts: int = 1000, in_budget_only: bool = True,
             role: str = "env:expert", first_episode: int = 0) -> Dataset:

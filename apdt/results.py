@@ -18,6 +18,27 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+PROTOCOL = "3"
+"""The protocol a run follows, as its `protocol` tag (docs/protocol.md): 3 = the paper's heads and claims as
+written, one TD3-Lag for the expert, the row and DT's helper, one pre-training budget for the DRL methods.
+`apdt report --publish` publishes only runs of the current protocol."""
+
+
+def stage_times(root: Path) -> dict[str, dict[str, float]]:
+    """experiment -> stage -> wall seconds the driver spent in it (summed over resumed calls)."""
+    path = Path(root) / "timings.json"
+    return json.loads(path.read_text()) if path.exists() else {}
+
+
+def add_stage_time(root: Path, experiment: str, stage: str, seconds: float) -> None:
+    times = stage_times(root)
+    stages = times.setdefault(experiment, {})
+    stages[stage] = stages.get(stage, 0.0) + seconds
+    tmp = Path(root) / "timings.json.tmp"
+    tmp.write_text(json.dumps(times, indent=1, sort_keys=True))
+    os.replace(tmp, Path(root) / "timings.json")
+
+
 RUN_TAGS = ("algorithm", "density", "seed", "profile", "git_sha", "config_hash", "dataset_sha256")
 METRICS_PER_BATCH = 900  # MLflow accepts at most 1000 metrics in one log_batch
 

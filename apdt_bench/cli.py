@@ -243,7 +243,14 @@ def _report(args: argparse.Namespace) -> int:
                                               "--experiment" if names else "no finished runs yet"))
         experiment = names[0]
     try:
-        pdf = build_report(results_dir(args), experiment, log=lambda line: print(line, flush=True))
+        if args.publish:
+            from reports.publish import publish
+
+            publish(results_dir(args), experiment, Path(args.publish).resolve(),
+                    log=lambda line: print(line, flush=True))
+            pdf = results_dir(args) / "reports" / experiment / "report.pdf"
+        else:
+            pdf = build_report(results_dir(args), experiment, log=lambda line: print(line, flush=True))
     except ReportError as error:
         raise UsageError(str(error)) from None
     except OSError as error:  # e.g. a read-only results folder
@@ -406,6 +413,9 @@ def build_parser() -> argparse.ArgumentParser:
                             "under <results>/reports/<experiment>/.")
     rpt.add_argument("--experiment",
                      help="MLflow experiment (default: the DB's only experiment with finished runs)")
+    rpt.add_argument("--publish", metavar="DIR",
+                     help="also copy claims.md, per_density.md and the figures to DIR with a provenance.md "
+                          "(e.g. docs/results/paper); runs of another protocol are refused")
     rpt.set_defaults(run=_report)
 
     tun = verb("tune", help="Optuna search, the same trial budget for every learned algorithm",

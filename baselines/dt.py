@@ -14,7 +14,7 @@ import numpy as np
 
 from apdt import registry
 from apdt.checkpoint import read_meta
-from apdt.datasets import Dataset, collect
+from apdt.datasets import Dataset, record
 from apdt.decision import DecisionAgent, SequenceConfig
 from apdt.registry import Algorithm, PretrainSetup
 from apdt.scenario import Scenario
@@ -43,6 +43,9 @@ class DT(DecisionAgent):
         self.helper: Algorithm | None = None
         self.helper_episodes: list[Dataset] = []
         self.online_episode = 0
+        self.replay: list[Dataset] | None = None
+        """The `td3-lag` row's recorded online episodes for this (density, seed), taken in place of the
+        helper's own (they are the same episodes: tested); None runs the helper live."""
 
     def _make_helper(self, config: dict) -> Algorithm:
         return registry.make("td3-lag", config, scenario=self.scenario, seed=self.seed)
@@ -80,9 +83,11 @@ class DT(DecisionAgent):
             return {}
         if self.helper is None:
             raise RuntimeError("dt: no TD3-Lag helper; pre-train (or load) the model first")
-        episode = collect(self.helper, self.scenario, self.scenario.horizon, seed=self.seed, noise_std=0.0,
-                          num_envs=1, prompts=0, in_budget_only=False, role="env:target",
-                          first_episode=self.online_episode)
+        j = self.online_episode
+        if self.replay is not None and j < len(self.replay):
+            episode = self.replay[j]
+        else:
+            episode = record(self.helper, self.scenario, j + 1, self.seed, first_episode=j)[0][0]
         self.online_episode += 1
         self.helper_episodes = (self.helper_episodes + [episode])[-self.config.finetune_episodes:]
         pool = Dataset.concat(self.helper_episodes)

@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from apdt.checkpoint import IntegrityError
-from apdt.results import ResultsDB, check_cluster, tracking_uri
+from apdt.results import ResultsDB, add_stage_time, check_cluster, tracking_uri
 from sweeps import pipeline
 from sweeps.spec import Sweep, parse, register_plugins
 
@@ -311,7 +311,11 @@ def run_sweep(sweep: Sweep, raw: dict[str, Any], root: Path, resume: bool = Fals
         log("the corrupted files above are rebuilt by this sweep")
     failed: dict[str, list[str]] = {}
     for stage in STAGES:
-        errors = run_stage(sweep, raw, root, stage, resume, log, verbose)
+        start = time.monotonic()
+        try:
+            errors = run_stage(sweep, raw, root, stage, resume, log, verbose)
+        finally:  # an interrupted stage's time counts too: a resumed sweep adds to it
+            add_stage_time(root, sweep.experiment, stage, time.monotonic() - start)
         if errors:
             failed[stage] = errors
             if stage != "online":

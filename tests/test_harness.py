@@ -329,6 +329,28 @@ def test_the_report_is_built_from_the_db_and_byte_identical_when_rebuilt(tmp_pat
     assert "no runs of apdt" in claims[1]
 
 
+def test_publish_copies_the_tables_and_figures_with_provenance_and_refuses_another_protocol(tmp_path):
+    from apdt.results import PROTOCOL, add_stage_time
+    from reports.publish import publish
+
+    sweep, root, db = prepared(tmp_path)
+    for algorithm in ("hover-oldest", "random"):
+        pipeline.online_run(sweep, pipeline.Cell(algorithm, 4.0, 0), root, db, log=quiet)
+    add_stage_time(root, "tiny", "online", 1800.0)
+    add_stage_time(root, "tiny", "online", 1800.0)  # a resumed call adds to it
+    dest = publish(root, "tiny", tmp_path / "published", log=quiet)
+    assert {p.name for p in dest.iterdir()} == {"claims.md", "per_density.md", "fig3.png", "energy.png",
+                                               "fig4.png", "provenance.md"}
+    text = (dest / "provenance.md").read_text()
+    assert "runs: 2 FINISHED" in text and f"protocol {PROTOCOL}" in text and "online 1.00 h" in text
+    assert "CPU " in text and "git " in text
+    run = db.runs("tiny")[0]
+    db.client.set_tag(run.info.run_id, "protocol", "2")
+    with pytest.raises(ReportError, match=f"runs of protocol 2, {PROTOCOL}, not {PROTOCOL}"):
+        publish(root, "tiny", tmp_path / "again", log=quiet)
+    assert not (tmp_path / "again").exists()
+
+
 def test_two_copies_of_a_results_folder_rebuild_the_same_report_with_every_page(tmp_path):
     """Artifacts are found under the results folder, not at the absolute path the DB recorded: a copy
     elsewhere (and the original, moved) rebuild byte-identical reports, APDT's attention page included."""

@@ -12,7 +12,7 @@ import torch
 
 from apdt import registry
 from apdt.checkpoint import load_arrays
-from apdt.datasets import PROMPT_LEN, Dataset, collect
+from apdt.datasets import PROMPT_LEN, Dataset, collect, record
 from apdt.env import BatchedUavAoi
 from apdt.model import UserPooling
 from apdt.registry import PretrainSetup, Transition
@@ -70,11 +70,28 @@ def test_dt_helper_episodes_are_the_td3_lag_rows_own(datasets):
     its episodes are exactly those of the `td3-lag` row deployed from that model."""
     dt, _ = trained("dt", datasets)
     helper_aoi = [r["helper_aoi"] for r in run_episodes(TARGET, dt, 3, seed=0)]
-    row = registry.make("td3-lag", TINY_TD3, scenario=TARGET, seed=0)
-    row.load(td3_model(0))
-    row_aoi = [r["aoi"] for r in run_episodes(TARGET, row, 3, seed=0)]
+    row_aoi = [r["aoi"] for r in run_episodes(TARGET, _loaded_td3(), 3, seed=0)]
     np.testing.assert_allclose(helper_aoi, row_aoi, rtol=1e-6)
     assert len(set(row_aoi)) == 3  # learning and meeting new users: not a constant
+
+
+def test_dt_replaying_the_td3_lag_rows_recorded_episodes_gives_the_live_numbers(datasets):
+    """The speed lever: DT takes the `td3-lag` row's recorded episodes instead of running its helper;
+    DT's own episodes, losses and helper AoI are the same, number for number."""
+    live, _ = trained("dt", datasets)
+    live_rows = run_episodes(TARGET, live, 3, seed=0)
+    recorded, row_rows = record(_loaded_td3(), TARGET, 3, seed=0)
+    plain = run_episodes(TARGET, _loaded_td3(), 3, seed=0)
+    assert [r["aoi"] for r in row_rows] == [r["aoi"] for r in plain]  # recording changes nothing
+    replayed, _ = trained("dt", datasets)
+    replayed.replay = recorded
+    assert run_episodes(TARGET, replayed, 3, seed=0) == live_rows
+
+
+def _loaded_td3():
+    td3 = registry.make("td3-lag", TINY_TD3, scenario=TARGET, seed=0)
+    td3.load(td3_model(0))
+    return td3
 
 
 def test_causal_mask_later_tokens_never_change_earlier_outputs():

@@ -1,0 +1,74 @@
+"""`apdt report --publish DIR`: what a reader needs and git can hold, from one experiment's report: the
+claims and per-density tables (Markdown), the figures (PNG), and `provenance.md` (the code, the machine,
+the packages, the wall time per stage, the DB's run count). Runs of another protocol are refused: results
+are published only for the protocol they were made with.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import shutil
+from collections.abc import Callable
+from pathlib import Path
+
+from apdt.results import PROTOCOL, ResultsDB, stage_times
+from reports.build import build_report
+from reports.data import ReportError, load
+
+PUBLISHED = ("claims.md", "per_density.md", "fig3.png", "energy.png", "fig4.png", "attention.png")
+
+
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def memory_gib() -> str:
+    try:
+        pages, size = os.sysconf("SC_PHYS_PAGES"), os.sysconf("SC_PAGE_SIZE")
+        return f"{pages * size / 2**30:.0f} GiB"
+    except (ValueError, OSError):
+        return "unknown"
+
+
+def publish(root: Path, experiment: str, dest: Path, log: Callable[[str], None] = print) -> Path:
+    """Build the report, then copy its publishable files and write provenance.md into `dest`."""
+    results = load(ResultsDB.at(root), experiment)
+    protocols = sorted({r.tags.get("protocol", "none") for r in results.runs})
+    if protocols != [PROTOCOL]:
+        raise ReportError(f"{experiment}: runs of protocol {', '.join(protocols)}, not {PROTOCOL}: results "
+                          "are published only for the protocol they follow; run the sweep again")
+    build_report(root, experiment, log=log)
+    source = Path(root).resolve() / "reports" / experiment
+    dest.mkdir(parents=True, exist_ok=True)
+    for name in PUBLISHED:
+        (dest / name).unlink(missing_ok=True)
+        if (source / name).is_file():
+            shutil.copy2(source / name, dest / name)
+    tags = results.runs[0].tags
+    times = stage_times(root).get(experiment, {})
+    lines = [f"# Provenance of `{experiment}`", "",
+             f"- runs: {len(results.runs)} FINISHED in the DB (profile {tags.get('profile')}, preset "
+             f"{tags.get('preset')}, sweep file {tags.get('sweep_file')}, protocol {PROTOCOL}), "
+             f"{len(results.algorithms())} rows x {len(results.densities())} densities x "
+             f"{len({r.seed for r in results.runs})} seeds",
+             f"- code: git {', '.join(sorted({r.git_sha for r in results.runs}))}",
+             f"- machine: {platform.node() or 'unknown'}, {platform.system()} {platform.machine()}, CPU "
+             f"{cpu_model()}, {os.cpu_count()} cores, {memory_gib()}",
+             "- packages: " + ", ".join(f"{k[8:]} {v}" for k, v in sorted(tags.items())
+                                        if k.startswith("version.")),
+             f"- tuned values: {tags.get('tuned', 'not recorded')}",
+             "- wall time per stage: " + (", ".join(f"{stage} {seconds / 3600:.2f} h"
+                                                    for stage, seconds in times.items())
+                                          + f"; in all {sum(times.values()) / 3600:.2f} h"
+                                          if times else "not recorded"),
+             "", "Files: " + ", ".join(n for n in PUBLISHED if (dest / n).exists()) + "."]
+    (dest / "provenance.md").write_text("\n".join(lines) + "\n")
+    log(f"published {experiment} to {dest}")
+    return dest
