@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -49,6 +50,34 @@ def save_arrays(path: str | os.PathLike, arrays: dict[str, np.ndarray], meta: di
     return digest
 
 
+def recorded_sha256(path: str | os.PathLike) -> str:
+    """The SHA-256 a file's manifest records (what `verify` compares the file with)."""
+    return json.loads(manifest_path(path).read_text())["sha256"]
+
+
+def verify(path: str | os.PathLike) -> None:
+    """Raise IntegrityError naming the path and both hashes unless the file matches its manifest."""
+    path = Path(path)
+    if not path.is_file() or not manifest_path(path).is_file():
+        raise IntegrityError(f"{path}: missing (or its manifest {manifest_path(path).name} is)")
+    expected, found = recorded_sha256(path), sha256_file(path)
+    if found != expected:
+        raise IntegrityError(f"{path}: corrupted, expected sha256 {expected}, found {found}")
+
+
+def intact_or_aside(path: str | os.PathLike, log: Callable[[str], None], then: str) -> bool:
+    """Whether a cached file matches its manifest; one that does not is said in one line (the file and
+    both hashes), moved aside to `<name>.corrupt` and False returned, so that the caller rebuilds it."""
+    try:
+        verify(path)
+        return True
+    except (IntegrityError, ValueError, OSError) as error:
+        aside = Path(f"{path}.corrupt")
+        Path(path).replace(aside)
+        log(f"{error}; moved aside to {aside.name}, {then}")
+        return False
+
+
 def read_meta(path: str | os.PathLike) -> dict[str, Any]:
     """The metadata recorded with a file (from its manifest, without reading the archive)."""
     return json.loads(manifest_path(path).read_text())["meta"]
@@ -63,7 +92,7 @@ def load_arrays(path: str | os.PathLike, expected_sha256: str | None = None
         raise IntegrityError(f"{path}: missing (or its manifest {manifest.name} is)")
     recorded = json.loads(manifest.read_text())
     expected = expected_sha256 or recorded["sha256"]
-    found = sha256_file(path)
+    found = sha256_file(path)  # the same check as `verify`, with an expected hash of the caller's
     if found != expected:
         raise IntegrityError(f"{path}: corrupted, expected sha256 {expected}, found {found}")
     with np.load(path, allow_pickle=False) as archive:

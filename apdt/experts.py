@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from apdt import registry
-from apdt.checkpoint import IntegrityError, config_hash, sha256_file
+from apdt.checkpoint import config_hash, intact_or_aside, read_meta, sha256_file
 from apdt.datasets import Dataset, collect
 from apdt.pretrained import ModelSpec, model_sha256, pretrained_model
 from apdt.scenario import Scenario
@@ -37,32 +37,24 @@ def dataset_path(root: Path, preset: str, spec: ModelSpec, num_users: int, *, st
 def intact(path: Path, log: Log) -> bool:
     """Whether a dataset is there and matches its manifest; a corrupted one is moved aside, said in one
     line naming the file and both hashes, to be collected again."""
-    if not path.exists():
-        return False
-    try:
-        Dataset.load(path)
-        return True
-    except IntegrityError as error:
-        aside = path.with_name(path.name + ".corrupt")
-        path.replace(aside)
-        log(f"{error}; moved aside to {aside.name}, collecting it again")
-        return False
+    return path.exists() and intact_or_aside(path, log, "collecting it again")
 
 
 def expert_datasets(root: Path, preset: str, spec: ModelSpec, *, steps: int = 100_000, noise: float = 0.05,
                     num_envs: int = 16, log: Log = print) -> dict[str, Path]:
     """name (u<n>) -> dataset file of each training scenario of `spec`, collected unless intact ones
-    are there; the expert model is trained first unless it is cached."""
+    are there. The expert model is made sure of either way (verified, or trained if it is missing or was
+    moved aside): other trials of the sweep reuse it and must not train it side by side."""
     paths = {f"u{s.num_users}": dataset_path(root, preset, spec, s.num_users, steps=steps, noise=noise)
              for s in spec.training}
     missing = {name: p for name, p in paths.items() if not intact(p, log)}
     for path in paths.values():
         if path not in missing.values():
             log(f"{path}: intact, kept")
-    if not missing:
-        return paths
     start = time.perf_counter()
     model, summary = pretrained_model(spec, root, spec.training[0], log=log)
+    if not missing:
+        return paths
     digest = model_sha256(model)
     if summary:
         log(f"{spec.algorithm} expert {model.name}: " + ", ".join(f"{k} {v:.4g}" for k, v in summary.items()))
@@ -95,5 +87,5 @@ def dataset_digests(paths: dict[str, Path]) -> dict[str, str]:
 
 def expert_sha256(paths: dict[str, Path]) -> str:
     """The expert model's content hash the datasets' manifests name (one expert made them all)."""
-    found = {Dataset.load(p).meta.get("expert_sha256", "") for p in paths.values()}
+    found = {read_meta(p).get("expert_sha256", "") for p in paths.values()}  # the files: verified before
     return found.pop() if len(found) == 1 else "none"

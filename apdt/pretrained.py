@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from apdt import registry
-from apdt.checkpoint import IntegrityError, config_hash, load_arrays, sha256_file
+from apdt.checkpoint import config_hash, intact_or_aside, recorded_sha256
 from apdt.registry import PretrainSetup
 from apdt.scenario import Scenario
 from apdt.seeding import seed_everything
@@ -62,14 +62,7 @@ def verified_summary(path: Path, log: Log) -> dict[str, float] | None:
     summary_file = path.with_suffix(".summary.json")
     if not (path.exists() and summary_file.exists()):
         return None
-    try:
-        load_arrays(path)
-        return json.loads(summary_file.read_text())
-    except (IntegrityError, ValueError, OSError) as error:
-        aside = path.with_name(path.name + ".corrupt")
-        path.replace(aside)
-        log(f"{error}; moved aside to {aside.name}, training it again")
-        return None
+    return json.loads(summary_file.read_text()) if intact_or_aside(path, log, "training it again") else None
 
 
 def pretrained_model(spec: ModelSpec, root: Path, scenario: Scenario, *,
@@ -99,9 +92,8 @@ def pretrained_model(spec: ModelSpec, root: Path, scenario: Scenario, *,
 
 
 def model_sha256(path: Path) -> str:
-    """The content hash recorded with a model (checked against the file)."""
-    load_arrays(path)
-    return sha256_file(path)
+    """The content hash recorded with a model (which `pretrained_model` has just verified)."""
+    return recorded_sha256(path)
 
 
 class NonFiniteError(RuntimeError):

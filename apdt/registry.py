@@ -223,6 +223,14 @@ def builtin_names() -> list[str]:
     return list(_BUILTIN)
 
 
+def with_helpers(names: list[str] | tuple[str, ...]) -> list[str]:
+    """`names` and, after them, the algorithms they build on (`Algorithm.builds_on`), each once."""
+    out = list(dict.fromkeys(names))
+    for name in out:  # grows while it is read: helpers of helpers too
+        out += [b for b in algorithm_class(name).builds_on if b not in out]
+    return out
+
+
 def algorithm_class(name: str) -> type[Algorithm]:
     """The class a name (algorithm or variant) runs."""
     base = base_algorithm(name)

@@ -156,7 +156,11 @@ def _collect(args: argparse.Namespace) -> int:
     except ValueError as error:
         raise UsageError(str(error)) from None
 
-    spec = expert_spec(args.preset, tuple(users), expert=args.expert, config=overrides, seed=args.seed)
+    try:
+        spec = expert_spec(args.preset, tuple(users), expert=args.expert, config=overrides, seed=args.seed)
+        spec.full_config()  # the expert's config builds
+    except ValueError as error:
+        raise UsageError(str(error)) from None
     root = results_dir(args)
     with writing(root):
         expert_datasets(root, args.preset, spec, steps=args.expert_steps, noise=args.noise,
@@ -188,10 +192,10 @@ def _run_sweeps(names: list[str], root: Path, resume: bool, verbose: bool = Fals
     check_db(tracking_uri(root), reading=False)
     status = 0
     with contextlib.ExitStack() as stack:
+        stack.enter_context(writing(root))  # a second writer is refused before Ray starts
         stack.callback(shutdown_ray)  # and its temporary files
         with banners(root, verbose):
-            init_ray(verbose)  # a cluster that refuses: one line, nothing written
-        stack.enter_context(writing(root))
+            init_ray(verbose)  # a cluster that refuses: one line, the folder left as it was
         for sweep, raw in loaded:
             print(f"sweep {sweep.source}: experiment {sweep.experiment!r}, {len(sweep.cells())} runs "
                   f"({len(sweep.algorithms)} algorithms, {len(sweep.densities)} densities, "
@@ -372,10 +376,11 @@ def build_parser() -> argparse.ArgumentParser:
     sim.set_defaults(run=_simulate, policy=None)
 
     col = verb("collect", help="train the expert and collect the offline datasets",
-                description="Pre-train the expert (TD3-Lag) in all training populations together, as "
-                            "the td3-lag row is (cached under <results>/models/, resumed from its "
-                            "checkpoint), then in each population collect episodes with small action "
-                            "noise and keep those within the budget, under <results>/datasets/.")
+                description="Pre-train the expert (TD3-Lag, default config) in all training "
+                            "populations together, as a sweep's td3-lag row is (cached under "
+                            "<results>/models/, resumed from its checkpoint), then in each population "
+                            "collect episodes with small action noise and keep those within the budget, "
+                            "under <results>/datasets/.")
     col.add_argument("--preset", default="binding", choices=list(PRESETS),
                      help="scenario preset of the training scenarios (default: binding)")
     col.add_argument("--users", default="11,13,15", help="fixed populations (default: 11,13,15)")

@@ -41,6 +41,7 @@ def writer_lock(root: Path) -> Iterator[None]:
         yield
     finally:
         if made and [p.name for p in root.iterdir()] == [LOCK_NAME]:
-            (root / LOCK_NAME).unlink()
-            root.rmdir()
+            with contextlib.suppress(OSError):  # another process may be opening it right now
+                (root / LOCK_NAME).unlink()
+                root.rmdir()
         os.close(fd)  # releases the lock

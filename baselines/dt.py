@@ -52,9 +52,10 @@ class DT(DecisionAgent):
 
     def pretrain(self, setup: PretrainSetup) -> dict[str, float]:
         summary = super().pretrain(setup)
-        path = setup.models["td3-lag"]
-        self.helper = self._make_helper(read_meta(path)["config"])
-        self.helper.load(path)
+        path = setup.models.get("td3-lag")
+        if path is not None:  # without one DT can act, not fine-tune online
+            self.helper = self._make_helper(read_meta(path)["config"])
+            self.helper.load(path)
         return summary
 
     def state(self):
@@ -65,15 +66,23 @@ class DT(DecisionAgent):
             values["helper_config"] = dataclasses.asdict(self.helper.config)
             arrays.update({f"helper.{k}": v for k, v in helper_arrays.items()})
         values["online_episode"] = self.online_episode
+        values["fifo_episodes"] = len(self.helper_episodes)  # the fine-tuning pool, for an exact resume
+        if self.helper_episodes:
+            pool = Dataset.concat(self.helper_episodes)
+            arrays.update({f"fifo.{k}": getattr(pool, k) for k in Dataset.ARRAYS if k != "prompts"})
         return arrays, values
 
     def restore(self, arrays, values) -> None:
-        super().restore({k: v for k, v in arrays.items() if not k.startswith("helper.")}, values)
+        super().restore({k: v for k, v in arrays.items() if not k.startswith(("helper.", "fifo."))}, values)
         if values["helper"] is not None:
             self.helper = self._make_helper(values["helper_config"])
             self.helper.restore({k[7:]: v for k, v in arrays.items() if k.startswith("helper.")},
                                 values["helper"])
         self.online_episode = values["online_episode"]
+        empty = np.zeros((0, 2), np.int64)
+        self.helper_episodes = [
+            Dataset(**{k: arrays[f"fifo.{k}"][j:j + 1] for k in Dataset.ARRAYS if k != "prompts"},
+                    prompts=empty, meta={}) for j in range(values.get("fifo_episodes", 0))]
 
     def end_episode(self) -> dict[str, float]:
         """Fine-tune on the helper's episode in the target scenario (the paper's DT protocol). The helper
@@ -82,7 +91,9 @@ class DT(DecisionAgent):
         if not self.learning:
             return {}
         if self.helper is None:
-            raise RuntimeError("dt: no TD3-Lag helper; pre-train (or load) the model first")
+            raise RuntimeError("dt: no TD3-Lag helper to fine-tune on: pre-train with "
+                               "PretrainSetup.models['td3-lag'] (that seed's td3-lag model) or set "
+                               "finetune_steps = 0")
         j = self.online_episode
         if self.replay is not None and j < len(self.replay):
             episode = self.replay[j]

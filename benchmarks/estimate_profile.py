@@ -79,8 +79,7 @@ def main() -> None:
     expert_ratio = max(d.expert_steps / source.data.expert_steps * len(d.users) / len(source.data.users),
                        ratio(source, target, d.expert) if same_expert else 1.0)
     estimate = {"expert data": np.mean(data) * expert_ratio if data else 0.0}
-    helpers = [b for a in target.algorithms for b in registry.algorithm_class(a).builds_on]
-    for name in dict.fromkeys([*target.algorithms, *helpers]):
+    for name in registry.with_helpers(target.algorithms):
         budget = ratio(source, target, name)
         trained = len([s for s in target.seeds if (name, s) != (d.expert, d.seed)])
         estimate[f"pre-training {name}"] = (np.mean(pre[name]) * budget * trained

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import tempfile
 import time
 from pathlib import Path
 
@@ -46,12 +47,28 @@ def main() -> None:
         key, _, value = item.partition("=")
         name, _, field = key.partition(".")
         overrides.setdefault(name, {})[field] = json.loads(value)
+    models: dict[str, Path] = {}  # one pre-trained model per algorithm: DT's helper is the td3-lag row's
+    summaries: dict[str, dict[str, float]] = {}
+    scratch = Path(tempfile.mkdtemp(prefix="evidence-"))
+
+    def pretrained(name: str):
+        algo = registry.make(name, overrides.get(name), scenario=target, seed=args.seed)
+        if name not in models:
+            for base in algo.builds_on:
+                if base not in models:
+                    pretrained(base)
+            summaries[name] = algo.pretrain(PretrainSetup(
+                train, seed=args.seed, datasets=paths, models={b: models[b] for b in algo.builds_on},
+                log=lambda line: print(line, flush=True)
+                if line.endswith("000") or "step" not in line else None))
+            models[name] = scratch / f"{name}.npz"
+            algo.save(models[name])
+        algo.load(models[name])  # the same state whether it was trained now or for another's helper
+        return algo, summaries[name]
+
     for name in args.algorithms.split(","):
         start = time.perf_counter()
-        algo = registry.make(name, overrides.get(name), scenario=target, seed=args.seed)
-        pre = algo.pretrain(PretrainSetup(train, seed=args.seed, datasets=paths,
-                                          log=lambda line: print(line, flush=True)
-                                          if line.endswith("000") or "step" not in line else None))
+        algo, pre = pretrained(name)
         rows = run_episodes(target, algo, ONLINE_EPISODES, seed=args.seed + 1)
         results[name] = {**summary(rows), "wall_min": (time.perf_counter() - start) / 60,
                          "pre": ", ".join(f"{k} {v:.4g}" for k, v in pre.items() if "wall" not in k)}

@@ -25,6 +25,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from apdt import registry
 from apdt.checkpoint import IntegrityError
 from apdt.results import ResultsDB, add_stage_time, check_cluster, tracking_uri
 from sweeps import pipeline
@@ -139,8 +140,7 @@ def _progress_callback(stage: str, total: int, key: int):
 
 
 def _grid(sweep: Sweep, stage: str) -> list[dict[str, Any]]:
-    helpers = [b for a in sweep.algorithms for b in pipeline.builds_on(a) if b not in sweep.algorithms]
-    pretraining = [{"algorithm": a, "seed": s} for a in [*sweep.algorithms, *dict.fromkeys(helpers)]
+    pretraining = [{"algorithm": a, "seed": s} for a in registry.with_helpers(sweep.algorithms)
                    for s in sweep.seeds]
     if stage == "prepare":  # the data first: the longest trial starts first
         expert = {"algorithm": sweep.data.expert, "seed": sweep.data.seed}

@@ -58,13 +58,20 @@ def collect_data(sweep: Sweep, root: Path, log: Log = print) -> dict[str, Path]:
 
 
 def verify_cache(sweep: Sweep, root: Path, log: Log = print) -> int:
-    """Hash-check, in the driver, the sweep's datasets and every cached model before any trial reuses
-    them; a corrupted file is moved aside (one line naming it and both hashes) and rebuilt by the
-    stages. Returns how many were moved aside."""
-    moved = sum(1 for p in data_paths(sweep, root).values() if p.exists() and not intact(p, log))
-    for path in sorted((Path(root) / "models").glob("*.npz")):
-        finished = path.with_suffix(".summary.json").exists()  # not a progress checkpoint
-        if finished and pretrained.verified_summary(path, log) is None:
+    """Hash-check, in the driver, the sweep's datasets and its cached models (every (algorithm, seed) it
+    pre-trains, the models they build on, the expert) before any trial reuses them; a corrupted file is
+    moved aside (one line naming it and both hashes) and rebuilt by the stages. Returns how many were
+    moved aside."""
+    paths = data_paths(sweep, root)
+    moved = sum(1 for p in paths.values() if p.exists() and not intact(p, log))
+    have_data = all(p.exists() for p in paths.values())
+    digests = dataset_digests(paths) if have_data else None
+    cells = {(a, s) for a in registry.with_helpers(sweep.algorithms) for s in sweep.seeds}
+    for algorithm, seed in sorted(cells | {(sweep.data.expert, sweep.data.seed)}):
+        if needs_datasets(algorithm) and not have_data:
+            continue  # its key needs the datasets, which the sweep collects first
+        path = pretrained.model_path(root, model_spec(sweep, algorithm, seed, root, digests))
+        if path.with_suffix(".summary.json").exists() and pretrained.verified_summary(path, log) is None:
             moved += 1
     return moved
 
@@ -76,20 +83,20 @@ def _build(sweep: Sweep, algorithm: str, seed: int, density: float | None = None
                          scenario=sweep.scenario(density), seed=seed)
 
 
-def model_spec(sweep: Sweep, algorithm: str, seed: int, root: Path) -> ModelSpec:
-    """What the pre-trained model of (algorithm, seed) depends on; the target density is not part of it."""
+def model_spec(sweep: Sweep, algorithm: str, seed: int, root: Path,
+               digests: dict[str, str] | None = None) -> ModelSpec:
+    """What the pre-trained model of (algorithm, seed) depends on; the target density is not part of it.
+    `digests`: the datasets' SHA-256 if the caller has them (else read and checked here)."""
     cls = registry.algorithm_class(algorithm)
-    digests = dataset_digests(data_paths(sweep, root)) if cls.uses_datasets else {}
+    if cls.uses_datasets and digests is None:
+        digests = dataset_digests(data_paths(sweep, root))
     return ModelSpec(algorithm, sweep.algorithm_config(algorithm), seed, sweep.training_scenarios(),
-                     digests, {b: model_spec(sweep, b, seed, root).key for b in cls.builds_on})
+                     digests if cls.uses_datasets else {},
+                     {b: model_spec(sweep, b, seed, root, digests).key for b in cls.builds_on})
 
 
 def needs_datasets(algorithm: str) -> bool:
     return registry.algorithm_class(algorithm).uses_datasets
-
-
-def builds_on(algorithm: str) -> tuple[str, ...]:
-    return registry.algorithm_class(algorithm).builds_on
 
 
 def pretrained_model(sweep: Sweep, algorithm: str, seed: int, root: Path, log: Log = print

@@ -137,12 +137,11 @@ def register_plugins(plugins: dict[str, str]) -> None:
 
 
 def profile_sweeps(profile: str) -> list[str]:
-    """The sweep files of a profile, by name, in file-name order."""
-    found = []
-    for path in sorted(SWEEPS_DIR.glob("*.toml")):
-        if read_table(path).get("profile") == profile:
-            found.append(path.stem)
-    return found
+    """The sweep files of a profile, by name: the one named like the profile first (`quick`, `paper`),
+    then the others in file-name order (`quick-contested`, `paper-contested`)."""
+    found = [path.stem for path in sorted(SWEEPS_DIR.glob("*.toml"))
+             if read_table(path).get("profile") == profile]
+    return sorted(found, key=lambda stem: (stem != profile, stem))
 
 
 def resolve(name_or_path: str | Path) -> Path:
@@ -286,8 +285,7 @@ def parse(raw: dict[str, Any], source: str = "<sweep>") -> Sweep:
         if name not in known:
             raise SweepError(f"{where}.config.{name}: unknown algorithm, choose from "
                              f"{', '.join(sorted(known))}")
-    needed = {*algorithms, data.expert, *config,
-              *(b for a in algorithms for b in registry.algorithm_class(a).builds_on)}
+    needed = {*registry.with_helpers(algorithms), data.expert, *config}
     for name in sorted(needed):  # every config builds, or the sweep does not start
         overrides = sweep.algorithm_config(name)
         try:

@@ -17,6 +17,7 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+from apdt import registry
 from apdt.metrics import VIOLATION_RATE_OK
 from apdt.results import ResultsDB, git_sha, tracking_uri
 from sweeps import pipeline
@@ -41,8 +42,6 @@ SPACES: dict[str, dict[str, tuple[str, float, float]]] = {
 
 def space(name: str) -> dict[str, tuple[str, float, float]]:
     """The search space of an algorithm or of a variant (its base algorithm's)."""
-    from apdt import registry
-
     return SPACES[registry.base_algorithm(name)]
 
 
@@ -81,8 +80,6 @@ def tune_trial(config: dict[str, Any]) -> None:
 def tuning_order(algorithms: list[str]) -> list[str]:
     """Methods without data first (the expert data need the tuned TD3-Lag), then the rest; an algorithm
     after those it builds on."""
-    from apdt import registry
-
     def rank(name: str) -> tuple[int, int]:
         cls = registry.algorithm_class(name)
         return (int(cls.uses_datasets), len(cls.builds_on))
@@ -129,6 +126,10 @@ def run_tuning(base: Sweep, raw: dict[str, Any], root: Path, algorithms: list[st
         if pipeline.needs_datasets(algorithm) and not have_data:  # from the TD3-Lag tuned so far
             run_stage(dataclasses.replace(base, algorithms=()), raw, root, "prepare", log=log)
             have_data = True
+        helpers = registry.with_helpers([algorithm])[1:]
+        if helpers:  # DT's helper: trained once per tuning seed here, not by trials side by side
+            run_stage(dataclasses.replace(base, algorithms=tuple(helpers), seeds=TUNING_SEEDS), raw, root,
+                      "prepare", log=log)
         log(f"[tune] {algorithm}: {trials} trials over {', '.join(space(algorithm))}, "
             f"{len(TUNING_SEEDS)} seeds each")
         search = OptunaSearch(metric="objective", mode="min", seed=TUNING_SEEDS[0])

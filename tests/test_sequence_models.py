@@ -354,3 +354,17 @@ def test_small_scale_evidence_apdt_pointer_reaches_the_bar(weak_expert):
     assert aoi <= 0.7 * random_aoi and in_budget >= 0.9, (aoi, in_budget, random_aoi)
     expectation, _ = deployed("apdt-pointer", weak_expert, {"pointer_act": "expectation"})
     assert expectation > 0.7 * random_aoi, (expectation, random_aoi)
+
+
+def test_dt_resumed_mid_online_phase_continues_exactly(datasets, tmp_path):
+    """A DT checkpoint after online episode 2 holds its helper and its fine-tuning pool: the resumed run's
+    third episode is the uninterrupted run's."""
+    uninterrupted, _ = trained("dt", datasets)
+    reference = run_episodes(TARGET, uninterrupted, 3, seed=0)
+    first, _ = trained("dt", datasets)
+    run_episodes(TARGET, first, 2, seed=0)
+    first.save(tmp_path / "dt.npz")
+    resumed = registry.make("dt", TINY_DT, scenario=TARGET, seed=0)
+    resumed.load(tmp_path / "dt.npz")
+    assert len(resumed.helper_episodes) == 2
+    assert run_episodes(TARGET, resumed, 3, seed=0, first_episode=2) == reference[2:]
