@@ -46,6 +46,12 @@ class Dataset:
         arrays = {k: np.concatenate([getattr(d, k) for d in parts]) for k in cls.ARRAYS if k != "prompts"}
         return cls(**arrays, prompts=np.zeros((0, 2), np.int64) if prompts is None else prompts, meta={})
 
+    def split(self) -> list[Dataset]:
+        """One Dataset per episode (no prompts, no metadata)."""
+        empty = np.zeros((0, 2), np.int64)
+        return [Dataset(**{k: getattr(self, k)[j:j + 1] for k in self.ARRAYS if k != "prompts"},
+                        prompts=empty, meta={}) for j in range(self.num_episodes)]
+
     def scenario(self) -> Scenario:
         """The scenario the episodes were collected in."""
         fields = dict(self.meta["scenario"])
@@ -111,21 +117,35 @@ class _Recorder(Algorithm):
         return self.policy.end_episode()
 
 
+def _dataset(episodes: list[dict[str, np.ndarray]], prompts: np.ndarray | None = None,
+             meta: dict[str, Any] | None = None) -> Dataset:
+    """Recorded episodes stacked on axis 0, in the file's dtypes."""
+    arrays = {k: np.stack([ep[k] for ep in episodes]) for k in episodes[0]}
+    return Dataset(uav=arrays["uav"].astype(np.float32), users=arrays["users"].astype(np.float32),
+                   mask=arrays["mask"].astype(bool), actions=arrays["actions"].astype(np.float32),
+                   rewards=arrays["rewards"].astype(np.float32), costs=arrays["costs"].astype(np.float32),
+                   prompts=np.zeros((0, 2), np.int64) if prompts is None else prompts.astype(np.int64),
+                   meta=meta or {})
+
+
+def recorder(policy: Algorithm, scenario: Scenario, seed: int) -> Algorithm:
+    """`policy` as it is (its own actions, learning as it is), every slot recorded: play it through
+    `run_episodes`, then `recorded(...)` gives the episodes."""
+    return _Recorder(policy, scenario, 0.0, seed)
+
+
+def recorded(wrapper: Algorithm) -> list[Dataset]:
+    """The episodes a `recorder` played, each as a one-episode Dataset."""
+    return [_dataset([episode]) for episode in wrapper.episodes]
+
+
 def record(policy: Algorithm, scenario: Scenario, episodes: int, seed: int, role: str = "env:target",
            first_episode: int = 0) -> tuple[list[Dataset], list[dict[str, float]]]:
-    """Episodes first_episode .. episodes - 1 of `policy` exactly as `run_episodes` plays them (one env,
-    the policy's own actions, learning as it is), each as a one-episode Dataset, and their metric rows."""
-    recorder = _Recorder(policy, scenario, 0.0, seed)
-    rows = run_episodes(scenario, recorder, episodes, seed=seed, role=role, first_episode=first_episode)
-    out = []
-    for episode in recorder.episodes:
-        arrays = {k: v[None] for k, v in episode.items()}
-        out.append(Dataset(uav=arrays["uav"].astype(np.float32), users=arrays["users"].astype(np.float32),
-                           mask=arrays["mask"].astype(bool), actions=arrays["actions"].astype(np.float32),
-                           rewards=arrays["rewards"].astype(np.float32),
-                           costs=arrays["costs"].astype(np.float32), prompts=np.zeros((0, 2), np.int64),
-                           meta={}))
-    return out, rows
+    """Episodes first_episode .. episodes - 1 of `policy` exactly as `run_episodes` plays them (one env),
+    each as a one-episode Dataset, and their metric rows."""
+    wrapper = recorder(policy, scenario, seed)
+    rows = run_episodes(scenario, wrapper, episodes, seed=seed, role=role, first_episode=first_episode)
+    return recorded(wrapper), rows
 
 
 def collect(policy: Algorithm, scenario: Scenario, steps: int, seed: int, noise_std: float = 0.05,
@@ -149,11 +169,7 @@ def collect(policy: Algorithm, scenario: Scenario, steps: int, seed: int, noise_
             "prompt_len": PROMPT_LEN}
     if not kept:
         raise RuntimeError(f"no episode of {policy.name} stayed within the budget; nothing to keep")
-    arrays = {k: np.stack([ep[k] for ep in kept]) for k in kept[0]}
     draw = np.random.default_rng(derive_seed(seed, "expert:prompts"))
     starts = draw.integers(0, scenario.horizon - PROMPT_LEN + 1, size=prompts)
     prompt_rows = np.stack([draw.integers(0, len(kept), size=prompts), starts], axis=1)
-    return Dataset(uav=arrays["uav"].astype(np.float32), users=arrays["users"].astype(np.float32),
-                   mask=arrays["mask"].astype(bool), actions=arrays["actions"].astype(np.float32),
-                   rewards=arrays["rewards"].astype(np.float32), costs=arrays["costs"].astype(np.float32),
-                   prompts=prompt_rows.astype(np.int64), meta=meta)
+    return _dataset(kept, prompt_rows, meta)

@@ -107,6 +107,11 @@ class Algorithm(abc.ABC):
         """Called when the episode is truncated; returns per-episode metrics (e.g. `lambda`, `loss`)."""
         return {}
 
+    def use_recordings(self, recordings: dict[str, list[Any]]) -> None:
+        """The online episodes, as recorded (one-episode Datasets), of the algorithms in `builds_on` at this
+        run's density and seed, which a method may take in place of playing them itself (DT's helper);
+        the default ignores them."""
+
     def artifacts(self, folder: Path) -> list[Path]:
         """Extra files a finished run keeps beside its checkpoint (e.g. APDT's attention weights)."""
         return []

@@ -47,6 +47,9 @@ class DT(DecisionAgent):
         """The `td3-lag` row's recorded online episodes for this (density, seed), taken in place of the
         helper's own (they are the same episodes: tested); None runs the helper live."""
 
+    def use_recordings(self, recordings: dict[str, list[Dataset]]) -> None:
+        self.replay = recordings.get("td3-lag")
+
     def _make_helper(self, config: dict) -> Algorithm:
         return registry.make("td3-lag", config, scenario=self.scenario, seed=self.seed)
 
@@ -79,10 +82,9 @@ class DT(DecisionAgent):
             self.helper.restore({k[7:]: v for k, v in arrays.items() if k.startswith("helper.")},
                                 values["helper"])
         self.online_episode = values["online_episode"]
-        empty = np.zeros((0, 2), np.int64)
-        self.helper_episodes = [
-            Dataset(**{k: arrays[f"fifo.{k}"][j:j + 1] for k in Dataset.ARRAYS if k != "prompts"},
-                    prompts=empty, meta={}) for j in range(values.get("fifo_episodes", 0))]
+        pool = Dataset(**{k: arrays[f"fifo.{k}"] for k in Dataset.ARRAYS if k != "prompts"},
+                       prompts=np.zeros((0, 2), np.int64), meta={}) if values.get("fifo_episodes") else None
+        self.helper_episodes = [] if pool is None else pool.split()
 
     def end_episode(self) -> dict[str, float]:
         """Fine-tune on the helper's episode in the target scenario (the paper's DT protocol). The helper

@@ -28,7 +28,7 @@ BUDGETS = ("pretrain_episodes", "pretrain_steps")
 def trial_times(root: Path, experiment: str) -> dict[str, list[tuple[dict, float]]]:
     """stage -> [(cell, seconds)] from Tune's result files."""
     out: dict[str, list[tuple[dict, float]]] = defaultdict(list)
-    for stage in ("prepare", "pretrain", "online"):
+    for stage in ("prepare", "pretrain", "online", "online-after"):
         for result in sorted((root / "ray" / f"{experiment}-{stage}").glob("*/result.json")):
             lines = [json.loads(line) for line in result.read_text().splitlines() if line.strip()]
             if lines and lines[-1].get("done"):

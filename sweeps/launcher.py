@@ -31,9 +31,10 @@ from apdt.results import ResultsDB, add_stage_time, check_cluster, tracking_uri
 from sweeps import pipeline
 from sweeps.spec import Sweep, parse, register_plugins
 
-STAGES = ("prepare", "pretrain", "online")
+STAGES = ("prepare", "pretrain", "online", "online-after")
 """prepare: the expert data and the pre-training of every method that needs no data, side by side;
-pretrain: the methods that learn from the datasets; online: the grid of runs."""
+pretrain: the methods that learn from the datasets; online: the grid of runs; online-after: the runs of
+methods that build on another row of the sweep (DT on td3-lag), which read that row's recorded episodes."""
 
 
 def trial_setup(config: dict[str, Any]) -> tuple[Sweep, Path]:
@@ -148,7 +149,11 @@ def _grid(sweep: Sweep, stage: str) -> list[dict[str, Any]]:
             c for c in pretraining if not pipeline.needs_datasets(c["algorithm"]) and c != expert]
     if stage == "pretrain":
         return [c for c in pretraining if pipeline.needs_datasets(c["algorithm"])]
-    return [{"algorithm": a, "density": d, "seed": s} for a, d, s in sweep.cells()]
+    def after(algorithm: str) -> bool:
+        return any(b in sweep.algorithms for b in registry.algorithm_class(algorithm).builds_on)
+
+    return [{"algorithm": a, "density": d, "seed": s} for a, d, s in sweep.cells()
+            if after(a) == (stage == "online-after")]
 
 
 class ClusterError(RuntimeError):
@@ -318,7 +323,7 @@ def run_sweep(sweep: Sweep, raw: dict[str, Any], root: Path, resume: bool = Fals
             add_stage_time(root, sweep.experiment, stage, time.monotonic() - start)
         if errors:
             failed[stage] = errors
-            if stage != "online":
+            if stage in ("prepare", "pretrain"):  # a failed run leaves the others' inputs intact
                 break
     with banners(root, verbose):  # every trial has ended: a RUNNING run now is a killed worker's
         left = db.mark_stale(sweep.experiment)
@@ -351,7 +356,7 @@ def _run_grid(sweep: Sweep, raw: dict[str, Any], root: Path, stage: str, grid: l
 
     name = f"{sweep.experiment}-{stage}"
     storage = Path(root) / "ray"
-    trainable = tune.with_resources(online_trial if stage == "online" else prepare_trial, {"cpu": 1})
+    trainable = tune.with_resources(online_trial if stage.startswith("online") else prepare_trial, {"cpu": 1})
     log(f"[{stage}] {len(grid)} trial(s) on {int(_cpus())} CPU(s)")
     path = storage / name
     fingerprint = storage / f"{name}.sweep.json"  # what the stored Tune experiment was started with

@@ -23,7 +23,8 @@ from typing import Any
 import numpy as np
 
 from apdt import pretrained, registry
-from apdt.checkpoint import config_hash
+from apdt.checkpoint import config_hash, intact_or_aside
+from apdt.datasets import Dataset, recorded, recorder
 from apdt.experts import dataset_digests, dataset_path, expert_datasets, expert_sha256, intact
 from apdt.metrics import evaluation_summary, run_summary
 from apdt.pretrained import ModelSpec, NonFiniteError, check_finite, model_sha256  # noqa: F401 (re-exported)
@@ -217,8 +218,14 @@ def online_run(sweep: Sweep, cell: Cell, root: Path, db: ResultsDB, *,
                     checkpoint_out(progress, algo, row)
                 pending.clear()
 
-        run_episodes(sweep.scenario(cell.density), algo, sweep.online_episodes, seed=cell.seed,
-                     on_episode=on_episode, first_episode=len(progress.rows))
+        scenario = sweep.scenario(cell.density)
+        algo.use_recordings(recordings(sweep, cell, root, log))
+        keep = not progress.rows and recorded_for_others(sweep, cell)  # a whole run, from episode 0
+        player = recorder(algo, scenario, cell.seed) if keep else algo
+        run_episodes(scenario, player, sweep.online_episodes, seed=cell.seed, on_episode=on_episode,
+                     first_episode=len(progress.rows))
+        if keep:
+            Dataset.concat(recorded(player)).save(recording_path(sweep, cell, root))
         summary = _finish(db, run_id, sweep, cell, progress.rows, pre_summary, algo, root)
         log(f"{cell.name}: final aoi {summary['final_aoi']:.3f}, violation rate "
             f"{summary['final_violation_rate']:.2f}")
@@ -226,6 +233,31 @@ def online_run(sweep: Sweep, cell: Cell, root: Path, db: ResultsDB, *,
     except BaseException:
         db.finish(run_id, "FAILED")  # never a result; a retry reopens it from its checkpoint
         raise
+
+
+def recorded_for_others(sweep: Sweep, cell: Cell) -> bool:
+    """Whether another row of the sweep builds on this cell's algorithm at its density (DT on td3-lag)."""
+    return any(cell.algorithm in registry.algorithm_class(a).builds_on
+               and cell.density in sweep.densities_of(a) for a in sweep.algorithms)
+
+
+def recording_path(sweep: Sweep, cell: Cell, root: Path) -> Path:
+    """A cell's recorded online episodes, named by its config_hash: only the same run's are ever read."""
+    return Path(root) / "recordings" / f"{cell.name}-{run_identity(sweep, cell, root)[0]}.npz"
+
+
+def recordings(sweep: Sweep, cell: Cell, root: Path, log: Log) -> dict[str, list[Dataset]]:
+    """The recorded online episodes of the rows this cell's algorithm builds on (same density and seed),
+    where an intact recording exists; the method plays them itself otherwise, to the same numbers."""
+    out = {}
+    for base in registry.algorithm_class(cell.algorithm).builds_on:
+        if base not in sweep.algorithms:
+            continue
+        path = recording_path(sweep, Cell(base, cell.density, cell.seed), root)
+        if path.exists() and intact_or_aside(path, log, "playing it instead"):
+            out[base] = Dataset.load(path).split()
+            log(f"{cell.name}: {base}'s {len(out[base])} recorded online episodes, {path.name}")
+    return out
 
 
 def evaluate(sweep: Sweep, cell: Cell, algo: Algorithm) -> dict[str, float]:

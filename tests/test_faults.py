@@ -124,9 +124,7 @@ def test_corrupted_cached_models_are_said_moved_aside_and_rebuilt(tmp_path):
     assert "Traceback" not in again.stdout + again.stderr
     for model in models:
         assert f"{model}: corrupted, expected sha256" in again.stdout
-        assert (model.parent / f"{model.name}.corrupt").exists()
-        # rebuilt; the expert's (hover-oldest) only once a dataset must be collected again
-        assert model.exists() != model.name.startswith("hover-oldest-")
+        assert (model.parent / f"{model.name}.corrupt").exists() and model.exists()  # rebuilt
 
 
 @pytest.mark.parametrize("content, message", [

@@ -526,3 +526,23 @@ def test_one_pretraining_budget_for_every_drl_method(tmp_path):
     with pytest.raises(SweepError, match=r"config.sac-lag.pretrain_episodes: set the top-level"):
         load(tiny_sweep(tmp_path / "bad", algorithms=("sac-lag",),
                         extra="[config.sac-lag]\npretrain_episodes = 8\n"))
+
+
+def test_dt_reads_the_td3_lag_rows_recording_to_the_same_numbers_as_its_live_helper(tmp_path):
+    """The online-after stage's lever: the `td3-lag` run records its episodes; DT's run at the same density
+    and seed takes them instead of playing its helper, and logs what a live helper gives."""
+    extra = ("[config.td3-lag]\nnum_envs = 4\nhidden = 16\nwarmup_steps = 200\n"
+             "[config.dt]\npretrain_steps = 3\nd_model = 16\nlayers = 1\ncontext = 4\nbatch_size = 4\n"
+             "finetune_steps = 2\n")
+    histories = {}
+    for name, cells in (("replayed", ("td3-lag", "dt")), ("live", ("dt",))):
+        sweep, root, db = prepared(tmp_path / name, algorithms=("td3-lag", "dt"), episodes=4, extra=extra,
+                                   top="pretrain_episodes = 8")
+        lines: list[str] = []
+        for algorithm in cells:
+            pipeline.online_run(sweep, pipeline.Cell(algorithm, 4.0, 0), root, db, log=lines.append)
+        (run,) = [r for r in db.runs("tiny") if r.data.tags["algorithm"] == "dt"]
+        histories[name] = [db.history(run.info.run_id, k) for k in ("aoi", "loss", "helper_aoi")]
+        recorded = any("td3-lag's 4 recorded online episodes" in line for line in lines)
+        assert recorded == (name == "replayed")
+    assert histories["replayed"] == histories["live"]
