@@ -124,10 +124,14 @@ class Algorithm(abc.ABC):
     def restore(self, arrays: dict[str, np.ndarray], values: dict[str, Any]) -> None:
         """Inverse of `state`."""
 
-    def save(self, path: str | Path) -> str:
+    def save(self, path: str | Path, replay: bool = True) -> str:
+        """`replay=False` leaves out every replay buffer (arrays named `replay.*`, a helper's too): a
+        policy to deploy, a fraction of the size, that cannot learn on from where it was."""
         arrays, values = self.state()
+        if not replay:
+            arrays = {k: v for k, v in arrays.items() if not (k.startswith("replay.") or ".replay." in k)}
         meta = {"algorithm": self.name, "config": dataclasses.asdict(self.config), "seed": self.seed,
-                "values": values}
+                "values": values, "replay": replay}
         return save_arrays(path, arrays, meta)
 
     def resume(self, checkpoint: str | Path | None) -> Path | None:

@@ -286,7 +286,7 @@ def _finish(db: ResultsDB, run_id: str, sweep: Sweep, cell: Cell, rows: list[dic
     lines = [",".join(["episode", *keys])]
     lines += [",".join([str(j), *(repr(r.get(k, float("nan"))) for k in keys)]) for j, r in enumerate(rows)]
     (folder / "episodes.csv").write_text("\n".join(lines) + "\n")
-    algo.save(folder / "checkpoint.npz")  # the model as the online phase left it, before the evaluation
+    algo.save(folder / "checkpoint.npz", replay=False)  # the policy the online phase left, deployable
     files = [folder / "config.json", folder / "episodes.csv", folder / "checkpoint.npz",
              folder / "checkpoint.npz.json"]
     files += algo.artifacts(folder)  # e.g. APDT's attention in its last online episode

@@ -144,3 +144,21 @@ def test_convergence_rule_by_hand():
     assert not converged(evaluations([1.50, 1.65]), config)                  # 10 % apart
     assert not converged(evaluations([1.5, 1.5], violation=0.5), config)     # over budget too often
     assert not converged(evaluations([1.5]), config)                         # one evaluation only
+
+
+@pytest.mark.parametrize("name", ["td3-lag", "sac-lag"])
+def test_a_checkpoint_without_replay_deploys_the_same_policy_and_refuses_to_learn_on(name, tmp_path):
+    trained, _ = _train(name)
+    trained.save(tmp_path / "full.npz")
+    trained.save(tmp_path / "slim.npz", replay=False)
+    from apdt.checkpoint import load_arrays
+
+    assert any(k.startswith("replay.") for k in load_arrays(tmp_path / "full.npz")[0])
+    assert not any("replay." in k for k in load_arrays(tmp_path / "slim.npz")[0])
+    deployed = registry.make(name, tiny(name), scenario=SMALL, seed=0)
+    deployed.load(tmp_path / "slim.npz")
+    trained.learning = deployed.learning = False
+    assert run_episodes(SMALL, deployed, 2, seed=5) == run_episodes(SMALL, trained, 2, seed=5)
+    deployed.learning = True
+    with pytest.raises(RuntimeError, match="replay buffer is empty"):
+        run_episodes(SMALL, deployed, 1, seed=5)

@@ -18,9 +18,14 @@ class ReplayBuffer:
         self.done = np.zeros(capacity, np.float32)
         self.size = 0
         self.cursor = 0
+        self.dropped = False
+        """Restored from a checkpoint saved without its buffer: learning on would forget the past."""
 
     def add(self, obs, action, reward, cost, next_obs, done) -> None:
         """Add a batch of transitions (leading axis = envs), overwriting the oldest when full."""
+        if self.dropped:
+            raise RuntimeError("the replay buffer is empty: a checkpoint saved without it (a run's final "
+                               "artifact) deploys a policy with learning off; it cannot learn on")
         n = len(obs)
         rows = (self.cursor + np.arange(n)) % self.capacity
         self.obs[rows], self.action[rows], self.next_obs[rows] = obs, action, next_obs
@@ -39,6 +44,11 @@ class ReplayBuffer:
         return arrays
 
     def restore(self, arrays: dict[str, np.ndarray]) -> None:
+        """The saved transitions; none from a checkpoint saved without its buffer."""
+        if "replay.position" not in arrays:
+            self.size = self.cursor = 0
+            self.dropped = True
+            return
         self.size, self.cursor = (int(v) for v in arrays["replay.position"])
         for name in self.FIELDS:
             getattr(self, name)[: self.size] = arrays[f"replay.{name}"]
