@@ -11,9 +11,9 @@ from pathlib import Path
 from typing import Any
 
 from apdt import registry
-from apdt.checkpoint import config_hash, intact_or_aside, read_meta, sha256_file
-from apdt.datasets import Dataset, collect
-from apdt.pretrained import ModelSpec, model_sha256, pretrained_model
+from apdt.checkpoint import config_hash, intact_or_aside, read_meta, recorded_sha256, verify
+from apdt.datasets import collect
+from apdt.pretrained import ModelSpec, pretrained_model
 from apdt.scenario import Scenario
 
 Log = Callable[[str], None]
@@ -55,7 +55,7 @@ def expert_datasets(root: Path, preset: str, spec: ModelSpec, *, steps: int = 10
     model, summary = pretrained_model(spec, root, spec.training[0], log=log)
     if not missing:
         return paths
-    digest = model_sha256(model)
+    digest = recorded_sha256(model)  # verified by pretrained_model
     if summary:
         log(f"{spec.algorithm} expert {model.name}: " + ", ".join(f"{k} {v:.4g}" for k, v in summary.items()))
     for scenario, (name, path) in zip(spec.training, paths.items(), strict=True):
@@ -77,12 +77,11 @@ def expert_datasets(root: Path, preset: str, spec: ModelSpec, *, steps: int = 10
 
 
 def dataset_digests(paths: dict[str, Path]) -> dict[str, str]:
-    """SHA-256 of each dataset file, checked against its manifest (a corrupted file is refused)."""
-    out = {}
-    for name, path in paths.items():
-        Dataset.load(path)  # raises IntegrityError naming the path and both hashes
-        out[name] = sha256_file(path)
-    return out
+    """SHA-256 of each dataset file, checked against its manifest (a corrupted file is refused, naming the
+    path and both hashes); one pass over each file, none of it loaded."""
+    for path in paths.values():
+        verify(path)
+    return {name: recorded_sha256(path) for name, path in paths.items()}
 
 
 def expert_sha256(paths: dict[str, Path]) -> str:

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from apdt import registry
-from apdt.checkpoint import config_hash, intact_or_aside, recorded_sha256
+from apdt.checkpoint import config_hash, intact_or_aside
 from apdt.registry import PretrainSetup
 from apdt.scenario import Scenario
 from apdt.seeding import seed_everything
@@ -89,11 +89,6 @@ def pretrained_model(spec: ModelSpec, root: Path, scenario: Scenario, *,
     for partial in path.parent.glob(f"{path.stem}.partial*"):  # progress checkpoints, now superseded
         partial.unlink()
     return path, summary
-
-
-def model_sha256(path: Path) -> str:
-    """The content hash recorded with a model (which `pretrained_model` has just verified)."""
-    return recorded_sha256(path)
 
 
 class NonFiniteError(RuntimeError):

@@ -63,7 +63,12 @@ def check_cluster(uri: str, ray_address: str | None) -> None:
                          f"RAY_ADDRESS={ray_address!r}; point MLFLOW_TRACKING_URI at a tracking server")
 
 
-class ResultsUnavailableError(RuntimeError):
+class EnvironmentFaultError(RuntimeError):
+    """Something outside the suite (the DB, a tracking server, a cluster) cannot be used as it is; the
+    command line says the message in one line and exits 1."""
+
+
+class ResultsUnavailableError(EnvironmentFaultError):
     """The results DB cannot be used as it is (corrupt, empty, unreachable); the message says what to do."""
 
 

@@ -13,6 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
+from apdt.results import EnvironmentFaultError
+from apdt_bench.lock import FolderBusyError, writer_lock
+
 EXIT_USAGE = 2
 
 
@@ -29,20 +32,6 @@ class UsageError(ValueError):
 
 def results_dir(args: argparse.Namespace) -> Path:
     return Path(args.results or os.environ.get("APDT_RESULTS") or "results").resolve()
-
-
-@contextlib.contextmanager
-def writing(root: Path):
-    """The results folder's one-writer lock, or a one-line usage error naming the holder."""
-    from apdt_bench.lock import FolderBusyError, writer_lock
-
-    stack = contextlib.ExitStack()
-    try:
-        stack.enter_context(writer_lock(root))
-    except FolderBusyError as error:
-        raise UsageError(str(error)) from None
-    with stack:
-        yield
 
 
 def _simulate(args: argparse.Namespace) -> int:
@@ -162,7 +151,7 @@ def _collect(args: argparse.Namespace) -> int:
     except ValueError as error:
         raise UsageError(str(error)) from None
     root = results_dir(args)
-    with writing(root):
+    with writer_lock(root):
         expert_datasets(root, args.preset, spec, steps=args.expert_steps, noise=args.noise,
                         num_envs=args.num_envs)
     return 0
@@ -192,7 +181,7 @@ def _run_sweeps(names: list[str], root: Path, resume: bool, verbose: bool = Fals
     check_db(tracking_uri(root), reading=False)
     status = 0
     with contextlib.ExitStack() as stack:
-        stack.enter_context(writing(root))  # a second writer is refused before Ray starts
+        stack.enter_context(writer_lock(root))  # a second writer is refused before Ray starts
         stack.callback(shutdown_ray)  # and its temporary files
         with banners(root, verbose):
             init_ray(verbose)  # a cluster that refuses: one line, the folder left as it was
@@ -281,7 +270,7 @@ def _tune(args: argparse.Namespace) -> int:
     output = Path(args.output) if args.output else SWEEPS_DIR / "tuned" / f"{sweep.preset}.toml"
     root = results_dir(args)
     check_db(tracking_uri(root), reading=False)
-    with writing(root), contextlib.ExitStack() as stack:
+    with writer_lock(root), contextlib.ExitStack() as stack:
         stack.callback(shutdown_ray)
         run_tuning(sweep, raw, root, algorithms, args.trials, output,
                    log=lambda line: print(line, flush=True))
@@ -450,18 +439,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         args.policy = ["hover-oldest,fly-oldest,random"]
     try:
         return args.run(args)
-    except UsageError as error:
+    except (UsageError, FolderBusyError) as error:  # the lock's refusal: the user picks the folder
         print(f"apdt {args.verb}: error: {error}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
-    except Exception as error:  # the environment's faults (DB, cluster): one line, what to do
-        from apdt.results import ResultsUnavailableError
-        from sweeps.launcher import ClusterError
-
-        if not isinstance(error, ResultsUnavailableError | ClusterError):
-            raise
+    except EnvironmentFaultError as error:  # the DB, a server, a cluster: one line, what to do
         print(f"apdt {args.verb}: error: {error}", file=sys.stderr)
         return 1
 

@@ -27,7 +27,7 @@ from typing import Any
 
 from apdt import registry
 from apdt.checkpoint import IntegrityError
-from apdt.results import ResultsDB, add_stage_time, check_cluster, tracking_uri
+from apdt.results import EnvironmentFaultError, ResultsDB, add_stage_time, check_cluster, tracking_uri
 from sweeps import pipeline
 from sweeps.spec import Sweep, parse, register_plugins
 
@@ -149,14 +149,11 @@ def _grid(sweep: Sweep, stage: str) -> list[dict[str, Any]]:
             c for c in pretraining if not pipeline.needs_datasets(c["algorithm"]) and c != expert]
     if stage == "pretrain":
         return [c for c in pretraining if pipeline.needs_datasets(c["algorithm"])]
-    def after(algorithm: str) -> bool:
-        return any(b in sweep.algorithms for b in registry.algorithm_class(algorithm).builds_on)
-
     return [{"algorithm": a, "density": d, "seed": s} for a, d, s in sweep.cells()
-            if after(a) == (stage == "online-after")]
+            if bool(pipeline.recorded_bases(sweep, a)) == (stage == "online-after")]
 
 
-class ClusterError(RuntimeError):
+class ClusterError(EnvironmentFaultError):
     """The Ray cluster at RAY_ADDRESS refused the connection; the message says what to do."""
 
 
@@ -378,7 +375,7 @@ def _run_grid(sweep: Sweep, raw: dict[str, Any], root: Path, stage: str, grid: l
                 failure_config=tune.FailureConfig(max_failures=sweep.max_failures),
                 checkpoint_config=tune.CheckpointConfig(num_to_keep=1)))
     with banners(Path(root), verbose):
-        results = tuner.fit()  # the progress callback was given `say`, which writes where `log` did
+        results = tuner.fit()  # the progress callback writes through `_emit`, where `log` did
     errors = [str(r.config.get("cell")) + f": {type(r.error).__name__}: {_last_line(r.error)}"
               for r in results if r.error is not None]
     errors += [f"{r.config.get('cell')}: {r.metrics['non_finite']}"

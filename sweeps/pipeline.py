@@ -23,11 +23,11 @@ from typing import Any
 import numpy as np
 
 from apdt import pretrained, registry
-from apdt.checkpoint import config_hash, intact_or_aside
+from apdt.checkpoint import config_hash, intact_or_aside, recorded_sha256
 from apdt.datasets import Dataset, recorded, recorder
 from apdt.experts import dataset_digests, dataset_path, expert_datasets, expert_sha256, intact
 from apdt.metrics import evaluation_summary, run_summary
-from apdt.pretrained import ModelSpec, NonFiniteError, check_finite, model_sha256  # noqa: F401 (re-exported)
+from apdt.pretrained import ModelSpec, NonFiniteError, check_finite  # noqa: F401 (re-exported)
 from apdt.registry import Algorithm
 from apdt.results import PROTOCOL, ResultsDB, flatten_params, git_sha, package_versions
 from apdt.rollout import run_episodes
@@ -184,7 +184,7 @@ def online_run(sweep: Sweep, cell: Cell, root: Path, db: ResultsDB, *,
         log(f"{cell.name}: finished before as run {done}, not redone")
         return {**db.client.get_run(done).data.metrics, "skipped": 1.0}
     model, pre_summary = pretrained_model(sweep, cell.algorithm, cell.seed, root, log)
-    tags["pretrained_sha256"] = model_sha256(model)  # for td3-lag at the data seed: the expert's
+    tags["pretrained_sha256"] = recorded_sha256(model)  # verified; for td3-lag at the data seed: the expert's
     seed_everything(cell.seed)
     algo = _build(sweep, cell.algorithm, cell.seed, cell.density)
     if checkpoint_in is not None and (checkpoint_in / "progress.json").exists():
@@ -235,6 +235,12 @@ def online_run(sweep: Sweep, cell: Cell, root: Path, db: ResultsDB, *,
         raise
 
 
+def recorded_bases(sweep: Sweep, algorithm: str) -> list[str]:
+    """The rows of the sweep whose recorded episodes `algorithm` reads (DT: `td3-lag`, if it runs): its
+    cells run in the online-after stage."""
+    return [b for b in registry.algorithm_class(algorithm).builds_on if b in sweep.algorithms]
+
+
 def recorded_for_others(sweep: Sweep, cell: Cell) -> bool:
     """Whether another row of the sweep builds on this cell's algorithm at its density (DT on td3-lag)."""
     return any(cell.algorithm in registry.algorithm_class(a).builds_on
@@ -250,9 +256,7 @@ def recordings(sweep: Sweep, cell: Cell, root: Path, log: Log) -> dict[str, list
     """The recorded online episodes of the rows this cell's algorithm builds on (same density and seed),
     where an intact recording exists; the method plays them itself otherwise, to the same numbers."""
     out = {}
-    for base in registry.algorithm_class(cell.algorithm).builds_on:
-        if base not in sweep.algorithms:
-            continue
+    for base in recorded_bases(sweep, cell.algorithm):
         path = recording_path(sweep, Cell(base, cell.density, cell.seed), root)
         if path.exists() and intact_or_aside(path, log, "playing it instead"):
             out[base] = Dataset.load(path).split()

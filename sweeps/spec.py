@@ -264,7 +264,10 @@ def parse(raw: dict[str, Any], source: str = "<sweep>") -> Sweep:
     if budget is not None and not 1 <= budget <= MAX_EPISODES:
         raise SweepError(f"{where}.pretrain_episodes={budget}: must be in [1, {MAX_EPISODES}]")
     for name, values in config.items():
-        if "pretrain_episodes" in values and name in registry.names() and has_drl_budget(name):
+        if name not in known:
+            raise SweepError(f"{where}.config.{name}: unknown algorithm, choose from "
+                             f"{', '.join(sorted(known))}")
+        if "pretrain_episodes" in values and has_drl_budget(name):
             raise SweepError(f"{where}.config.{name}.pretrain_episodes: set the top-level pretrain_episodes "
                              "instead (one budget for every DRL method)")
     for name, spec in variants.items():
@@ -281,10 +284,6 @@ def parse(raw: dict[str, Any], source: str = "<sweep>") -> Sweep:
         checkpoint_every=_typed(raw, "checkpoint_every", int, where, 10),
         max_failures=_typed(raw, "max_failures", int, where, 2), plugins=plugins, variants=variants,
         eval_episodes=eval_episodes, pretrain_episodes=budget, tuned_at=tuned_at, source=source)
-    for name in config:
-        if name not in known:
-            raise SweepError(f"{where}.config.{name}: unknown algorithm, choose from "
-                             f"{', '.join(sorted(known))}")
     needed = {*registry.with_helpers(algorithms), data.expert, *config}
     for name in sorted(needed):  # every config builds, or the sweep does not start
         overrides = sweep.algorithm_config(name)
@@ -370,11 +369,12 @@ def _merged_config(raw: dict[str, Any], tuned: str | None, where: str
         path = SWEEPS_DIR / tuned
         if not path.is_file():
             raise SweepError(f"{where}.tuned={tuned!r}: no such file {path}")
+        text = path.read_text()
         try:
-            table = tomllib.loads(path.read_text())
+            table = tomllib.loads(text)
         except tomllib.TOMLDecodeError as error:
             raise SweepError(f"{where}.tuned: {path} is not valid TOML ({error})") from None
-        lines = [line for line in path.read_text().splitlines() if line.startswith(TUNED_AT)]
+        lines = [line for line in text.splitlines() if line.startswith(TUNED_AT)]
         tuned_at = lines[0][len(TUNED_AT):] if lines else "not stated"
         for name, values in table.items():
             if not isinstance(values, dict):
