@@ -9,6 +9,7 @@ come from (`sample_batch`, `prompt_batch`).
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -103,6 +104,7 @@ class DecisionAgent(Algorithm):
         self.progress: dict[str, Any] = {"step": 0, "losses": []}
         self.targets = {"return_per_user": -1.0, "cost_j": scenario.energy_budget_j}
         self.context = Window.empty(0, config.context, scenario.max_users)
+        self.finetune_wall_s = 0.0
 
     def build_model(self) -> DecisionModel:
         c = self.config
@@ -168,6 +170,22 @@ class DecisionAgent(Algorithm):
         self.optimizer.step()
         self.model.eval()  # acting never drops out
         return loss.item()
+
+    def finetune(self, pool: Dataset, steps: int,
+                 prompts: Callable[[int], Window | None] = lambda size: None) -> dict[str, float]:
+        """Online fine-tuning: `steps` gradient steps on windows of `pool` (each batch's prompts, if the
+        model takes them, from `prompts(batch_size)`, drawn after its windows); returns the mean loss and
+        adds the seconds taken to `finetune_wall_s`."""
+        start, losses = time.perf_counter(), []
+        for _ in range(steps):
+            batch = sample_windows(pool, self.rng, self.config.batch_size, self.config.context, self.scenario)
+            losses.append(self.gradient_step(batch, prompts(self.config.batch_size)))
+        self.finetune_wall_s += time.perf_counter() - start
+        return {"loss": float(np.mean(losses)) if losses else 0.0}
+
+    def online_summary(self) -> dict[str, float]:
+        """Seconds of online fine-tuning in this process (a resumed run counts from its resume)."""
+        return {"finetune_wall_s": self.finetune_wall_s} if self.finetune_wall_s else {}
 
     def loss(self, batch: Window, prompt: Window | None, groups: int = 1) -> torch.Tensor:
         """Mean squared error over the real slots only (padding contributes nothing), averaged within

@@ -22,7 +22,7 @@ from apdt.decision import DecisionAgent, SequenceConfig
 from apdt.model import STATE_ENCODERS
 from apdt.registry import Observation, PretrainSetup, Transition
 from apdt.scenario import Scenario
-from apdt.windows import Window, prompt_segments, sample_windows
+from apdt.windows import Window, prompt_segments
 
 PROMPT_SELECTIONS = ("uniform", "return")
 FINETUNE_EPISODES = 20
@@ -160,15 +160,12 @@ class APDT(DecisionAgent):
         if self.config.online_finetune_steps == 0:
             return {}
         self.own_episodes = (self.own_episodes + [episode])[-FINETUNE_EPISODES:]
-        pool = Dataset.concat(self.own_episodes)
-        losses = []
-        for _ in range(self.config.online_finetune_steps):
-            batch = sample_windows(pool, self.rng, self.config.batch_size, self.config.context, self.scenario)
-            prompt = None
-            if self.uses_prompt:
-                prompt = self.prompts_at(self.rng.integers(0, len(self.prompts), self.config.batch_size))
-            losses.append(self.gradient_step(batch, prompt))
-        return {"loss": float(np.mean(losses))}
+
+        def prompts(size: int) -> Window | None:
+            if not self.uses_prompt:
+                return None
+            return self.prompts_at(self.rng.integers(0, len(self.prompts), size))
+        return self.finetune(Dataset.concat(self.own_episodes), self.config.online_finetune_steps, prompts)
 
     # ------------------------------------------------------------------ interpretability
     def export_attention(self, path: str | Path, env: int = 0) -> str:

@@ -116,6 +116,11 @@ class Algorithm(abc.ABC):
         """Extra files a finished run keeps beside its checkpoint (e.g. APDT's attention weights)."""
         return []
 
+    def online_summary(self) -> dict[str, float]:
+        """What the online phase measured beyond the episodes, for the run's summary (DT: the seconds
+        spent fine-tuning, which the profile estimate scales by the fine-tuning steps)."""
+        return {}
+
     # ------------------------------------------------------------------ persistence
     def state(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         """Arrays and JSON-able values that `restore` needs; stateless methods keep the default."""

@@ -18,7 +18,6 @@ from apdt.datasets import Dataset, record
 from apdt.decision import DecisionAgent, SequenceConfig
 from apdt.registry import Algorithm, PretrainSetup
 from apdt.scenario import Scenario
-from apdt.windows import sample_windows
 
 
 @dataclass(frozen=True)
@@ -103,10 +102,5 @@ class DT(DecisionAgent):
             episode = record(self.helper, self.scenario, j + 1, self.seed, first_episode=j)[0][0]
         self.online_episode += 1
         self.helper_episodes = (self.helper_episodes + [episode])[-self.config.finetune_episodes:]
-        pool = Dataset.concat(self.helper_episodes)
-        losses = []
-        for _ in range(self.config.finetune_steps):
-            batch = sample_windows(pool, self.rng, self.config.batch_size, self.config.context, self.scenario)
-            losses.append(self.gradient_step(batch, None))
-        return {"loss": float(np.mean(losses)) if losses else 0.0,
+        return {**self.finetune(Dataset.concat(self.helper_episodes), self.config.finetune_steps),
                 "helper_aoi": float(-episode.rewards.mean())}

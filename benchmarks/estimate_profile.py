@@ -1,12 +1,15 @@
 """Wall time of a profile, measured or estimated from a measured one.
 
-Reads the trial times Ray Tune recorded for a finished sweep
-(`<results>/ray/<experiment>-<stage>/*/result.json`, `time_total_s` per trial), prints them per stage,
-and scales them to another sweep file: online runs by the number of episodes (and DT's fine-tuning
-steps), pre-training by the budget fields (`pretrain_episodes`, `pretrain_steps`, the larger ratio), the
-expert data trial (the expert's pre-training at the data seed, then the collection) by the larger of its
-training and collection ratios; densities between the measured ones are interpolated. The expert's own
-(algorithm, data seed) model is the data trial's, not trained again. The total assumes every core busy.
+Reads what Ray Tune recorded for each trial of a finished sweep (`<results>/ray/<experiment>-<stage>/*/
+result.json`: `time_total_s`, and the run's own clocks: `pretrain_wall_s`, `run_wall_s` for the online
+episodes, `finetune_wall_s` for the fine-tuning steps inside them), prints the measured times per stage,
+and scales them to another sweep file. A trial's fixed part (process start, loading, the evaluation
+episodes, artifacts: its time less the run's clocks) is kept; pre-training scales by the budget fields
+(`pretrain_episodes`, `pretrain_steps`, the larger ratio); the online episodes by their number, and the
+fine-tuning seconds in them also by the ratio of fine-tuning steps per episode; the expert data trial (the
+expert's pre-training at the data seed, then the collection) by the larger of its training and collection
+ratios. Densities between the measured ones are interpolated. The expert's own (algorithm, data seed)
+model is the data trial's, not trained again. The total assumes every core busy.
 Usage: python benchmarks/estimate_profile.py RESULTS [--sweep quick] [--to paper] [--cores 2]
 """
 
@@ -25,15 +28,34 @@ from sweeps.spec import Sweep, load
 BUDGETS = ("pretrain_episodes", "pretrain_steps")
 
 
-def trial_times(root: Path, experiment: str) -> dict[str, list[tuple[dict, float]]]:
-    """stage -> [(cell, seconds)] from Tune's result files."""
-    out: dict[str, list[tuple[dict, float]]] = defaultdict(list)
+def trial_results(root: Path, experiment: str) -> dict[str, list[dict]]:
+    """stage -> the last result line of each finished trial (its `config.cell`, `time_total_s` and the
+    run's summary) from Tune's result files."""
+    out: dict[str, list[dict]] = defaultdict(list)
     for stage in ("prepare", "pretrain", "online", "online-after"):
         for result in sorted((root / "ray" / f"{experiment}-{stage}").glob("*/result.json")):
             lines = [json.loads(line) for line in result.read_text().splitlines() if line.strip()]
             if lines and lines[-1].get("done"):
-                out[stage].append((lines[-1]["config"]["cell"], float(lines[-1]["time_total_s"])))
+                out[stage].append(lines[-1])
     return out
+
+
+def scaled_pretraining(result: dict, budget: float) -> float:
+    """A pre-training trial's seconds with its pre-training `budget` times as long."""
+    total, trained = float(result["time_total_s"]), float(result.get("pretrain_wall_s", 0.0))
+    return total - trained + trained * budget
+
+
+def scaled_online(result: dict, episodes: float, steps: float) -> tuple[float, bool]:
+    """An online trial's seconds with `episodes` times the episodes and `steps` times the fine-tuning
+    steps per episode, and whether that is an upper bound (no `finetune_wall_s` to tell the fine-tuning
+    apart: the whole episode is scaled by `steps`)."""
+    total, loop = float(result["time_total_s"]), float(result["run_wall_s"])
+    tuning = result.get("finetune_wall_s")
+    bound = tuning is None and steps > 1.0
+    if tuning is None:
+        tuning = loop if steps > 1.0 else 0.0
+    return total - loop + (loop - tuning) * episodes + float(tuning) * episodes * steps, bound
 
 
 def resolved(sweep: Sweep, name: str) -> dict:
@@ -56,43 +78,47 @@ def main() -> None:
     parser.add_argument("--cores", type=int, default=2)
     args = parser.parse_args()
     source, target = load(args.sweep), load(args.to)
-    times = trial_times(args.results.resolve(), source.experiment)
+    results = trial_results(args.results.resolve(), source.experiment)
     print(f"measured trial times of {source.experiment!r} (seconds, one core each)")
-    per_alg: dict[str, dict[float, list[float]]] = defaultdict(lambda: defaultdict(list))
-    pre: dict[str, list[float]] = defaultdict(list)
-    data: list[float] = []
-    for stage, rows in times.items():
-        for cell, seconds in rows:
-            if "data" in cell:
-                data.append(seconds)
-            elif "density" in cell:
-                per_alg[cell["algorithm"]][float(cell["density"])].append(seconds)
-            else:
-                pre[cell["algorithm"]].append(seconds)
-        print(f"  {stage:<9} {len(rows):>3} trials, {sum(s for _, s in rows):8.0f} s")
-    total_measured = sum(s for rows in times.values() for _, s in rows)
-    print(f"  all       {total_measured:8.0f} core-s = {total_measured / args.cores / 60:.1f} min on "
+    for stage, rows in results.items():
+        print(f"  {stage:<12} {len(rows):>3} trials, {sum(r['time_total_s'] for r in rows):8.0f} s")
+    total_measured = sum(r["time_total_s"] for rows in results.values() for r in rows)
+    print(f"  all          {total_measured:8.0f} core-s = {total_measured / args.cores / 60:.1f} min on "
           f"{args.cores} cores if every core is busy")
 
     d = target.data
     same_expert = d.expert == source.data.expert
     expert_ratio = max(d.expert_steps / source.data.expert_steps * len(d.users) / len(source.data.users),
                        ratio(source, target, d.expert) if same_expert else 1.0)
-    estimate = {"expert data": np.mean(data) * expert_ratio if data else 0.0}
-    for name in registry.with_helpers(target.algorithms):
-        budget = ratio(source, target, name)
-        trained = len([s for s in target.seeds if (name, s) != (d.expert, d.seed)])
-        estimate[f"pre-training {name}"] = (np.mean(pre[name]) * budget * trained
-                                            if pre.get(name) else 0.0)
-        measured = per_alg.get(name)
-        if not measured:
+    data: list[float] = []
+    pre: dict[str, list[float]] = defaultdict(list)
+    online: dict[str, dict[float, list[float]]] = defaultdict(lambda: defaultdict(list))
+    bounds: set[str] = set()
+    for result in (r for rows in results.values() for r in rows):
+        cell = result["config"]["cell"]
+        if "data" in cell:
+            data.append(float(result["time_total_s"]) * expert_ratio)
             continue
-        xs = sorted(measured)
-        per_run = [np.mean(measured[x]) for x in xs]
-        online = ratio(source, target, name, ("finetune_steps", "online_finetune_steps"))
-        scale = target.online_episodes / source.online_episodes * max(online, 1.0)
-        runs = [np.interp(rho, xs, per_run) * scale for rho in target.densities]
-        estimate[f"online {name}"] = sum(runs) * len(target.seeds)
+        name = cell["algorithm"]
+        if name not in target.algorithms and name not in registry.with_helpers(target.algorithms):
+            continue
+        if "density" not in cell:
+            pre[name].append(scaled_pretraining(result, ratio(source, target, name)))
+            continue
+        steps = ratio(source, target, name, ("finetune_steps", "online_finetune_steps"))
+        seconds, bound = scaled_online(result, target.online_episodes / source.online_episodes, steps)
+        online[name][float(cell["density"])].append(seconds)
+        if bound:
+            bounds.add(name)
+    estimate = {"expert data": np.mean(data) if data else 0.0}
+    for name in registry.with_helpers(target.algorithms):
+        trained = len([s for s in target.seeds if (name, s) != (d.expert, d.seed)])
+        estimate[f"pre-training {name}"] = np.mean(pre[name]) * trained if pre.get(name) else 0.0
+        if online.get(name):
+            xs = sorted(online[name])
+            per_run = [np.mean(online[name][x]) for x in xs]
+            runs = [np.interp(rho, xs, per_run) for rho in target.densities_of(name)]
+            estimate[f"online {name}"] = sum(runs) * len(target.seeds)
     total = sum(estimate.values())
     print(f"\nestimate for {target.experiment!r} ({len(target.algorithms)} methods x {len(target.densities)} "
           f"densities x {len(target.seeds)} seeds, {target.online_episodes} online episodes)")
@@ -100,6 +126,9 @@ def main() -> None:
         print(f"  {key:<26} {seconds / 3600:7.2f} core-h")
     print(f"  total                      {total / 3600:7.2f} core-h = {total / args.cores / 3600:.1f} h on "
           f"{args.cores} cores")
+    if bounds:
+        print(f"  (an upper bound for {', '.join(sorted(bounds))}: the measured runs do not say how much "
+              "of an episode was fine-tuning)")
 
 
 if __name__ == "__main__":

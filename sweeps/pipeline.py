@@ -281,7 +281,8 @@ def _finish(db: ResultsDB, run_id: str, sweep: Sweep, cell: Cell, rows: list[dic
         return np.array([r[key] for r in rows])
 
     summary = {**run_summary(column("aoi"), column("violation"), column("oldest_first_aoi")),
-               "run_wall_s": rows[-1]["wall_s"], **pre_summary}  # `wall_s` is per episode
+               "run_wall_s": rows[-1]["wall_s"], **pre_summary,  # `wall_s` is per episode
+               **algo.online_summary()}
     folder = Path(root) / "runs" / run_id
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "config.json").write_text(json.dumps(
