@@ -156,8 +156,11 @@ class DecisionAgent(Algorithm):
         return sample_windows(data, self.rng, size, self.config.context, scenario), None
 
     def gradient_step(self, batch: Window, prompt: Window | None, groups: int = 1) -> float:
-        """One AdamW step on the action MSE; dropout draws from the agent's own generator."""
-        self.model.train()
+        """One AdamW step on the action MSE; dropout draws from the agent's own generator. The model
+        drops out during the step and not after it (a loop of steps may switch it once around them)."""
+        switch = not self.model.training
+        if switch:
+            self.model.train()
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(int(torch.randint(0, 2**62, (1,), generator=self.torch_rng)))
             loss = self.loss(batch, prompt, groups)
@@ -168,7 +171,8 @@ class DecisionAgent(Algorithm):
             loss.backward()
         torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.config.grad_clip)
         self.optimizer.step()
-        self.model.eval()  # acting never drops out
+        if switch:
+            self.model.eval()  # acting never drops out
         return loss.item()
 
     def finetune(self, pool: Dataset, steps: int,
@@ -177,9 +181,14 @@ class DecisionAgent(Algorithm):
         model takes them, from `prompts(batch_size)`, drawn after its windows); returns the mean loss and
         adds the seconds taken to `finetune_wall_s`."""
         start, losses = time.perf_counter(), []
-        for _ in range(steps):
-            batch = sample_windows(pool, self.rng, self.config.batch_size, self.config.context, self.scenario)
-            losses.append(self.gradient_step(batch, prompts(self.config.batch_size)))
+        self.model.train()  # once for all the steps, not per step
+        try:
+            for _ in range(steps):
+                batch = sample_windows(pool, self.rng, self.config.batch_size, self.config.context,
+                                       self.scenario)
+                losses.append(self.gradient_step(batch, prompts(self.config.batch_size)))
+        finally:
+            self.model.eval()
         self.finetune_wall_s += time.perf_counter() - start
         return {"loss": float(np.mean(losses)) if losses else 0.0}
 
@@ -222,6 +231,11 @@ class DecisionAgent(Algorithm):
         self.to_go = np.stack([np.full(n, ret), np.full(n, cost)], axis=1)  # (E, 2): R-hat, C-hat in J
         self.slot = 0
         self.begin_prompts(n)
+        prompt = self.prompt_batch()
+        self.prompt_tokens: torch.Tensor | None = None  # the episode's prompt, embedded once for its slots
+        if prompt is not None and self.uses_prompt:
+            with torch.no_grad():
+                self.prompt_tokens = self.model.prompt_tokens(prompt)
 
     def begin_prompts(self, num_envs: int) -> None:
         """APDT draws each env's prompt here; DT has none."""
@@ -243,7 +257,7 @@ class DecisionAgent(Algorithm):
         c.padding[:, -1] = False
         c.actions[:, -1] = 0.0  # not yet chosen; causal masking keeps it from the prediction
         with torch.no_grad():
-            return self.model(c.to_torch(), self.prompt_batch())
+            return self.model(c.to_torch(), prompt_tokens=self.prompt_tokens)
 
     def take(self, output: ModelOutput) -> np.ndarray:
         """The last slot's action from the model's output; it enters the context."""

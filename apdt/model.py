@@ -172,14 +172,22 @@ class DecisionModel(nn.Module):
             return torch.cat([w.uav, w.users.flatten(2)], dim=2), None  # the zero-padded flat state
         return self.pool(w.uav, w.users, w.mask)
 
-    def forward(self, window: Window, prompt: Window | None = None) -> ModelOutput:
-        """`prompt` (B, K slots, never padded) is read only by a model built with a prompt."""
+    def prompt_tokens(self, prompt: Window) -> torch.Tensor:
+        """(B, n K, d): a prompt's tokens. An episode keeps its prompt, so acting embeds it once and
+        passes the tokens to every slot's `forward`."""
+        return self.embed_prompt(prompt, self.encode_state(prompt)[0])
+
+    def forward(self, window: Window, prompt: Window | None = None,
+                prompt_tokens: torch.Tensor | None = None) -> ModelOutput:
+        """`prompt` (B, K slots, never padded), or its `prompt_tokens`, is read only by a model built
+        with a prompt."""
         n = len(self.tokens)
         state, pooling = self.encode_state(window)
         tokens = self.embed(window, state)                                  # (B, n W, d)
         padding = window.padding.repeat_interleave(n, dim=1)                # (B, n W)
         if self.embed_prompt is not None and prompt is not None:
-            prompt_tokens = self.embed_prompt(prompt, self.encode_state(prompt)[0])  # (B, n K, d)
+            prompt_tokens = self.prompt_tokens(prompt)                      # (B, n K, d)
+        if self.embed_prompt is not None and prompt_tokens is not None:
             tokens = torch.cat([prompt_tokens, tokens], dim=1)
             padding = torch.cat([torch.zeros(prompt_tokens.shape[:2], dtype=torch.bool), padding], 1)
         hidden = self.transformer(self.ln(tokens), padding)                 # (B, n (K +) W, d)

@@ -39,17 +39,13 @@ class CausalSelfAttention(nn.Module):
         self.qkv = nn.Linear(config.d_model, 3 * config.d_model)
         self.proj = nn.Linear(config.d_model, config.d_model)
         self.dropout = config.dropout
-        causal = torch.tril(torch.ones(config.max_tokens, config.max_tokens, dtype=torch.bool))
-        self.register_buffer("causal", causal, persistent=False)
 
-    def forward(self, x: torch.Tensor, padding: torch.Tensor | None) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, allowed: torch.Tensor) -> torch.Tensor:
+        """x (B, L, d); allowed (B, 1, L, L): which keys each query attends to (`attention_mask`)."""
         b, length, d = x.shape
         q, k, v = self.qkv(x).split(d, dim=2)
         shape = (b, length, self.heads, d // self.heads)
         q, k, v = (t.view(shape).transpose(1, 2) for t in (q, k, v))  # (B, H, L, d_h)
-        allowed = self.causal[:length, :length].expand(b, 1, length, length)
-        if padding is not None:  # padded keys get no weight; a padded query still sees itself
-            allowed = allowed & ~padding[:, None, None, :] | torch.eye(length, dtype=torch.bool)
         out = F.scaled_dot_product_attention(q, k, v, attn_mask=allowed,
                                              dropout_p=self.dropout if self.training else 0.0)
         return self.proj(out.transpose(1, 2).reshape(b, length, d))
@@ -65,8 +61,8 @@ class Block(nn.Module):
                                  nn.Linear(4 * config.d_model, config.d_model))
         self.drop = nn.Dropout(config.dropout)
 
-    def forward(self, x: torch.Tensor, padding: torch.Tensor | None) -> torch.Tensor:
-        x = x + self.drop(self.attn(self.ln1(x), padding))
+    def forward(self, x: torch.Tensor, allowed: torch.Tensor) -> torch.Tensor:
+        x = x + self.drop(self.attn(self.ln1(x), allowed))
         return x + self.drop(self.mlp(self.ln2(x)))
 
 
@@ -79,15 +75,25 @@ class CausalTransformer(nn.Module):
         self.drop = nn.Dropout(config.dropout)
         self.blocks = nn.ModuleList(Block(config) for _ in range(config.layers))
         self.ln_f = nn.LayerNorm(config.d_model)
+        causal = torch.tril(torch.ones(config.max_tokens, config.max_tokens, dtype=torch.bool))
+        self.register_buffer("causal", causal, persistent=False)
 
     def forward(self, tokens: torch.Tensor, padding: torch.Tensor | None = None) -> torch.Tensor:
         if tokens.shape[1] > self.config.max_tokens:
             raise ValueError(f"sequence of {tokens.shape[1]} tokens exceeds "
                              f"max_tokens={self.config.max_tokens}")
         x = self.drop(tokens)
+        allowed = self.attention_mask(tokens.shape[0], tokens.shape[1], padding)  # once for every block
         for block in self.blocks:
-            x = block(x, padding)
+            x = block(x, allowed)
         return self.ln_f(x)
+
+    def attention_mask(self, batch: int, length: int, padding: torch.Tensor | None) -> torch.Tensor:
+        """(B, 1, L, L): causal, and padded keys get no weight; a padded query still sees itself."""
+        allowed = self.causal[:length, :length].expand(batch, 1, length, length)
+        if padding is None:
+            return allowed
+        return allowed & ~padding[:, None, None, :] | torch.eye(length, dtype=torch.bool)
 
     def flops_per_token(self, length: int) -> int:
         """Forward multiply-adds x 2 per token: the weights, plus attention over `length` tokens."""

@@ -1,5 +1,6 @@
 """DT and APDT: pre-training tokens/s and achieved FLOP/s beside a dense matmul peak measured in the same
-run, and the per-slot inference latency at deployment.
+run, and the per-slot inference latency at deployment, with APDT's prompt embedded once per episode
+against at every slot (the gain of that lever, measured in the same run).
 
     python benchmarks/bench_sequence.py [--seconds 5]
 
@@ -66,7 +67,10 @@ def training_rate(name: str, paths: dict[str, Path], seconds: float) -> tuple[fl
     return tokens * calls / elapsed, flops * calls / elapsed, seq
 
 
-def latency_ms(name: str, paths: dict[str, Path], slots: int = 200) -> float:
+def latency_ms(name: str, paths: dict[str, Path], slots: int = 200, prompt_every_slot: bool = False
+               ) -> float:
+    """Median milliseconds of one `act` (one env, full context). `prompt_every_slot` embeds APDT's
+    prompt again at every slot, as before the lever that embeds it once per episode (same outputs)."""
     algo = registry.make(name, {"pretrain_steps": 1}, scenario=TARGET, seed=0)
     from apdt.registry import PretrainSetup
     algo.pretrain(PretrainSetup((), seed=0, datasets=paths, log=lambda _: None))
@@ -79,6 +83,9 @@ def latency_ms(name: str, paths: dict[str, Path], slots: int = 200) -> float:
             obs = env.reset()
             algo.begin_episode(obs)
         start = time.perf_counter()
+        if prompt_every_slot and algo.prompt_tokens is not None:
+            with torch.no_grad():
+                algo.prompt_tokens = algo.model.prompt_tokens(algo.prompt_batch())
         action = algo.act(obs)
         times.append(time.perf_counter() - start)
         obs, reward, cost, _, _ = env.step(action)
@@ -102,6 +109,9 @@ def main() -> None:
             tokens_s, flops_s, seq = training_rate(name, paths, args.seconds)
             print(f"{name:<6}{seq:>12}{tokens_s:>12,.0f}{flops_s / 1e9:>10.2f}{flops_s / peak:>9.1%}"
                   f"{latency_ms(name, paths):>9.2f}")
+        once, every = latency_ms("apdt", paths), latency_ms("apdt", paths, prompt_every_slot=True)
+        print(f"apdt act: the episode's prompt embedded once {once:.2f} ms, at every slot {every:.2f} ms: "
+              f"gain {every / once:.2f}x (the same actions: tests/test_sequence_models.py)")
 
 
 if __name__ == "__main__":

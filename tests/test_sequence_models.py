@@ -143,6 +143,29 @@ def test_padded_users_leave_apdt_action_unchanged(datasets):
     np.testing.assert_allclose(algo.act(junk), first, rtol=1e-6)
 
 
+def test_an_episodes_prompt_embedded_once_gives_the_same_actions(datasets):
+    """Acting embeds the episode's prompt once (`prompt_tokens`); every slot's output must equal the
+    forward pass that embeds the prompt window itself, exactly."""
+    algo, _ = trained("apdt", datasets)
+    env = BatchedUavAoi(TARGET, 3, seed=5)
+    obs = env.reset()
+    algo.begin_episode(obs)
+    assert algo.prompt_tokens is not None
+    for _ in range(6):
+        output = algo.predict(obs)
+        with torch.no_grad():
+            reference = algo.model(algo.context.to_torch(), algo.prompt_batch())
+        assert torch.equal(output.actions, reference.actions)
+        assert torch.equal(output.pooling, reference.pooling)
+        action = algo.take(output)
+        next_obs, reward, cost, truncated, info = env.step(action)
+        algo.observe(Transition(obs, action, reward, cost, next_obs, truncated, info))
+        obs = next_obs
+    no_prompt, _ = trained("apdt", datasets, prompt=False)
+    no_prompt.begin_episode(env.reset())
+    assert no_prompt.prompt_tokens is None
+
+
 def test_the_paper_rows_have_the_scalar_head_and_the_pointer_is_a_variant():
     target = Scenario.preset("binding")
     for name in ("apdt", "dt"):
