@@ -3,21 +3,63 @@ instead of running DT's own helper (the same episodes, so the same numbers: chec
 
 Measures, in one run and at the default sizes (the paper profile's), the seconds per online episode of
 DT with its helper live, with the helper's episodes replayed from the row's recording, and without
-fine-tuning, and prints the ratios. Usage: python benchmarks/bench_dt_online.py [--episodes 6]
+fine-tuning, and prints the ratios; then DT's fine-tuning steps seed by seed against 5 seeds stacked
+into one model (the seed-batching lever, a prototype here).
+Usage: python benchmarks/bench_dt_online.py [--episodes 6]
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
 import time
 
 import torch
 
 from apdt import registry
-from apdt.datasets import record
+from apdt.datasets import Dataset, record
 from apdt.registry import PretrainSetup
 from apdt.rollout import run_episodes
 from apdt.scenario import Scenario
+from apdt.windows import Window, sample_windows
+
+
+def stacked_finetune_gain(pool: Dataset, target: Scenario, seeds: int = 5, steps: int = 20
+                          ) -> tuple[float, float]:
+    """(ms per seed-step) of DT's fine-tuning steps run seed by seed, and with `seeds` models stacked
+    into one (`torch.func`: vmap over the stacked parameters, one AdamW over them, no clipping, so
+    it does less than the real step): what batching the seeds of a (dt, density) would gain."""
+    agents = [registry.make("dt", None, scenario=target, seed=s) for s in range(seeds)]
+    for agent in agents:
+        agent.finetune(pool, 2)
+    start = time.perf_counter()
+    for agent in agents:
+        agent.finetune(pool, steps)
+    separate = (time.perf_counter() - start) / (steps * seeds)
+    params, buffers = torch.func.stack_module_state([a.model.train() for a in agents])
+    shell = copy.deepcopy(agents[0].model).to("meta")
+    names = list(Window.__dataclass_fields__)
+
+    def loss(p, b, *fields):
+        window = Window(**dict(zip(names, fields, strict=True)))
+        predicted = torch.func.functional_call(shell, (p, b), (window, None)).actions
+        real = (~window.padding).float()[..., None].expand_as(predicted)
+        return ((predicted - window.actions) ** 2 * real).sum() / real.sum()
+    gradients = torch.func.vmap(torch.func.grad(loss), in_dims=(0, 0) + (0,) * len(names),
+                                randomness="different")
+    optimizer = torch.optim.AdamW(list(params.values()), lr=1e-4, foreach=True)
+
+    def step():
+        batches = [sample_windows(pool, a.rng, a.config.batch_size, a.config.context, target) for a in agents]
+        grads = gradients(params, buffers, *(torch.stack([getattr(b, n) for b in batches]) for n in names))
+        for key, value in params.items():
+            value.grad = grads[key]
+        optimizer.step()
+    step()
+    start = time.perf_counter()
+    for _ in range(steps):
+        step()
+    return 1e3 * separate, 1e3 * (time.perf_counter() - start) / (steps * seeds)
 
 
 def main() -> None:
@@ -63,6 +105,9 @@ def main() -> None:
     print(f"  the td3-lag row's own online episode        {row_run:6.3f}   (recorded, paid for by that row)")
     print(f"shares of a live DT episode: own {own / live:.0%}, helper {(live - replayed) / live:.0%}, "
           f"fine-tuning {(replayed - own) / live:.0%}")
+    separate, stacked = stacked_finetune_gain(Dataset.concat(recorded), target)
+    print(f"fine-tuning, ms per seed and step: seed by seed {separate:.1f}, 5 seeds stacked "
+          f"(torch.func.vmap) {stacked:.1f}: gain {separate / stacked:.2f}x")
 
 
 if __name__ == "__main__":

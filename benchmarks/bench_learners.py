@@ -7,7 +7,9 @@
    per-tensor Adam, a Python loop over the target parameters), one thread for both.
 2. IPO's rollout: env-steps/s through the batched simulator with one batched policy call per slot,
    against a loop over gymnasium envs with one policy call per env.
-3. From the measured rates: the time of one pre-training and one online run at the budgets of
+3. TD3-Lag's update math with the 5 seeds of a profile stacked into one batched model, against the
+   real update: the gain the seed-batching lever could bring (a prototype here, not in the harness).
+4. From the measured rates: the time of one pre-training and one online run at the budgets of
    `sweeps/paper.toml` (the whole profile: `benchmarks/estimate_profile.py`).
 """
 
@@ -107,6 +109,68 @@ def reference_td3_update(seconds: float) -> float:
     return rate(one, seconds)
 
 
+class StackedMLP(torch.nn.Module):
+    """`seeds` independent MLPs as one: weights (S, in, out), inputs (S, B, in), one batched matrix
+    product per layer (`torch.baddbmm`) for all the seeds."""
+
+    def __init__(self, seeds: int, sizes: list[int]) -> None:
+        super().__init__()
+        pairs = list(zip(sizes[:-1], sizes[1:], strict=True))
+        self.weights = torch.nn.ParameterList(torch.nn.Parameter(torch.randn(seeds, a, b) / a**0.5)
+                                              for a, b in pairs)
+        self.biases = torch.nn.ParameterList(torch.nn.Parameter(torch.zeros(seeds, 1, b)) for _, b in pairs)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
+            x = torch.baddbmm(b, x, w)
+            x = torch.relu(x) if i < len(self.weights) - 1 else x
+        return x
+
+
+def stacked_td3_update(seeds: int, seconds: float) -> float:
+    """Seed-updates per second of TD3-Lag's update math with `seeds` parameter sets stacked (twin
+    reward critic and cost critic in one optimizer and one backward pass, the actor every second update,
+    one fused call for the targets), at td3-lag's default sizes: what training the seeds of one
+    (algorithm, density) side by side could gain. Not the numbers of separate runs to the bit: batched
+    and single matrix products round differently on this CPU (benchmarks/README.md)."""
+    dim, hidden, batch, s = 2 + 3 * 40, 128, 128, seeds
+    actor, q1, q2, qc = (StackedMLP(s, [d, hidden, hidden, out])
+                         for d, out in ((dim, 3), (dim + 3, 1), (dim + 3, 1), (dim + 3, 1)))
+    targets = [copy.deepcopy(m) for m in (actor, q1, q2, qc)]
+    critic_params = [*q1.parameters(), *q2.parameters(), *qc.parameters()]
+    critic_opt = torch.optim.Adam(critic_params, lr=1e-3, foreach=True)
+    actor_opt = torch.optim.Adam(actor.parameters(), lr=3e-4, foreach=True)
+    obs, act = torch.randn(s, batch, dim), torch.rand(s, batch, 3) * 2 - 1
+    rew, cost, nxt = torch.randn(s, batch, 1), torch.rand(s, batch, 1), torch.randn(s, batch, dim)
+    step = [0]
+    online = [p for m in (actor, q1, q2, qc) for p in m.parameters()]
+    target = [p for m in targets for p in m.parameters()]
+
+    def one():
+        at, q1t, q2t, qct = targets
+        with torch.no_grad():
+            na = (torch.tanh(at(nxt)) + (0.2 * torch.randn(s, batch, 3)).clamp(-0.5, 0.5)).clamp(-1, 1)
+            x_next = torch.cat([nxt, na], 2)
+            tr = rew + 0.9 * torch.min(q1t(x_next), q2t(x_next))
+            tc = cost + 0.9 * qct(x_next)
+        x = torch.cat([obs, act], 2)
+        per_seed = (((q1(x) - tr) ** 2).mean((1, 2)) + ((q2(x) - tr) ** 2).mean((1, 2))
+                    + ((qc(x) - tc) ** 2).mean((1, 2)))
+        critic_opt.zero_grad()
+        per_seed.sum().backward()  # seeds share no parameter: each gets its own loss's gradient
+        critic_opt.step()
+        step[0] += 1
+        if step[0] % 2 == 0:
+            xa = torch.cat([obs, torch.tanh(actor(obs))], 2)
+            loss_a = (-q1(xa) + qc(xa)).mean((1, 2)).sum()
+            actor_opt.zero_grad()
+            loss_a.backward()
+            actor_opt.step()
+            with torch.no_grad():
+                torch._foreach_lerp_(target, online, 0.005)
+    return rate(one, seconds) * s
+
+
 def ipo_rollout_rates(seconds: float) -> tuple[float, float]:
     algo = registry.make("ipo", scenario=TARGET, seed=0)
     algo.learning = False
@@ -160,6 +224,9 @@ def main() -> None:
         print(f"  {name:<9}{value:>10,.0f} /s")
     print(f"  {'plain TD3-Lag reference':<24}{reference:>8,.0f} /s   td3-lag / reference = "
           f"{updates['td3-lag'] / reference:.2f}x")
+    stacked = stacked_td3_update(5, args.seconds)
+    print(f"  {'TD3-Lag, 5 seeds stacked':<24}{stacked:>8,.0f} seed-updates/s   stacked / td3-lag = "
+          f"{stacked / updates['td3-lag']:.2f}x (the seed-batching lever, not yet in the harness)")
     batched, looped = ipo_rollout_rates(args.seconds)
     print(f"IPO rollout: batched {batched:,.0f} env-steps/s, gymnasium loop {looped:,.0f} env-steps/s, "
           f"ratio {batched / looped:.1f}x")
