@@ -10,7 +10,9 @@ fine-tuning seconds in them also by the ratio of fine-tuning steps per episode; 
 expert's pre-training at the data seed, then the collection) by the larger of its training and collection
 ratios. Densities between the measured ones are interpolated. The expert's own (algorithm, data seed)
 model is the data trial's, not trained again. The total assumes every core busy.
-Usage: python benchmarks/estimate_profile.py RESULTS [--sweep quick] [--to paper] [--cores 2]
+With `--against PAPER_RESULTS` each line also shows what the finished trials of a run of the target
+sweep measured. Usage: python benchmarks/estimate_profile.py RESULTS [--sweep quick] [--to paper]
+[--cores 2] [--against RESULTS2]
 """
 
 from __future__ import annotations
@@ -70,12 +72,31 @@ def ratio(source: Sweep, target: Sweep, name: str, fields=BUDGETS) -> float:
     return max(ratios, default=1.0)
 
 
+def item(cell: dict) -> str:
+    """The estimate's line a trial belongs to."""
+    if "data" in cell:
+        return "expert data"
+    return f"{'online' if 'density' in cell else 'pre-training'} {cell['algorithm']}"
+
+
+def measured_items(results: dict[str, list[dict]]) -> dict[str, tuple[float, int]]:
+    """line -> (seconds, trials) of the finished trials of a sweep of the target file."""
+    out: dict[str, tuple[float, int]] = {}
+    for result in (r for rows in results.values() for r in rows):
+        key = item(result["config"]["cell"])
+        seconds, count = out.get(key, (0.0, 0))
+        out[key] = (seconds + float(result["time_total_s"]), count + 1)
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("results", type=Path)
     parser.add_argument("--sweep", default="quick", help="the measured sweep file")
     parser.add_argument("--to", default="paper", help="the sweep file to estimate")
     parser.add_argument("--cores", type=int, default=2)
+    parser.add_argument("--against", type=Path, default=None,
+                        help="results of a run of the --to sweep: its measured trial times per line")
     args = parser.parse_args()
     source, target = load(args.sweep), load(args.to)
     results = trial_results(args.results.resolve(), source.experiment)
@@ -122,8 +143,15 @@ def main() -> None:
     total = sum(estimate.values())
     print(f"\nestimate for {target.experiment!r} ({len(target.algorithms)} methods x {len(target.densities)} "
           f"densities x {len(target.seeds)} seeds, {target.online_episodes} online episodes)")
+    against = measured_items(trial_results(args.against.resolve(), target.experiment)) if args.against else {}
+    if against:
+        print(f"  (beside each line: the finished trials of {args.against}, measured; a trial resumed "
+              "after an interruption counts from its resume)")
     for key, seconds in estimate.items():
-        print(f"  {key:<26} {seconds / 3600:7.2f} core-h")
+        measured = against.get(key)
+        extra = "" if measured is None else (f"   measured {measured[0] / 3600:6.2f} core-h in "
+                                             f"{measured[1]} trials")
+        print(f"  {key:<26} {seconds / 3600:7.2f} core-h{extra}")
     print(f"  total                      {total / 3600:7.2f} core-h = {total / args.cores / 3600:.1f} h on "
           f"{args.cores} cores")
     if bounds:
