@@ -12,6 +12,7 @@ import contextlib
 import json
 import os
 import shutil
+import threading
 import time
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
@@ -37,6 +38,38 @@ def add_stage_time(root: Path, experiment: str, stage: str, seconds: float) -> N
     tmp = Path(root) / "timings.json.tmp"
     tmp.write_text(json.dumps(times, indent=1, sort_keys=True))
     os.replace(tmp, Path(root) / "timings.json")
+
+
+class StageClock:
+    """A stage's wall time into `timings.json` while it runs (every `every` seconds, from a thread) and
+    when it ends, so that a driver killed mid-stage (SIGKILL: no `finally`) loses at most `every` seconds
+    of it and a resumed sweep adds the rest."""
+
+    def __init__(self, root: Path, experiment: str, stage: str, every: float = 60.0) -> None:
+        self.root, self.experiment, self.stage, self.every = Path(root), experiment, stage, every
+        self.lock = threading.Lock()
+        self.stop = threading.Event()
+
+    def _add(self) -> None:
+        with self.lock:
+            now = time.monotonic()
+            add_stage_time(self.root, self.experiment, self.stage, now - self.last)
+            self.last = now
+
+    def _tick(self) -> None:
+        while not self.stop.wait(self.every):
+            self._add()
+
+    def __enter__(self) -> StageClock:
+        self.last = time.monotonic()
+        self.thread = threading.Thread(target=self._tick, name=f"clock-{self.stage}", daemon=True)
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop.set()
+        self.thread.join()
+        self._add()
 
 
 RUN_TAGS = ("algorithm", "density", "seed", "profile", "git_sha", "config_hash", "dataset_sha256")

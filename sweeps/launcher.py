@@ -27,7 +27,7 @@ from typing import Any
 
 from apdt import registry
 from apdt.checkpoint import IntegrityError
-from apdt.results import EnvironmentFaultError, ResultsDB, add_stage_time, check_cluster, tracking_uri
+from apdt.results import EnvironmentFaultError, ResultsDB, StageClock, check_cluster, tracking_uri
 from sweeps import pipeline
 from sweeps.spec import Sweep, parse, register_plugins
 
@@ -313,11 +313,8 @@ def run_sweep(sweep: Sweep, raw: dict[str, Any], root: Path, resume: bool = Fals
         log("the corrupted files above are rebuilt by this sweep")
     failed: dict[str, list[str]] = {}
     for stage in STAGES:
-        start = time.monotonic()
-        try:
+        with StageClock(root, sweep.experiment, stage):  # an interrupted stage's time counts too
             errors = run_stage(sweep, raw, root, stage, resume, log, verbose)
-        finally:  # an interrupted stage's time counts too: a resumed sweep adds to it
-            add_stage_time(root, sweep.experiment, stage, time.monotonic() - start)
         if errors:
             failed[stage] = errors
             if stage in ("prepare", "pretrain"):  # a failed run leaves the others' inputs intact

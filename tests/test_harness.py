@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import time
 from pathlib import Path
 
 import numpy as np
@@ -327,6 +328,21 @@ def test_the_report_is_built_from_the_db_and_byte_identical_when_rebuilt(tmp_pat
     assert [line.split(",")[0] for line in claims[1:]] == ["C1", "C2", "C3", "C4", "C5a", "C5b", "C6", "C7",
                                                            "C8"]
     assert "no runs of apdt" in claims[1]
+
+
+def test_a_stage_clock_records_while_the_stage_runs_and_adds_on_resume(tmp_path):
+    """A driver killed mid-stage runs no `finally`: the clock has written the time so far already."""
+    from apdt.results import StageClock, stage_times
+
+    with StageClock(tmp_path, "tiny", "online", every=0.05):
+        time.sleep(0.3)
+        during = stage_times(tmp_path)["tiny"]["online"]  # what a SIGKILL here would leave
+        assert 0.15 <= during <= 0.3
+    first = stage_times(tmp_path)["tiny"]["online"]
+    assert 0.3 <= first < 1.0
+    with StageClock(tmp_path, "tiny", "online", every=10.0):  # the resumed call adds its own time
+        time.sleep(0.1)
+    assert first + 0.1 <= stage_times(tmp_path)["tiny"]["online"] < first + 1.0
 
 
 def test_publish_copies_the_tables_and_figures_with_provenance_and_refuses_another_protocol(tmp_path):
