@@ -61,9 +61,11 @@ class DT(DecisionAgent):
         return summary
 
     def state(self):
+        """DT, its fine-tuning pool and, while it plays its helper live, the helper (a replaying DT never
+        runs it: its checkpoints leave out the helper's ~190 MB replay buffer at the paper's sizes)."""
         arrays, values = super().state()
         values["helper"] = None
-        if self.helper is not None:
+        if self.helper is not None and self.replay is None:
             helper_arrays, values["helper"] = self.helper.state()
             values["helper_config"] = dataclasses.asdict(self.helper.config)
             arrays.update({f"helper.{k}": v for k, v in helper_arrays.items()})
@@ -91,13 +93,16 @@ class DT(DecisionAgent):
         that row's (tested)."""
         if not self.learning:
             return {}
-        if self.helper is None:
-            raise RuntimeError("dt: no TD3-Lag helper to fine-tune on: pre-train with "
-                               "PretrainSetup.models['td3-lag'] (that seed's td3-lag model) or set "
-                               "finetune_steps = 0")
         j = self.online_episode
-        if self.replay is not None and j < len(self.replay):
+        if self.replay is not None:  # the helper has not played: it could not take over from here
+            if j >= len(self.replay):
+                raise RuntimeError(f"dt: the td3-lag recording it replays has {len(self.replay)} episodes, "
+                                   f"online episode {j + 1} needs more (recordings are of whole runs)")
             episode = self.replay[j]
+        elif self.helper is None:
+            raise RuntimeError("dt: no TD3-Lag helper to fine-tune on: pre-train with "
+                               "PretrainSetup.models['td3-lag'] (that seed's td3-lag model), give it the "
+                               "td3-lag row's recording (use_recordings), or set finetune_steps = 0")
         else:
             episode = record(self.helper, self.scenario, j + 1, self.seed, first_episode=j)[0][0]
         self.online_episode += 1

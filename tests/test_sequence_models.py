@@ -88,6 +88,36 @@ def test_dt_replaying_the_td3_lag_rows_recorded_episodes_gives_the_live_numbers(
     assert run_episodes(TARGET, replayed, 3, seed=0) == live_rows
 
 
+def test_a_replaying_dt_checkpoints_without_its_helper_and_resumes_exactly(datasets, tmp_path):
+    """Replaying, DT never runs its helper, so its checkpoints leave the helper (and its replay buffer)
+    out; resumed with the recording again, the run continues number for number. Without the recording
+    it says so instead of playing a helper that never learnt along."""
+    recorded, _ = record(_loaded_td3(), TARGET, 3, seed=0)
+    uninterrupted, _ = trained("dt", datasets)
+    uninterrupted.replay = recorded
+    reference = run_episodes(TARGET, uninterrupted, 3, seed=0)
+    first, _ = trained("dt", datasets)
+    first.replay = recorded
+    run_episodes(TARGET, first, 2, seed=0)
+    first.save(tmp_path / "dt.npz")
+    arrays, _ = load_arrays(tmp_path / "dt.npz")
+    assert not any(k.startswith("helper.") for k in arrays)
+    resumed = registry.make("dt", TINY_DT, scenario=TARGET, seed=0)
+    resumed.load(tmp_path / "dt.npz")
+    assert resumed.helper is None
+    resumed.use_recordings({"td3-lag": recorded})
+    assert run_episodes(TARGET, resumed, 3, seed=0, first_episode=2) == reference[2:]
+    orphan = registry.make("dt", TINY_DT, scenario=TARGET, seed=0)
+    orphan.load(tmp_path / "dt.npz")
+    with pytest.raises(RuntimeError, match="no TD3-Lag helper"):
+        run_episodes(TARGET, orphan, 3, seed=0, first_episode=2)
+    short = registry.make("dt", TINY_DT, scenario=TARGET, seed=0)
+    short.load(tmp_path / "dt.npz")
+    short.use_recordings({"td3-lag": recorded[:2]})
+    with pytest.raises(RuntimeError, match="has 2 episodes"):
+        run_episodes(TARGET, short, 3, seed=0, first_episode=2)
+
+
 def _loaded_td3():
     td3 = registry.make("td3-lag", TINY_TD3, scenario=TARGET, seed=0)
     td3.load(td3_model(0))
