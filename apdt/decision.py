@@ -1,6 +1,7 @@
 """What DT and APDT share as agents: the offline pre-training loop on the expert datasets (Algorithm 1,
-offline), the deployment-time targets R-hat and C-hat and their decrement, and acting from a context
-window. The models are in apdt/model.py; the windows they read in apdt/windows.py.
+offline), the online fine-tuning loop (DT's protocol; APDT's variant), the deployment-time targets R-hat
+and C-hat and their decrement, and acting from a context window. The models are in apdt/model.py;
+the windows they read in apdt/windows.py.
 
 Subclasses say what a slot is made of (`state_encoder`, `cost_token`, `uses_prompt`) and where prompts
 come from (`sample_batch`, `prompt_batch`).
@@ -104,7 +105,8 @@ class DecisionAgent(Algorithm):
         self.progress: dict[str, Any] = {"step": 0, "losses": []}
         self.targets = {"return_per_user": -1.0, "cost_j": scenario.energy_budget_j}
         self.context = Window.empty(0, config.context, scenario.max_users)
-        self.finetune_wall_s = 0.0
+        self.finetune_seconds = 0.0
+        self.prompt_tokens: torch.Tensor | None = None  # the episode's prompt, embedded once for its slots
 
     def build_model(self) -> DecisionModel:
         c = self.config
@@ -161,25 +163,27 @@ class DecisionAgent(Algorithm):
         switch = not self.model.training
         if switch:
             self.model.train()
-        with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(int(torch.randint(0, 2**62, (1,), generator=self.torch_rng)))
-            loss = self.loss(batch, prompt, groups)
-            if not torch.isfinite(loss):
-                raise FloatingPointError(f"{self.name}: loss is {loss.item()} "
-                                         f"at step {self.progress['step']}")
-            self.optimizer.zero_grad()
-            loss.backward()
-        torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.config.grad_clip)
-        self.optimizer.step()
-        if switch:
-            self.model.eval()  # acting never drops out
+        try:
+            with torch.random.fork_rng(devices=[]):
+                torch.manual_seed(int(torch.randint(0, 2**62, (1,), generator=self.torch_rng)))
+                loss = self.loss(batch, prompt, groups)
+                if not torch.isfinite(loss):
+                    raise FloatingPointError(f"{self.name}: loss is {loss.item()} "
+                                             f"at step {self.progress['step']}")
+                self.optimizer.zero_grad()
+                loss.backward()
+            torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.config.grad_clip)
+            self.optimizer.step()
+        finally:
+            if switch:
+                self.model.eval()  # acting never drops out
         return loss.item()
 
     def finetune(self, pool: Dataset, steps: int,
                  prompts: Callable[[int], Window | None] = lambda size: None) -> dict[str, float]:
         """Online fine-tuning: `steps` gradient steps on windows of `pool` (each batch's prompts, if the
         model takes them, from `prompts(batch_size)`, drawn after its windows); returns the mean loss and
-        adds the seconds taken to `finetune_wall_s`."""
+        adds the seconds taken to its 'finetune' clock."""
         start, losses = time.perf_counter(), []
         self.model.train()  # once for all the steps, not per step
         try:
@@ -189,12 +193,12 @@ class DecisionAgent(Algorithm):
                 losses.append(self.gradient_step(batch, prompts(self.config.batch_size)))
         finally:
             self.model.eval()
-        self.finetune_wall_s += time.perf_counter() - start
+        self.finetune_seconds += time.perf_counter() - start
         return {"loss": float(np.mean(losses)) if losses else 0.0}
 
-    def online_summary(self) -> dict[str, float]:
-        """Seconds of online fine-tuning in this process (a resumed run counts from its resume)."""
-        return {"finetune_wall_s": self.finetune_wall_s} if self.finetune_wall_s else {}
+    def online_clocks(self) -> dict[str, float]:
+        """Seconds of online fine-tuning in this process, once it has fine-tuned."""
+        return {"finetune": self.finetune_seconds} if self.finetune_seconds else {}
 
     def loss(self, batch: Window, prompt: Window | None, groups: int = 1) -> torch.Tensor:
         """Mean squared error over the real slots only (padding contributes nothing), averaged within
@@ -232,7 +236,7 @@ class DecisionAgent(Algorithm):
         self.slot = 0
         self.begin_prompts(n)
         prompt = self.prompt_batch()
-        self.prompt_tokens: torch.Tensor | None = None  # the episode's prompt, embedded once for its slots
+        self.prompt_tokens = None  # parameters change only between episodes: embedded once per episode
         if prompt is not None and self.uses_prompt:
             with torch.no_grad():
                 self.prompt_tokens = self.model.prompt_tokens(prompt)

@@ -185,6 +185,8 @@ class DecisionModel(nn.Module):
         state, pooling = self.encode_state(window)
         tokens = self.embed(window, state)                                  # (B, n W, d)
         padding = window.padding.repeat_interleave(n, dim=1)                # (B, n W)
+        if prompt is not None and prompt_tokens is not None:
+            raise ValueError("DecisionModel: pass a prompt or its prompt_tokens, not both")
         if self.embed_prompt is not None and prompt is not None:
             prompt_tokens = self.prompt_tokens(prompt)                      # (B, n K, d)
         if self.embed_prompt is not None and prompt_tokens is not None:

@@ -116,9 +116,11 @@ class Algorithm(abc.ABC):
         """Extra files a finished run keeps beside its checkpoint (e.g. APDT's attention weights)."""
         return []
 
-    def online_summary(self) -> dict[str, float]:
-        """What the online phase measured beyond the episodes, for the run's summary (DT: the seconds
-        spent fine-tuning, which the profile estimate scales by the fine-tuning steps)."""
+    def online_clocks(self) -> dict[str, float]:
+        """Seconds this process has spent so far in named parts of the online phase (DT and APDT's
+        fine-tuning variant: 'finetune'). The harness logs each part's seconds per episode (`<part>_s`)
+        and their sum over the run (`<part>_wall_s`, a resumed run included), which
+        benchmarks/estimate_profile.py scales by that part's own budget."""
         return {}
 
     # ------------------------------------------------------------------ persistence

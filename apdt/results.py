@@ -43,12 +43,11 @@ def add_stage_time(root: Path, experiment: str, stage: str, seconds: float) -> N
 class StageClock:
     """A stage's wall time into `timings.json` while it runs (every `every` seconds, from a thread) and
     when it ends, so that a driver killed mid-stage (SIGKILL: no `finally`) loses at most `every` seconds
-    of it and a resumed sweep adds the rest."""
+    of it and a resumed sweep adds the rest. One `with` per instance."""
 
     def __init__(self, root: Path, experiment: str, stage: str, every: float = 60.0) -> None:
         self.root, self.experiment, self.stage, self.every = Path(root), experiment, stage, every
         self.lock = threading.Lock()
-        self.stop = threading.Event()
 
     def _add(self) -> None:
         with self.lock:
@@ -58,10 +57,14 @@ class StageClock:
 
     def _tick(self) -> None:
         while not self.stop.wait(self.every):
-            self._add()
+            try:
+                self._add()
+            except (OSError, ValueError):  # a full disk or a damaged file: the stage's end tries again
+                continue
 
     def __enter__(self) -> StageClock:
         self.last = time.monotonic()
+        self.stop = threading.Event()
         self.thread = threading.Thread(target=self._tick, name=f"clock-{self.stage}", daemon=True)
         self.thread.start()
         return self

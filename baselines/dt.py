@@ -102,7 +102,9 @@ class DT(DecisionAgent):
         elif self.helper is None:
             raise RuntimeError("dt: no TD3-Lag helper to fine-tune on: pre-train with "
                                "PretrainSetup.models['td3-lag'] (that seed's td3-lag model), give it the "
-                               "td3-lag row's recording (use_recordings), or set finetune_steps = 0")
+                               "td3-lag row's recording (use_recordings), or set finetune_steps = 0 (a run "
+                               "resumed from a replaying checkpoint whose recording is gone: run the sweep "
+                               "again without --resume)")
         else:
             episode = record(self.helper, self.scenario, j + 1, self.seed, first_episode=j)[0][0]
         self.online_episode += 1

@@ -31,15 +31,30 @@ BUDGETS = ("pretrain_episodes", "pretrain_steps")
 
 
 def trial_results(root: Path, experiment: str) -> dict[str, list[dict]]:
-    """stage -> the last result line of each finished trial (its `config.cell`, `time_total_s` and the
-    run's summary) from Tune's result files."""
+    """stage -> the last result line of each cell's latest finished trial (its `config.cell`,
+    `time_total_s` and the run's summary) from Tune's result files. Left out: trials that did no work of
+    their own (a run finished before, a model taken from the cache: their clocks are the first trial's)
+    and failed runs (`non_finite`)."""
     out: dict[str, list[dict]] = defaultdict(list)
     for stage in ("prepare", "pretrain", "online", "online-after"):
-        for result in sorted((root / "ray" / f"{experiment}-{stage}").glob("*/result.json")):
+        latest: dict[str, dict] = {}
+        for result in (root / "ray" / f"{experiment}-{stage}").glob("*/result.json"):
             lines = [json.loads(line) for line in result.read_text().splitlines() if line.strip()]
-            if lines and lines[-1].get("done"):
-                out[stage].append(lines[-1])
+            if lines and lines[-1].get("done") and did_work(lines[-1]):
+                key = json.dumps(lines[-1]["config"]["cell"], sort_keys=True)
+                if key not in latest or lines[-1]["timestamp"] > latest[key]["timestamp"]:
+                    latest[key] = lines[-1]
+        out[stage] = [latest[k] for k in sorted(latest)]
     return out
+
+
+def did_work(result: dict) -> bool:
+    """Whether a finished trial measured its own work: not a failed run, not a skipped one, and not
+    one whose run clocks exceed its own time (a cached model's or an earlier run's summary)."""
+    if "non_finite" in result or result.get("skipped"):
+        return False
+    clock = float(result.get("run_wall_s", result.get("pretrain_wall_s", 0.0)))
+    return clock <= float(result["time_total_s"])
 
 
 def scaled_pretraining(result: dict, budget: float) -> float:
@@ -50,11 +65,11 @@ def scaled_pretraining(result: dict, budget: float) -> float:
 
 def scaled_online(result: dict, episodes: float, steps: float) -> tuple[float, bool]:
     """An online trial's seconds with `episodes` times the episodes and `steps` times the fine-tuning
-    steps per episode, and whether that is an upper bound (no `finetune_wall_s` to tell the fine-tuning
-    apart: the whole episode is scaled by `steps`)."""
+    steps per episode, and whether that is a bound rather than an estimate (no `finetune_wall_s` to
+    tell the fine-tuning apart: the whole episode is scaled by the larger of `steps` and 1)."""
     total, loop = float(result["time_total_s"]), float(result["run_wall_s"])
     tuning = result.get("finetune_wall_s")
-    bound = tuning is None and steps > 1.0
+    bound = tuning is None and steps != 1.0
     if tuning is None:
         tuning = loop if steps > 1.0 else 0.0
     return total - loop + (loop - tuning) * episodes + float(tuning) * episodes * steps, bound
@@ -67,8 +82,10 @@ def resolved(sweep: Sweep, name: str) -> dict:
 
 
 def ratio(source: Sweep, target: Sweep, name: str, fields=BUDGETS) -> float:
+    """The largest target / source ratio of `fields`; infinite where the source has 0 of a field the
+    target uses (nothing measured to scale)."""
     a, b = resolved(source, name), resolved(target, name)
-    ratios = [b[f] / a[f] for f in fields if f in a and a[f]]
+    ratios = [b[f] / a[f] if a[f] else (float("inf") if b[f] else 1.0) for f in fields if f in a]
     return max(ratios, default=1.0)
 
 
@@ -82,7 +99,7 @@ def item(cell: dict) -> str:
 def measured_items(results: dict[str, list[dict]]) -> dict[str, tuple[float, int]]:
     """line -> (seconds, trials) of the finished trials of a sweep of the target file."""
     out: dict[str, tuple[float, int]] = {}
-    for result in (r for rows in results.values() for r in rows):
+    for result in (r for rows in results.values() for r in rows):  # `trial_results`: real work only
         key = item(result["config"]["cell"])
         seconds, count = out.get(key, (0.0, 0))
         out[key] = (seconds + float(result["time_total_s"]), count + 1)
@@ -115,18 +132,22 @@ def main() -> None:
     pre: dict[str, list[float]] = defaultdict(list)
     online: dict[str, dict[float, list[float]]] = defaultdict(lambda: defaultdict(list))
     bounds: set[str] = set()
+    unknown: set[str] = set()
     for result in (r for rows in results.values() for r in rows):
         cell = result["config"]["cell"]
         if "data" in cell:
             data.append(float(result["time_total_s"]) * expert_ratio)
             continue
         name = cell["algorithm"]
-        if name not in target.algorithms and name not in registry.with_helpers(target.algorithms):
+        if name not in registry.with_helpers(target.algorithms):
             continue
         if "density" not in cell:
             pre[name].append(scaled_pretraining(result, ratio(source, target, name)))
             continue
         steps = ratio(source, target, name, ("finetune_steps", "online_finetune_steps"))
+        if steps == float("inf"):
+            unknown.add(name)
+            steps = 1.0
         seconds, bound = scaled_online(result, target.online_episodes / source.online_episodes, steps)
         online[name][float(cell["density"])].append(seconds)
         if bound:
@@ -155,8 +176,14 @@ def main() -> None:
     print(f"  total                      {total / 3600:7.2f} core-h = {total / args.cores / 3600:.1f} h on "
           f"{args.cores} cores")
     if bounds:
-        print(f"  (an upper bound for {', '.join(sorted(bounds))}: the measured runs do not say how much "
-              "of an episode was fine-tuning)")
+        print(f"  (a bound, not an estimate, for {', '.join(sorted(bounds))}: the measured runs do not say "
+              "how much of an episode was fine-tuning)")
+    if unknown:
+        print(f"  (left out: the fine-tuning of {', '.join(sorted(unknown))}, which the measured sweep "
+              "switched off)")
+    if source.eval_episodes != target.eval_episodes:
+        print(f"  (the evaluation episodes, {source.eval_episodes} measured and {target.eval_episodes} "
+              "estimated, are counted as measured: part of each trial's fixed part)")
 
 
 if __name__ == "__main__":

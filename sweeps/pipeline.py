@@ -201,11 +201,15 @@ def online_run(sweep: Sweep, cell: Cell, root: Path, db: ResultsDB, *,
         logged.update(range(len(progress.rows)))
         pending: list[tuple[int, dict[str, float]]] = []
         start = time.perf_counter() - (progress.rows[-1]["wall_s"] if progress.rows else 0.0)
+        clocks = algo.online_clocks()  # what the method's clocks read before this episode
 
         def on_episode(j: int, row: dict[str, float]) -> None:
             row = {k: float(v) for k, v in row.items() if k != "env_seed"}
             check_finite(row, f"{cell.name} episode {j}")
             row["wall_s"] = time.perf_counter() - start
+            for part, seconds in algo.online_clocks().items():  # e.g. DT's fine-tuning after episode j
+                row[f"{CLOCK}{part}_s"] = seconds - clocks.get(part, 0.0)
+                clocks[part] = seconds
             progress.rows.append(row)
             pending.append((j, row))
             log(f"{cell.name} episode {j + 1}/{sweep.online_episodes}: aoi {row['aoi']:.3f} "
@@ -275,6 +279,17 @@ def evaluate(sweep: Sweep, cell: Cell, algo: Algorithm) -> dict[str, float]:
     return evaluation_summary(rows)
 
 
+CLOCK = "clock_"
+"""Per-episode keys `clock_<part>_s`: the seconds a clocked part of the online phase took after that
+episode (`Algorithm.online_clocks`, e.g. DT's fine-tuning)."""
+
+
+def clock_sums(rows: list[dict[str, float]]) -> dict[str, float]:
+    """`<part>_wall_s`: each clocked part's seconds summed over the run's episodes (a resume included)."""
+    keys = sorted({k for r in rows for k in r if k.startswith(CLOCK)})
+    return {f"{k[len(CLOCK):-2]}_wall_s": float(sum(r.get(k, 0.0) for r in rows)) for k in keys}
+
+
 def _finish(db: ResultsDB, run_id: str, sweep: Sweep, cell: Cell, rows: list[dict[str, float]],
             pre_summary: dict[str, float], algo: Algorithm, root: Path) -> dict[str, float]:
     def column(key: str) -> np.ndarray:
@@ -282,7 +297,7 @@ def _finish(db: ResultsDB, run_id: str, sweep: Sweep, cell: Cell, rows: list[dic
 
     summary = {**run_summary(column("aoi"), column("violation"), column("oldest_first_aoi")),
                "run_wall_s": rows[-1]["wall_s"], **pre_summary,  # `wall_s` is per episode
-               **algo.online_summary()}
+               **clock_sums(rows)}
     folder = Path(root) / "runs" / run_id
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "config.json").write_text(json.dumps(

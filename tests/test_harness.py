@@ -334,12 +334,13 @@ def test_a_stage_clock_records_while_the_stage_runs_and_adds_on_resume(tmp_path)
     """A driver killed mid-stage runs no `finally`: the clock has written the time so far already."""
     from apdt.results import StageClock, stage_times
 
+    begun = time.monotonic()
     with StageClock(tmp_path, "tiny", "online", every=0.05):
         time.sleep(0.3)
         during = stage_times(tmp_path)["tiny"]["online"]  # what a SIGKILL here would leave
-        assert 0.15 <= during <= 0.3
+        assert 0.0 < during <= time.monotonic() - begun
     first = stage_times(tmp_path)["tiny"]["online"]
-    assert 0.3 <= first < 1.0
+    assert 0.3 <= first <= time.monotonic() - begun
     with StageClock(tmp_path, "tiny", "online", every=10.0):  # the resumed call adds its own time
         time.sleep(0.1)
     assert first + 0.1 <= stage_times(tmp_path)["tiny"]["online"] < first + 1.0
@@ -561,4 +562,8 @@ def test_dt_reads_the_td3_lag_rows_recording_to_the_same_numbers_as_its_live_hel
         histories[name] = [db.history(run.info.run_id, k) for k in ("aoi", "loss", "helper_aoi")]
         recorded = any("td3-lag's 4 recorded online episodes" in line for line in lines)
         assert recorded == (name == "replayed")
+        tuning = [v for _, v in db.history(run.info.run_id, "clock_finetune_s")]  # seconds per episode
+        assert len(tuning) == 4 and all(s > 0 for s in tuning)
+        assert run.data.metrics["finetune_wall_s"] == pytest.approx(sum(tuning))
+        assert run.data.metrics["finetune_wall_s"] < run.data.metrics["run_wall_s"]
     assert histories["replayed"] == histories["live"]

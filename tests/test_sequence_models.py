@@ -118,6 +118,20 @@ def test_a_replaying_dt_checkpoints_without_its_helper_and_resumes_exactly(datas
         run_episodes(TARGET, short, 3, seed=0, first_episode=2)
 
 
+@pytest.mark.parametrize("name, overrides", [("dt", {}), ("apdt", {"online_finetune_steps": 2})])
+def test_online_fine_tuning_is_clocked_and_leaves_the_model_acting(name, overrides, datasets):
+    """After the fine-tuning steps the model is back in eval mode (acting never drops out) and the
+    'finetune' clock has counted them; a model that does not fine-tune reports no clock."""
+    algo, _ = trained(name, datasets, **overrides)
+    assert algo.online_clocks() == {}
+    run_episodes(TARGET, algo, 2, seed=0)
+    assert not algo.model.training
+    assert algo.online_clocks()["finetune"] > 0
+    plain, _ = trained("apdt", datasets)
+    run_episodes(TARGET, plain, 1, seed=0)
+    assert plain.online_clocks() == {}
+
+
 def _loaded_td3():
     td3 = registry.make("td3-lag", TINY_TD3, scenario=TARGET, seed=0)
     td3.load(td3_model(0))
