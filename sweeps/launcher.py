@@ -341,6 +341,10 @@ def run_stage(sweep: Sweep, raw: dict[str, Any], root: Path, stage: str, resume:
         del _SINKS[key]
 
 
+LOST_CHECKPOINT = "does not exist on storage anymore"
+"""What Ray Tune says when a restored trial's recorded checkpoint is missing."""
+
+
 def _run_grid(sweep: Sweep, raw: dict[str, Any], root: Path, stage: str, grid: list[dict[str, Any]],
               resume: bool, key: int, verbose: bool) -> list[str]:
     from ray import tune
@@ -355,7 +359,8 @@ def _run_grid(sweep: Sweep, raw: dict[str, Any], root: Path, stage: str, grid: l
     path = storage / name
     fingerprint = storage / f"{name}.sweep.json"  # what the stored Tune experiment was started with
     same = fingerprint.exists() and json.loads(fingerprint.read_text()) == json.loads(json.dumps(raw))
-    if resume and same and tune.Tuner.can_restore(str(path)):
+    restored = resume and same and tune.Tuner.can_restore(str(path))
+    if restored:
         tuner = tune.Tuner.restore(str(path), trainable, resume_errored=True)
     else:  # a fresh grid (a changed sweep file too); FINISHED runs of unchanged cells are skipped
         storage.mkdir(parents=True, exist_ok=True)
@@ -382,6 +387,12 @@ def _run_grid(sweep: Sweep, raw: dict[str, Any], root: Path, stage: str, grid: l
         log(f"[{stage}] interrupted with {len(unfinished)} trial(s) unfinished; "
             "continue with `apdt sweep FILE --resume`")
         raise KeyboardInterrupt
+    lost = [line for line in errors if LOST_CHECKPOINT in line]
+    if restored and lost:  # Tune's state named a checkpoint a SIGKILL left unwritten or half-replaced
+        log(f"[{stage}] {len(lost)} trial(s) could not be restored: their last checkpoint is gone (the "
+            "sweep was killed while Ray replaced it); the stage runs again as a fresh grid, finished "
+            "runs kept")
+        return _run_grid(sweep, raw, root, stage, grid, False, key, verbose)
     log(f"[{stage}] {len(results) - len(errors)} of {len(results)} trial(s) done"
         + (f", {len(errors)} failed" if errors else ""))
     for line in errors:

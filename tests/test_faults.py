@@ -4,6 +4,7 @@ cached models, bad sweep files and an unusable results DB. Each runs the real `a
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import sqlite3
 import subprocess
@@ -67,10 +68,12 @@ def test_a_second_writer_is_refused_in_one_line_and_no_run_doubles(tmp_path):
     assert set(finished_steps(ResultsDB.at(root), "tiny")) == {"slow-rho4-s0", "hover-oldest-rho4-s0"}
 
 
-def test_kill_9_mid_sweep_then_resume_matches_an_uninterrupted_sweep(tmp_path):
+@pytest.mark.parametrize("checkpoint_lost", [False, True])
+def test_kill_9_mid_sweep_then_resume_matches_an_uninterrupted_sweep(tmp_path, checkpoint_lost):
     """SIGKILL of the whole process group while a learning td3-lag run is halfway: the same command again
     marks the stale run, finishes every cell once with each step logged once, and td3-lag's history is
-    the uninterrupted sweep's."""
+    the uninterrupted sweep's. Also when the kill left Tune's state naming a checkpoint that is gone (it
+    struck while Ray replaced one): the stage then runs again as a fresh grid."""
     def sweep_file(folder: Path) -> Path:
         path = tiny_sweep(folder, algorithms=("hover-oldest", "td3-lag"), episodes=40, extra=TD3,
                           top="pretrain_episodes = 8")
@@ -91,10 +94,17 @@ def test_kill_9_mid_sweep_then_resume_matches_an_uninterrupted_sweep(tmp_path):
     first.wait(timeout=60)
     db = ResultsDB.at(root)
     assert [r.info.run_name for r in db.runs("tiny", "RUNNING")] == ["td3-lag-rho4-s0"], "killed too late"
+    if checkpoint_lost:
+        lost = [p for p in (root / "ray" / "tiny-online").glob("*/checkpoint_*") if p.is_dir()]
+        assert lost
+        for folder in lost:
+            shutil.rmtree(folder)
     again = subprocess.run(command(root, "sweep", str(path), "--resume"), env=environment(),
                            capture_output=True, text=True, timeout=300)
     assert again.returncode == 0, again.stdout[-2000:] + again.stderr[-2000:]
     assert "1 run(s) left RUNNING by an interrupted sweep marked KILLED" in again.stdout
+    if checkpoint_lost:
+        assert "their last checkpoint is gone" in again.stdout
     steps = finished_steps(db, "tiny")  # fails on a cell FINISHED twice
     assert steps == {"hover-oldest-rho4-s0": list(range(40)), "td3-lag-rho4-s0": list(range(40))}
     assert db.runs("tiny", "RUNNING") == []
