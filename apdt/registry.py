@@ -116,6 +116,11 @@ class Algorithm(abc.ABC):
         """Extra files a finished run keeps beside its checkpoint (e.g. APDT's attention weights)."""
         return []
 
+    def begin_online(self) -> None:
+        """Called by the harness once the online phase's starting state (the pre-trained model) is
+        loaded, before any checkpoint is restored or saved: a learner marks its replay buffer, so that
+        online checkpoints hold only what the run adds (and need that model to be restored)."""
+
     def online_clocks(self) -> dict[str, float]:
         """Seconds this process has spent so far in named parts of the online phase (DT and APDT's
         fine-tuning variant: 'finetune'). The harness logs each part's seconds per episode (`<part>_s`)

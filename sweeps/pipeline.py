@@ -187,12 +187,13 @@ def online_run(sweep: Sweep, cell: Cell, root: Path, db: ResultsDB, *,
     tags["pretrained_sha256"] = recorded_sha256(model)  # verified; for td3-lag at the data seed: the expert's
     seed_everything(cell.seed)
     algo = _build(sweep, cell.algorithm, cell.seed, cell.density)
+    algo.load(model)  # a resumed run too: its checkpoint holds only what the online phase added to it
+    algo.begin_online()
     if checkpoint_in is not None and (checkpoint_in / "progress.json").exists():
         progress = Progress.load(checkpoint_in, algo)
         db.reopen(progress.run_id)
         log(f"{cell.name}: resumed at episode {len(progress.rows)} of run {progress.run_id}")
     else:
-        algo.load(model)
         progress = Progress(db.start_run(sweep.experiment, cell.name, tags, params), [])
     run_id = progress.run_id
     try:

@@ -72,6 +72,40 @@ def test_replay_buffer_wraps_and_round_trips():
     assert (other.size, other.cursor) == (3, 1)
 
 
+def test_a_marked_buffer_checkpoints_only_what_was_added_and_restores_onto_its_base():
+    """Capacity 4, a base of 3 transitions (rewards 0, 1, 2; cursor 3), marked; then 2 added (rewards 10,
+    11) land at rows 3 and 0: the checkpoint holds just those 2, and a buffer holding the base (marked)
+    becomes the original exactly. Without the base the checkpoint is refused; once the run has added a
+    whole capacity the checkpoint is whole again."""
+    def add(buf, *rewards):
+        n = len(rewards)
+        buf.add(np.array(rewards, float)[:, None], np.zeros((n, 1)), np.array(rewards, float), np.zeros(n),
+                np.zeros((n, 1)), np.zeros(n))
+
+    def based():
+        buf = ReplayBuffer(capacity=4, obs_dim=1, act_dim=1)
+        add(buf, 0, 1, 2)
+        buf.mark()
+        return buf
+    buf = based()
+    add(buf, 10, 11)
+    assert list(buf.reward) == [11.0, 1.0, 2.0, 10.0] and (buf.size, buf.cursor) == (4, 1)
+    state = buf.state()
+    assert list(state["replay.reward"]) == [10.0, 11.0] and list(state["replay.base"]) == [3, 3, 2]
+    other = based()
+    other.restore(state)
+    np.testing.assert_array_equal(other.reward, buf.reward)
+    np.testing.assert_array_equal(other.obs, buf.obs)
+    assert (other.size, other.cursor, other.added) == (4, 1, 2)
+    add(other, 12)  # and it goes on as the original does
+    add(buf, 12)
+    np.testing.assert_array_equal(other.reward, buf.reward)
+    with pytest.raises(RuntimeError, match="load the pre-trained model"):
+        ReplayBuffer(capacity=4, obs_dim=1, act_dim=1).restore(state)
+    add(buf, 13, 14)  # 5 added since the mark: more than the capacity
+    assert len(buf.state()["replay.reward"]) == 4 and "replay.base" not in buf.state()
+
+
 def _train(name: str, seed: int = 0, **overrides):
     algo = registry.make(name, {**tiny(name), **overrides}, scenario=SMALL, seed=seed)
     summary = algo.pretrain(PretrainSetup((SMALL, SMALL.replace(num_users=3)), seed=seed, log=quiet))

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from apdt import registry
-from apdt.checkpoint import IntegrityError, config_hash
+from apdt.checkpoint import IntegrityError, config_hash, load_arrays
 from apdt.datasets import Dataset
 from apdt.results import ResultsDB, check_cluster, flatten_params, tracking_uri
 from apdt.rollout import run_episodes
@@ -279,6 +279,9 @@ def test_an_interrupted_run_resumes_from_its_checkpoint_to_the_same_numbers(tmp_
     with pytest.raises(CrashError):
         pipeline.online_run(sweep, cell, root, db, checkpoint_out=crash_after_first_checkpoint, log=quiet)
     assert [r.info.status for r in db.client.search_runs([db.experiment_id("tiny")])] == ["FAILED"]
+    arrays, _ = load_arrays(saved / "model.npz")  # only what the online phase added to the model's buffer
+    base_size, _, added = arrays["replay.base"]
+    assert len(arrays["replay.obs"]) == added < base_size
     resumed = pipeline.online_run(sweep, cell, root, db, checkpoint_in=saved, log=quiet)
     runs = db.runs("tiny")
     assert len(runs) == 1

@@ -137,6 +137,9 @@ class OffPolicyLearner(OnlineLearner):
         lam = float(self.multiplier.value)
         return ((-q_reward + lam * q_cost) / (1.0 + lam)).mean()
 
+    def begin_online(self) -> None:
+        self.buffer.mark()
+
     def extra_state(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         return self.buffer.state(), {"seen": self.seen, "update_debt": self.update_debt,
                                      "updates": self.updates}
