@@ -17,8 +17,11 @@ from __future__ import annotations
 
 import argparse
 import copy
+import tempfile
 import time
+from pathlib import Path
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 
@@ -171,6 +174,29 @@ def stacked_td3_update(seeds: int, seconds: float) -> float:
     return rate(one, seconds) * s
 
 
+def checkpoint_seconds(marked: bool, pretrained: int = 192_000, added: int = 18_000) -> tuple[float, int]:
+    """(seconds, bytes) of one online checkpoint of TD3-Lag at the paper's sizes (a pre-trained buffer of
+    1 920 episodes x 100 slots, then 180 online episodes), with the buffer marked at the start of the
+    online phase (only the added transitions saved) or not (all of them)."""
+    algo = registry.make("td3-lag", scenario=TARGET, seed=0)
+    buf, rng = algo.buffer, np.random.default_rng(0)
+
+    def add(n: int) -> None:
+        for start in range(0, n, 10_000):
+            k = min(10_000, n - start)
+            obs = rng.random((k, buf.obs.shape[1]), dtype=np.float32)
+            buf.add(obs, np.zeros((k, buf.action.shape[1])), np.zeros(k), np.zeros(k), obs, np.zeros(k))
+    add(pretrained)
+    if marked:
+        algo.begin_online()
+    add(added)
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / "checkpoint.npz"
+        start = time.perf_counter()
+        algo.save(path)
+        return time.perf_counter() - start, path.stat().st_size
+
+
 def ipo_rollout_rates(seconds: float) -> tuple[float, float]:
     algo = registry.make("ipo", scenario=TARGET, seed=0)
     algo.learning = False
@@ -227,6 +253,10 @@ def main() -> None:
     stacked = stacked_td3_update(5, args.seconds)
     print(f"  {'TD3-Lag, 5 seeds stacked':<24}{stacked:>8,.0f} seed-updates/s   stacked / td3-lag = "
           f"{stacked / updates['td3-lag']:.2f}x (the seed-batching lever, not yet in the harness)")
+    (whole, whole_bytes), (added, added_bytes) = checkpoint_seconds(False), checkpoint_seconds(True)
+    print(f"TD3-Lag online checkpoint at the paper's sizes: whole buffer {whole:.2f} s "
+          f"({whole_bytes >> 20} MB), only the transitions added online {added:.2f} s "
+          f"({added_bytes >> 20} MB): gain {whole / added:.1f}x")
     batched, looped = ipo_rollout_rates(args.seconds)
     print(f"IPO rollout: batched {batched:,.0f} env-steps/s, gymnasium loop {looped:,.0f} env-steps/s, "
           f"ratio {batched / looped:.1f}x")
