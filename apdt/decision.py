@@ -71,6 +71,15 @@ class SequenceConfig:
     'expectation' (the weighted mean of the bin centres that the MSE trains)."""
 
 
+def action_mse(predicted: torch.Tensor, batch: Window, groups: int = 1) -> torch.Tensor:
+    """Mean squared error of `predicted` (B, W, 3) against the batch's actions over the real slots only
+    (padding contributes nothing), averaged within each of `groups` equal parts of the batch (the training
+    scenarios), then over them."""
+    real = (~batch.padding).float()[..., None].expand_as(predicted)
+    error = ((predicted - batch.actions) ** 2 * real).unflatten(0, (groups, -1))
+    return (error.flatten(1).sum(1) / real.unflatten(0, (groups, -1)).flatten(1).sum(1)).mean()
+
+
 class DecisionAgent(Algorithm):
     """Life cycle of a decision transformer; subclasses build the model and decide about prompts."""
 
@@ -201,12 +210,8 @@ class DecisionAgent(Algorithm):
         return {"finetune": self.finetune_seconds} if self.finetune_seconds else {}
 
     def loss(self, batch: Window, prompt: Window | None, groups: int = 1) -> torch.Tensor:
-        """Mean squared error over the real slots only (padding contributes nothing), averaged within
-        each of `groups` equal parts of the batch (the training scenarios), then over them."""
-        predicted = self.model(batch, prompt).actions
-        real = (~batch.padding).float()[..., None].expand_as(predicted)
-        error = ((predicted - batch.actions) ** 2 * real).unflatten(0, (groups, -1))
-        return (error.flatten(1).sum(1) / real.unflatten(0, (groups, -1)).flatten(1).sum(1)).mean()
+        """The action MSE of the model's prediction for `batch` (`action_mse`)."""
+        return action_mse(self.model(batch, prompt).actions, batch, groups)
 
     # ------------------------------------------------------------------ deployment targets
     def set_targets(self, datasets: list[Dataset]) -> None:

@@ -18,6 +18,7 @@ import torch
 
 from apdt import registry
 from apdt.datasets import Dataset, record
+from apdt.decision import action_mse
 from apdt.registry import PretrainSetup
 from apdt.rollout import run_episodes
 from apdt.scenario import Scenario
@@ -40,11 +41,9 @@ def stacked_finetune_gain(pool: Dataset, target: Scenario, seeds: int = 5, steps
     shell = copy.deepcopy(agents[0].model).to("meta")
     names = list(Window.__dataclass_fields__)
 
-    def loss(p, b, *fields):
+    def loss(p, b, *fields):  # the real step's loss, on one seed's parameters
         window = Window(**dict(zip(names, fields, strict=True)))
-        predicted = torch.func.functional_call(shell, (p, b), (window, None)).actions
-        real = (~window.padding).float()[..., None].expand_as(predicted)
-        return ((predicted - window.actions) ** 2 * real).sum() / real.sum()
+        return action_mse(torch.func.functional_call(shell, (p, b), (window, None)).actions, window)
     gradients = torch.func.vmap(torch.func.grad(loss), in_dims=(0, 0) + (0,) * len(names),
                                 randomness="different")
     optimizer = torch.optim.AdamW(list(params.values()), lr=1e-4, foreach=True)
