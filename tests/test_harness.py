@@ -140,10 +140,14 @@ def test_bad_sweep_fields_are_named(change, message):
 
 
 def test_the_profiles_sweep_files_parse():
+    paper_rows = {"apdt", "dt", "sac-lag", "td3-lag", "ipo", "hover-oldest", "fly-oldest", "paced-oldest",
+                  "random"}
     for name in ("smoke", "quick", "paper", "paper-contested"):
-        sweep = load(name)
-        assert set(sweep.algorithms) >= {"apdt", "apdt-pointer", "dt", "dt-pointer", "sac-lag", "td3-lag",
-                                         "ipo", "hover-oldest", "fly-oldest", "random"}
+        assert set(load(name).algorithms) >= paper_rows
+    for name in ("smoke", "quick", "ablation"):  # the pointer extension: not in the paper profile
+        assert {"apdt-pointer", "dt-pointer"} <= set(load(name).algorithms)
+    for name in ("paper", "paper-contested"):
+        assert not {"apdt-pointer", "dt-pointer"} & set(load(name).algorithms)
     quick = load("quick")
     flat = {c for c in quick.cells() if c[0] == "apdt-flat"}
     assert flat == {("apdt-flat", 20.0, 0), ("apdt-flat", 20.0, 1)}
