@@ -169,6 +169,20 @@ def _load_sweep(name: str):
         raise UsageError(str(error)) from None
 
 
+def _sweep_rows(experiment: str) -> tuple[str, ...] | None:
+    """The algorithms of the sweep file in `sweeps/` that names `experiment` (what its report shows), or
+    None where no file there names it (a sweep run from another path: every row in the DB)."""
+    from sweeps.spec import SWEEPS_DIR, SweepError, read_table
+
+    for path in sorted(SWEEPS_DIR.glob("*.toml")):
+        try:
+            if read_table(path).get("experiment") == experiment:
+                return _load_sweep(str(path))[0].algorithms
+        except SweepError:
+            continue
+    return None
+
+
 def _run_sweeps(names: list[str], root: Path, resume: bool, verbose: bool = False) -> int:
     from apdt.results import check_cluster, check_db, tracking_uri
     from sweeps.launcher import banners, init_ray, run_sweep, shutdown_ray
@@ -213,7 +227,8 @@ def _reproduce(args: argparse.Namespace) -> int:
     for name in names:
         sweep, _ = _load_sweep(name)
         try:
-            pdf = build_report(root, sweep.experiment, log=lambda line: print(line, flush=True))
+            pdf = build_report(root, sweep.experiment, log=lambda line: print(line, flush=True),
+                               rows=sweep.algorithms)
         except ReportError as error:  # e.g. every run of the experiment failed
             print(f"apdt reproduce: no report for {sweep.experiment}: {error}", file=sys.stderr)
             status = 1
@@ -235,15 +250,17 @@ def _report(args: argparse.Namespace) -> int:
             raise UsageError(f"{db.uri}: " + (f"holds the experiments {', '.join(names)}; choose one with "
                                               "--experiment" if names else "no finished runs yet"))
         experiment = names[0]
+    rows = _sweep_rows(experiment)
     try:
         if args.publish:
             from reports.publish import publish
 
             publish(results_dir(args), experiment, Path(args.publish).resolve(),
-                    log=lambda line: print(line, flush=True))
+                    log=lambda line: print(line, flush=True), rows=rows)
             pdf = results_dir(args) / "reports" / experiment / "report.pdf"
         else:
-            pdf = build_report(results_dir(args), experiment, log=lambda line: print(line, flush=True))
+            pdf = build_report(results_dir(args), experiment, log=lambda line: print(line, flush=True),
+                               rows=rows)
     except ReportError as error:
         raise UsageError(str(error)) from None
     except OSError as error:  # e.g. a read-only results folder

@@ -9,7 +9,7 @@ from __future__ import annotations
 import csv
 import io
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import matplotlib
@@ -260,6 +260,14 @@ def _markdown(header: list[str], rows: list[list[str]]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def left_out_line(results: Results) -> list[str]:
+    """The rows in the DB that the sweep file no longer lists, in a line (none: no line)."""
+    if not results.left_out:
+        return []
+    return ["left out, rows the sweep file no longer lists (their runs stay in the DB): "
+            + ", ".join(f"{row} ({count} runs)" for row, count in results.left_out.items())]
+
+
 def provenance(results: Results, uri: str) -> list[str]:
     """A few lines: what ran, from which code, on which data."""
     tags = results.runs[0].tags
@@ -268,6 +276,7 @@ def provenance(results: Results, uri: str) -> list[str]:
              f"(failed, killed and running runs are left out); profile {tags.get('profile')}, preset "
              f"{tags.get('preset')}, sweep file {tags.get('sweep_file')}",
              f"git sha(s): {', '.join(sorted({r.git_sha for r in results.runs}))}; results DB: {uri}",
+             *left_out_line(results),
              f"expert data: {data.get('expert', '?')}, {data.get('expert_steps', '?')} slots per training "
              f"scenario, users {data.get('users', '?')}; datasets " + ", ".join(
                  f"{k[15:]} {v[:12]}" for k, v in sorted(tags.items()) if k.startswith("dataset_sha256.")),
@@ -308,10 +317,12 @@ SENSITIVITY_WIDTHS = [28, 10, 24, 12, 9, 13, 6]
 HEURISTIC_EXPERTS = ("hover-oldest", "fly-oldest", "paced-oldest", "random")
 
 
-def build_report(root: Path, experiment: str, log: Callable[[str], None] = print) -> Path:
-    """Write <root>/reports/<experiment>/{report.pdf, *.png, claims.csv, claims.md, per_density.*}."""
+def build_report(root: Path, experiment: str, log: Callable[[str], None] = print,
+                 rows: Sequence[str] | None = None) -> Path:
+    """Write <root>/reports/<experiment>/{report.pdf, *.png, claims.csv, claims.md, per_density.*}, of
+    the rows `rows` (the sweep file's algorithms; None: every row in the DB)."""
     db = ResultsDB.at(root)
-    results = load(db, experiment)
+    results = load(db, experiment, rows)
     out = Path(root).resolve() / "reports" / experiment
     out.mkdir(parents=True, exist_ok=True)
     d3 = _fig3_density(results)

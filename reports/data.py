@@ -5,6 +5,7 @@ failed, killed or still running run never counts. Params arrive as strings from 
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -43,6 +44,8 @@ class Results:
     experiment: str
     runs: list[Run]
     duplicates: list[str] = field(default_factory=list)
+    left_out: dict[str, int] = field(default_factory=dict)
+    """Runs in the DB of rows the sweep file no longer lists: row -> count (kept there, not shown)."""
 
     def algorithms(self) -> list[str]:
         return list(dict.fromkeys(r.algorithm for r in self.runs))
@@ -73,7 +76,9 @@ class Results:
         return float(self.runs[0].config["energy_budget_kj"])
 
 
-def load(db: ResultsDB, experiment: str) -> Results:
+def load(db: ResultsDB, experiment: str, rows: Sequence[str] | None = None) -> Results:
+    """The newest FINISHED run of each (algorithm, density, seed) cell of `experiment`; with `rows` (the
+    sweep file's algorithms), only theirs: a row dropped from the file is counted in `left_out`."""
     if not db.exists():
         raise ReportError(f"{db.uri}: no results DB (run `apdt reproduce` or `apdt sweep` first)")
     runs = db.runs(experiment)
@@ -87,16 +92,23 @@ def load(db: ResultsDB, experiment: str) -> Results:
         if cell in newest:
             duplicates.append(newest[cell].info.run_id)
         newest[cell] = run
+    left_out: dict[str, int] = {}
     for run in newest.values():
         tags, metrics = run.data.tags, run.data.metrics
+        if rows is not None and tags["algorithm"] not in rows:
+            left_out[tags["algorithm"]] = left_out.get(tags["algorithm"], 0) + 1
+            continue
         key = tags["config_hash"]
         curves = {k: np.array([v for _, v in db.history(run.info.run_id, k)]) for k in CURVES}
         summary = {k: float(metrics[k]) for k in SUMMARIES if k in metrics}
         out.append(Run(run.info.run_id, tags["algorithm"], float(tags["density"]), int(tags["seed"]), key,
                        tags.get("git_sha", "unknown"), summary, curves,
                        json.loads(run.data.params["config_full"]), dict(tags)))
+    if not out:
+        raise ReportError(f"experiment {experiment!r}: no FINISHED runs of its sweep file's rows "
+                          f"({', '.join(rows or ())}) in {db.uri}")
     out.sort(key=lambda r: (order.get(r.algorithm, len(order)), r.algorithm, r.density, r.seed))
-    return Results(experiment, out, duplicates)
+    return Results(experiment, out, duplicates, dict(sorted(left_out.items())))
 
 
 def attention(db: ResultsDB, results: Results, density: float, scratch: Path

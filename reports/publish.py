@@ -9,11 +9,11 @@ from __future__ import annotations
 import os
 import platform
 import shutil
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from apdt.results import PROTOCOL, ResultsDB, stage_times
-from reports.build import build_report
+from reports.build import build_report, left_out_line
 from reports.data import ReportError, load
 
 PUBLISHED = ("claims.md", "per_density.md", "fig3.png", "energy.png", "fig4.png", "attention.png")
@@ -37,14 +37,16 @@ def memory_gib() -> str:
         return "unknown"
 
 
-def publish(root: Path, experiment: str, dest: Path, log: Callable[[str], None] = print) -> Path:
-    """Build the report, then copy its publishable files and write provenance.md into `dest`."""
-    results = load(ResultsDB.at(root), experiment)
+def publish(root: Path, experiment: str, dest: Path, log: Callable[[str], None] = print,
+            rows: Sequence[str] | None = None) -> Path:
+    """Build the report (of `rows`, as `build_report`), then copy its publishable files and write
+    provenance.md into `dest`."""
+    results = load(ResultsDB.at(root), experiment, rows)
     protocols = sorted({r.tags.get("protocol", "none") for r in results.runs})
     if protocols != [PROTOCOL]:
         raise ReportError(f"{experiment}: runs of protocol {', '.join(protocols)}, not {PROTOCOL}: results "
                           "are published only for the protocol they follow; run the sweep again")
-    build_report(root, experiment, log=log)
+    build_report(root, experiment, log=log, rows=rows)
     source = Path(root).resolve() / "reports" / experiment
     dest.mkdir(parents=True, exist_ok=True)
     for name in PUBLISHED:
@@ -59,6 +61,7 @@ def publish(root: Path, experiment: str, dest: Path, log: Callable[[str], None] 
              f"{len(results.algorithms())} rows x {len(results.densities())} densities x "
              f"{len({r.seed for r in results.runs})} seeds",
              f"- code: git {', '.join(sorted({r.git_sha for r in results.runs}))}",
+             *(f"- {line}" for line in left_out_line(results)),
              f"- machine: {platform.node() or 'unknown'}, {platform.system()} {platform.machine()}, CPU "
              f"{cpu_model()}, {os.cpu_count()} cores, {memory_gib()}",
              "- packages: " + ", ".join(f"{k[8:]} {v}" for k, v in sorted(tags.items())

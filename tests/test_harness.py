@@ -375,6 +375,25 @@ def test_publish_copies_the_tables_and_figures_with_provenance_and_refuses_anoth
     assert not (tmp_path / "again").exists()
 
 
+def test_a_report_shows_the_rows_of_its_sweep_file_and_names_the_runs_it_leaves_out(tmp_path):
+    from apdt_bench.cli import _sweep_rows
+    from reports.publish import publish
+
+    sweep, root, db = prepared(tmp_path)
+    for algorithm in ("hover-oldest", "random"):
+        pipeline.online_run(sweep, pipeline.Cell(algorithm, 4.0, 0), root, db, log=quiet)
+    assert load_results(db, "tiny").left_out == {}
+    results = load_results(db, "tiny", rows=("hover-oldest", "dt"))  # `random` dropped, `dt` not run
+    assert [r.algorithm for r in results.runs] == ["hover-oldest"] and results.left_out == {"random": 1}
+    dest = publish(root, "tiny", tmp_path / "published", log=quiet, rows=("hover-oldest",))
+    text = (dest / "provenance.md").read_text()
+    assert "runs: 1 FINISHED" in text and "random (1 runs)" in text
+    assert "random" not in (dest / "per_density.md").read_text()
+    with pytest.raises(ReportError, match="no FINISHED runs of its sweep file's rows"):
+        load_results(db, "tiny", rows=("dt",))
+    assert _sweep_rows("paper") == load("paper").algorithms and _sweep_rows("tiny") is None
+
+
 def test_two_copies_of_a_results_folder_rebuild_the_same_report_with_every_page(tmp_path):
     """Artifacts are found under the results folder, not at the absolute path the DB recorded: a copy
     elsewhere (and the original, moved) rebuild byte-identical reports, APDT's attention page included."""
