@@ -37,6 +37,21 @@ def memory_gib() -> str:
         return "unknown"
 
 
+def readme_table(dest: Path) -> str:
+    """The claims of a published folder as the README shows them (id, claim, value, CI, verdict), from
+    its claims.md; a test holds the README to it."""
+    lines = (Path(dest) / "claims.md").read_text().splitlines()
+    rows = [line.strip().strip("|").split(" | ") for line in lines if line.startswith("| C")]
+    header = lines[[i for i, line in enumerate(lines) if line.startswith("| id ")][0]]
+    names = [cell.strip() for cell in header.strip().strip("|").split(" | ")]
+    out = ["| id | claim | value | 95 % CI | verdict |", "|---|---|---|---|---|"]
+    for cells in rows:
+        row = dict(zip(names, (cell.strip() for cell in cells), strict=True))
+        out.append(f"| {row['id']} | {row['claim']} | {row['value']} | [{row['low']}, {row['high']}] | "
+                   f"{row['verdict']} |")
+    return "\n".join(out) + "\n"
+
+
 def publish(root: Path, experiment: str, dest: Path, log: Callable[[str], None] = print,
             rows: Sequence[str] | None = None) -> Path:
     """Build the report (of `rows`, as `build_report`), then copy its publishable files and write
@@ -73,5 +88,5 @@ def publish(root: Path, experiment: str, dest: Path, log: Callable[[str], None] 
                                           if times else "not recorded"),
              "", "Files: " + ", ".join(n for n in PUBLISHED if (dest / n).exists()) + "."]
     (dest / "provenance.md").write_text("\n".join(lines) + "\n")
-    log(f"published {experiment} to {dest}")
+    log(f"published {experiment} to {dest}; its claims for the README:\n{readme_table(dest)}")
     return dest

@@ -355,7 +355,7 @@ def test_a_stage_clock_records_while_the_stage_runs_and_adds_on_resume(tmp_path)
 
 def test_publish_copies_the_tables_and_figures_with_provenance_and_refuses_another_protocol(tmp_path):
     from apdt.results import PROTOCOL, add_stage_time
-    from reports.publish import publish
+    from reports.publish import publish, readme_table
 
     sweep, root, db = prepared(tmp_path)
     for algorithm in ("hover-oldest", "random"):
@@ -368,6 +368,9 @@ def test_publish_copies_the_tables_and_figures_with_provenance_and_refuses_anoth
     text = (dest / "provenance.md").read_text()
     assert "runs: 2 FINISHED" in text and f"protocol {PROTOCOL}" in text and "online 1.00 h" in text
     assert "CPU " in text and "git " in text
+    table = readme_table(dest).splitlines()
+    assert table[0] == "| id | claim | value | 95 % CI | verdict |" and len(table) == 2 + 9
+    assert table[2].startswith("| C1 | APDT converges 4.5x faster than conventional DRL | ")
     run = db.runs("tiny")[0]
     db.client.set_tag(run.info.run_id, "protocol", "2")
     with pytest.raises(ReportError, match=f"runs of protocol 2, {PROTOCOL}, not {PROTOCOL}"):
