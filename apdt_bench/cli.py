@@ -171,16 +171,21 @@ def _load_sweep(name: str):
 
 def _sweep_rows(experiment: str) -> tuple[str, ...] | None:
     """The algorithms of the sweep file in `sweeps/` that names `experiment` (what its report shows), or
-    None where no file there names it (a sweep run from another path: every row in the DB)."""
+    None where no file there names it (a sweep run from another path: every row in the DB). Two files
+    naming it, or one that does not parse, is a UsageError naming them."""
     from sweeps.spec import SWEEPS_DIR, SweepError, read_table
 
+    named = []
     for path in sorted(SWEEPS_DIR.glob("*.toml")):
         try:
             if read_table(path).get("experiment") == experiment:
-                return _load_sweep(str(path))[0].algorithms
+                named.append(path)
         except SweepError:
-            continue
-    return None
+            continue  # not a sweep file: it names nothing
+    if len(named) > 1:
+        raise UsageError(f"{', '.join(str(p) for p in named)}: each names experiment {experiment!r}; "
+                         "give one of them another name")
+    return _load_sweep(str(named[0]))[0].algorithms if named else None
 
 
 def _run_sweeps(names: list[str], root: Path, resume: bool, verbose: bool = False) -> int:

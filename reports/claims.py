@@ -170,6 +170,10 @@ class _Reader:
         median = float(np.median(self.results.summary("convergence_episode", algorithm, self.d)))
         return median > (1.0 - SETTLE_TAIL) * episodes
 
+    def settles_at_once(self, algorithm: str) -> bool:
+        """Every run's convergence episode is 0: nothing to wait for (a stationary policy)."""
+        return bool(np.all(self.results.summary("convergence_episode", algorithm, self.d) == 0))
+
     def at_floor(self) -> bool:
         """hover-oldest meets the budget at every density and its AoI is within FLOOR_TOLERANCE of the
         oldest-first reference at the Fig. 3 density: then a method can meet the budget without trying."""
@@ -251,6 +255,12 @@ def claims(results: Results, fig3_density: float) -> list[Claim]:
                 verdict = "does not hold"
                 notes.insert(0, f"APDT ends at a clearly higher final AoI than {other} (1 - APDT / {other}: "
                                 f"{_fmt(level)}), so it does not converge to where {other} does")
+            else:  # what it settles to, beside how soon
+                notes.insert(0, f"final AoI 1 - APDT / {other}: {_fmt(level)}")
+                if r.settles_at_once("apdt"):
+                    notes.insert(0, "APDT settles at episode 0 in every run: its episodes do not improve "
+                                    "online (the default makes no gradient updates), so the ratio is "
+                                    f"{other}'s convergence episode + 1")
             out.append(_claim(cid, text, measured, claimed, reading, verdict, 1.0,
                               "; ".join(n for n in notes if n)))
             continue
@@ -283,7 +293,9 @@ def claims(results: Results, fig3_density: float) -> list[Claim]:
     else:
         reading = r.worst_violation(["dt"])
         out.append(_claim("C5b", text, measured, claimed, reading,
-                          one_sided(VIOLATION_RATE_OK, strict=True)(reading), None))
+                          one_sided(VIOLATION_RATE_OK, strict=True)(reading), None,
+                          "the budget cannot discriminate here: hover-oldest meets it at the AoI floor, so "
+                          "an unconstrained method need not exceed it" if r.at_floor() else ""))
 
     text, measured, claimed = TEXTS["C6"]
     if drl is None or len(r.densities_of(["apdt", drl, "dt"])) < 2:

@@ -89,7 +89,7 @@ def load(db: ResultsDB, experiment: str, rows: Sequence[str] | None = None) -> R
     newest: dict[tuple[str, str, str], object] = {}
     for run in runs:  # oldest first: a cell re-run with another config supersedes the older run
         cell = (run.data.tags["algorithm"], run.data.tags["density"], run.data.tags["seed"])
-        if cell in newest:
+        if cell in newest and (rows is None or cell[0] in rows):  # a row not shown: nor its old runs
             duplicates.append(newest[cell].info.run_id)
         newest[cell] = run
     left_out: dict[str, int] = {}

@@ -38,17 +38,17 @@ def memory_gib() -> str:
 
 
 def readme_table(dest: Path) -> str:
-    """The claims of a published folder as the README shows them (id, claim, value, CI, verdict), from
-    its claims.md; a test holds the README to it."""
+    """The claims of a published folder as the README shows them (id, claim, claimed, value, CI,
+    verdict), from its claims.md; a test holds the README to it."""
     lines = (Path(dest) / "claims.md").read_text().splitlines()
     rows = [line.strip().strip("|").split(" | ") for line in lines if line.startswith("| C")]
     header = lines[[i for i, line in enumerate(lines) if line.startswith("| id ")][0]]
     names = [cell.strip() for cell in header.strip().strip("|").split(" | ")]
-    out = ["| id | claim | value | 95 % CI | verdict |", "|---|---|---|---|---|"]
+    out = ["| id | claim | claimed | value | 95 % CI | verdict |", "|---|---|---|---|---|---|"]
     for cells in rows:
         row = dict(zip(names, (cell.strip() for cell in cells), strict=True))
-        out.append(f"| {row['id']} | {row['claim']} | {row['value']} | [{row['low']}, {row['high']}] | "
-                   f"{row['verdict']} |")
+        out.append(f"| {row['id']} | {row['claim']} | {row['claimed']} | {row['value']} | "
+                   f"[{row['low']}, {row['high']}] | {row['verdict']} |")
     return "\n".join(out) + "\n"
 
 

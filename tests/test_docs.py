@@ -1,4 +1,5 @@
-"""The README's paper-scale claims tables are the published ones (docs/results/*/claims.md), cell for cell."""
+"""The README's paper-scale claims tables are the published ones: for each docs/results/*/claims.md, its
+id, claim, claimed, value, CI and verdict as `reports.publish.readme_table` writes them."""
 
 from __future__ import annotations
 

@@ -369,7 +369,7 @@ def test_publish_copies_the_tables_and_figures_with_provenance_and_refuses_anoth
     assert "runs: 2 FINISHED" in text and f"protocol {PROTOCOL}" in text and "online 1.00 h" in text
     assert "CPU " in text and "git " in text
     table = readme_table(dest).splitlines()
-    assert table[0] == "| id | claim | value | 95 % CI | verdict |" and len(table) == 2 + 9
+    assert table[0] == "| id | claim | claimed | value | 95 % CI | verdict |" and len(table) == 2 + 9
     assert table[2].startswith("| C1 | APDT converges 4.5x faster than conventional DRL | ")
     run = db.runs("tiny")[0]
     db.client.set_tag(run.info.run_id, "protocol", "2")
@@ -395,6 +395,19 @@ def test_a_report_shows_the_rows_of_its_sweep_file_and_names_the_runs_it_leaves_
     with pytest.raises(ReportError, match="no FINISHED runs of its sweep file's rows"):
         load_results(db, "tiny", rows=("dt",))
     assert _sweep_rows("paper") == load("paper").algorithms and _sweep_rows("tiny") is None
+
+
+def test_two_sweep_files_that_name_one_experiment_leave_its_rows_undecided(tmp_path, monkeypatch):
+    from apdt_bench.cli import UsageError, _sweep_rows
+    from sweeps.spec import SWEEPS_DIR
+
+    for name in ("smoke.toml", "smoke-copy.toml"):
+        (tmp_path / name).write_text((SWEEPS_DIR / "smoke.toml").read_text())
+    (tmp_path / "notes.toml").write_text("not = [toml")  # not a sweep file: names nothing
+    monkeypatch.setattr("sweeps.spec.SWEEPS_DIR", tmp_path)
+    with pytest.raises(UsageError, match="smoke-copy.toml, .*smoke.toml: each names experiment 'smoke'"):
+        _sweep_rows("smoke")
+    assert _sweep_rows("quick") is None
 
 
 def test_two_copies_of_a_results_folder_rebuild_the_same_report_with_every_page(tmp_path):
@@ -514,6 +527,21 @@ def test_a_method_that_never_settles_makes_the_speed_claims_inconclusive():
     table = {c.id: c for c in claims(results, 20.0)}
     assert table["C1"].verdict == table["C4"].verdict == "inconclusive"
     assert "did not settle" in table["C4"].note
+
+
+def test_a_speed_claim_says_what_apdt_settles_to_and_when_it_settles_at_once():
+    """APDT settles at episode 0 in every run (a stationary policy): C4 = (9 + 1) / (0 + 1) = 10 holds,
+    and its note says why and gives the final-AoI gap to DT (5 seeds: 1 - 8.8 / 10.8 = 0.185), which the ratio
+    leaves out. Settling at episode 4 (SETTLE) gives the gap without the 'at once' sentence."""
+    from reports.claims import claims
+
+    finals = {k: (*v, *v[:2]) for k, v in FINAL.items()}
+    table = {c.id: c for c in claims(_synthetic(finals, {**SETTLE, "apdt": 0.0}), 20.0)}
+    assert table["C4"].value == pytest.approx(10.0) and table["C4"].verdict == "holds"
+    assert "APDT settles at episode 0 in every run" in table["C4"].note
+    assert "final AoI 1 - APDT / dt: 0.185" in table["C4"].note
+    later = {c.id: c for c in claims(_synthetic(finals, SETTLE), 20.0)}
+    assert "final AoI 1 - APDT / dt: 0.185" in later["C4"].note and "at once" not in later["C4"].note
 
 
 def test_settling_at_a_worse_level_is_not_faster_and_a_shrinking_disadvantage_is_not_a_growing_advantage():
