@@ -318,11 +318,12 @@ HEURISTIC_EXPERTS = ("hover-oldest", "fly-oldest", "paced-oldest", "random")
 
 
 def build_report(root: Path, experiment: str, log: Callable[[str], None] = print,
-                 rows: Sequence[str] | None = None) -> Path:
+                 rows: Sequence[str] | None = None, results: Results | None = None) -> Path:
     """Write <root>/reports/<experiment>/{report.pdf, *.png, claims.csv, claims.md, per_density.*}, of
-    the rows `rows` (the sweep file's algorithms; None: every row in the DB)."""
+    the rows `rows` (the sweep file's algorithms; None: every row in the DB); `results`: those already
+    read from the DB (the caller's `load`), so they are not read twice."""
     db = ResultsDB.at(root)
-    results = load(db, experiment, rows)
+    results = load(db, experiment, rows) if results is None else results
     out = Path(root).resolve() / "reports" / experiment
     out.mkdir(parents=True, exist_ok=True)
     d3 = _fig3_density(results)

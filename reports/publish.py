@@ -42,7 +42,7 @@ def readme_table(dest: Path) -> str:
     verdict), from its claims.md; a test holds the README to it."""
     lines = (Path(dest) / "claims.md").read_text().splitlines()
     rows = [line.strip().strip("|").split(" | ") for line in lines if line.startswith("| C")]
-    header = lines[[i for i, line in enumerate(lines) if line.startswith("| id ")][0]]
+    header = next(line for line in lines if line.startswith("| id "))
     names = [cell.strip() for cell in header.strip().strip("|").split(" | ")]
     out = ["| id | claim | claimed | value | 95 % CI | verdict |", "|---|---|---|---|---|---|"]
     for cells in rows:
@@ -61,7 +61,7 @@ def publish(root: Path, experiment: str, dest: Path, log: Callable[[str], None] 
     if protocols != [PROTOCOL]:
         raise ReportError(f"{experiment}: runs of protocol {', '.join(protocols)}, not {PROTOCOL}: results "
                           "are published only for the protocol they follow; run the sweep again")
-    build_report(root, experiment, log=log, rows=rows)
+    build_report(root, experiment, log=log, results=results)
     source = Path(root).resolve() / "reports" / experiment
     dest.mkdir(parents=True, exist_ok=True)
     for name in PUBLISHED:
