@@ -12,7 +12,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
@@ -69,6 +69,10 @@ class SequenceConfig:
     pointer_act: str = "argmax"
     """With the pointer head, how a3 is acted on: 'argmax' (the bin centre of the most weighted row) or
     'expectation' (the weighted mean of the bin centres that the MSE trains)."""
+    online_learning: bool = True
+    """False: the frozen control online (`<method>-frozen`): no fine-tuning, and APDT's prompt buffer
+    keeps only its pre-training prompts."""
+    online_only: ClassVar[tuple[str, ...]] = ("online_learning",)
 
 
 def action_mse(predicted: torch.Tensor, batch: Window, groups: int = 1) -> torch.Tensor:

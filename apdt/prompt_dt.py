@@ -148,8 +148,9 @@ class APDT(DecisionAgent):
     def end_episode(self) -> dict[str, float]:
         """Its own episode's K-slot segments, with the returns and costs to go it actually had, enter
         P'. With the online fine-tuning variant it then takes gradient steps on its recent episodes,
-        prompted from P'. With learning off (evaluation) nothing changes."""
-        if not self.learning:
+        prompted from P'. With learning off (evaluation) or frozen (`apdt-frozen`: P' keeps its
+        pre-training prompts) nothing changes."""
+        if not self.learning or self.frozen:
             return {}
         episode = Dataset(**{k: np.stack([slot[k] for slot in self.recording], axis=1).astype(
             np.float32 if k != "mask" else bool) for k in self.recording[0]},

@@ -83,6 +83,9 @@ class Algorithm(abc.ABC):
     builds_on: ClassVar[tuple[str, ...]] = ()
     """Algorithms whose pre-trained model (same seed, same sweep config) `pretrain` starts from; the
     harness trains those first and passes them in `PretrainSetup.models`."""
+    frozen: bool = False
+    """The frozen control (config `online_learning = False`, set by `begin_online`): deployed as it was
+    pre-trained, acting as its learning row acts online, but nothing it meets online changes it."""
 
     def __init__(self, config: Any, scenario: Scenario, seed: int) -> None:
         self.config = config
@@ -119,7 +122,10 @@ class Algorithm(abc.ABC):
     def begin_online(self) -> None:
         """Called by the harness once the online phase's starting state (the pre-trained model) is
         loaded, before any checkpoint is restored or saved: a learner marks its replay buffer, so that
-        online checkpoints hold only what the run adds (and need that model to be restored)."""
+        online checkpoints hold only what the run adds (and need that model to be restored). A config
+        with `online_learning = False` makes the run the frozen control (`frozen`); subclasses that
+        override this call it first."""
+        self.frozen = not getattr(self.config, "online_learning", True)
 
     def online_clocks(self) -> dict[str, float]:
         """Seconds this process has spent so far in named parts of the online phase (DT and APDT's
@@ -179,11 +185,20 @@ _REGISTRY: dict[str, str] = {
 
 
 #: Built-in variants: name -> (algorithm it is a setting of, config overrides). `apdt` and `dt` are the
-#: paper's; the pointer head is this suite's extension (apdt/model.py).
+#: paper's; the pointer head is this suite's extension (apdt/model.py); `<method>-frozen` is a learned
+#: method's frozen control (learning off online, from the same pre-trained model: docs/protocol.md §5.3).
 _VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "apdt-pointer": ("apdt", {"user_head": "pointer"}),
     "dt-pointer": ("dt", {"user_head": "pointer"}),
 }
+LEARNED = ("td3-lag", "sac-lag", "ipo", "dt", "apdt")
+"""The paper's learned methods (each has a frozen control)."""
+FROZEN_SUFFIX = "-frozen"
+for _name in (*LEARNED, "apdt-pointer", "dt-pointer"):
+    _VARIANTS[_name + FROZEN_SUFFIX] = (_name, {"online_learning": False})
+ONLINE_ONLY_FIELDS = "online_only"
+"""Name of a config class's tuple of fields that act only online: a variant that sets nothing else
+deploys its parent's pre-trained model (`pretrains_as`)."""
 
 
 def register_variant(name: str, algorithm: str, overrides: dict[str, Any]) -> None:
@@ -202,6 +217,22 @@ def register_variant(name: str, algorithm: str, overrides: dict[str, Any]) -> No
 def base_algorithm(name: str) -> str:
     """The registered algorithm a name runs: itself, or what its variant chain ends at."""
     while name in _VARIANTS:
+        name = _VARIANTS[name][0]
+    return name
+
+
+def online_only(name: str) -> frozenset[str]:
+    """The config fields of a name's class that change only what it does online."""
+    return frozenset(getattr(algorithm_class(name).config_cls, ONLINE_ONLY_FIELDS, ()))
+
+
+def pretrains_as(name: str, extra: Callable[[str], dict[str, Any]] | None = None) -> str:
+    """The row whose pre-trained model `name` deploys: itself, or, up its variant chain, the first
+    ancestor reached through variants whose own overrides (and `extra(link)`, a sweep's `[config.link]`)
+    touch only online fields (the frozen controls: one pre-training serves both rows)."""
+    online = online_only(name)
+    extra = extra or (lambda link: {})
+    while name in _VARIANTS and set(_VARIANTS[name][1]) | set(extra(name)) <= online:
         name = _VARIANTS[name][0]
     return name
 

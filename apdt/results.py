@@ -19,10 +19,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-PROTOCOL = "3"
+PROTOCOL = "4"
 """The protocol a run follows, as its `protocol` tag (docs/protocol.md): 3 = the paper's heads and claims as
-written, one TD3-Lag for the expert, the row and DT's helper, one pre-training budget for the DRL methods.
-`apdt report --publish` publishes only runs of the current protocol."""
+written, one TD3-Lag for the expert, the row and DT's helper, one pre-training budget for the DRL methods;
+4 = 3 with runs that say whether they learn (`improved`, `improvement`; `convergence_episode` read on
+improving runs only) beside frozen controls (§5.3). `apdt report --publish` publishes only runs of the
+current protocol."""
 
 
 def stage_times(root: Path) -> dict[str, dict[str, float]]:

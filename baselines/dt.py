@@ -90,8 +90,8 @@ class DT(DecisionAgent):
     def end_episode(self) -> dict[str, float]:
         """Fine-tune on the helper's episode in the target scenario (the paper's DT protocol). The helper
         learns online and meets episode j's users, exactly as the `td3-lag` row does: its episodes are
-        that row's (tested)."""
-        if not self.learning:
+        that row's (tested). The frozen control (`dt-frozen`) never fine-tunes."""
+        if not self.learning or self.frozen:
             return {}
         j = self.online_episode
         if self.replay is not None:  # the helper has not played: it could not take over from here

@@ -6,21 +6,25 @@ claim is in the note. "Best DRL" is the one of sac-lag, td3-lag, ipo with the lo
 the Fig. 3 density. A claim's statistic reads each method's mean over the seeds every method it needs
 has; the CI resamples seed indices, the same for every method of a statistic (seed s of every method
 meets the same users). Direction: the CI against the no-effect value (1 for a ratio, 0 for
-a reduction or a slope): "APDT better", "APDT worse" or "no difference". Verdicts [decided]:
-- C1, C2, C4, C6, C7, C8: holds when the whole CI is on the claimed side of its threshold, does not hold
-  when it is wholly on the other side, inconclusive otherwise. C6 also needs an advantage to grow: it does
-  not hold when APDT is clearly worse than best DRL or DT at every density, and is inconclusive when the
-  gap grows but APDT is not clearly ahead of both at the highest density.
-- C3 "about 8 %": holds when the CI lies within [0.04, 0.16], does not hold when it lies wholly outside
-  (the note says larger or smaller than claimed), inconclusive when it straddles a bound.
-- C5a: the largest final violation rate of APDT and every DRL method over all densities is at most 10 %;
-  C5b: DT's largest is above 10 %. C5a notes when the budget cannot discriminate (hover-oldest meets it
-  at the AoI floor).
-- Convergence (C1, C4) compares episodes to settle counting the first (convergence_episode + 1); it is
-  inconclusive when either method's median run settles only in the last 10 % of its episodes, and does
-  not hold when APDT ends at a clearly higher final AoI (settling sooner at a worse level).
-- Fewer than 5 common seeds: the verdict reads "preliminary" and the note says what it would read.
-  A claim whose rows did not run is inconclusive.
+a reduction or a slope): "APDT better", "APDT worse" or "no difference".
+
+Verdicts [decided], each a named rule that a claim's note names first (docs/protocol.md §5.2 states
+them all):
+- `threshold` (C0, C1, C2, C4, C6, C7, C8): holds when the whole CI is on the claimed side of its bar,
+  does not hold when it is wholly on the other side, inconclusive otherwise.
+- `band` (C3 "about 8 %"): holds when the CI lies within [0.04, 0.16], does not hold when it lies wholly
+  outside (the note says larger or smaller than claimed), inconclusive when it straddles a bound.
+- `budget` (C5a, C5b): C5a holds when the largest final violation rate of APDT and every DRL method over
+  all densities is at most 10 %, C5b when DT's is above 10 %. The note says when the budget cannot
+  discriminate (hover-oldest meets it at the AoI floor).
+- `not learning` (C1, C4): a speed claim compares methods that learn online; when C0 does not hold for
+  a compared method (its online phase does not lower final AoI against its frozen control, or the control
+  did not run), the verdict is "not testable" and the note says which methods learn and by how much.
+- `never settles` (C1, C4): inconclusive when either method's median run settles only in the last 10 %.
+- `no advantage` (C6): does not hold when APDT is clearly worse than best DRL or DT at every density;
+  `not ahead` (C6): inconclusive when the gap grows but APDT is not clearly ahead of both at the top one.
+- `preliminary`: fewer than 5 common seeds; the note says what the verdict would read.
+- `no runs` / `no CI`: a claim whose rows did not run, or whose CI is not finite, is inconclusive.
 """
 
 from __future__ import annotations
@@ -47,6 +51,10 @@ ABLATIONS = {"C7": "flat", "C8": "no-prompt"}
 for apdt-pointer); sweep files declare them in [variants]."""
 COLUMNS = ("id", "claim", "measured_as", "claimed", "value", "low", "high", "direction", "verdict",
            "seeds", "note")
+LEARNED = ("td3-lag", "sac-lag", "ipo", "dt", "apdt", POINTER, "dt-pointer")
+"""The rows C0 reads, each against `<row>-frozen` where both ran."""
+FROZEN = "-frozen"
+NOT_TESTABLE = "not testable"
 
 
 @dataclass(frozen=True)
@@ -61,6 +69,7 @@ class Claim:
     direction: str
     verdict: str
     seeds: int
+    rule: str = "threshold"
     note: str = ""
 
 
@@ -99,16 +108,17 @@ def within(low: float, high: float) -> Callable[[Reading], str]:
     return verdict
 
 
-def direction(r: Reading, no_effect: float | None) -> str:
+def direction(r: Reading, no_effect: float | None, subject: str = "APDT") -> str:
     if no_effect is None:
         return "n/a"
     if not (np.isfinite(r.low) and np.isfinite(r.high)):
         return "n/a"
-    return "APDT better" if r.low > no_effect else "APDT worse" if r.high < no_effect else "no difference"
+    return (f"{subject} better" if r.low > no_effect else f"{subject} worse" if r.high < no_effect
+            else "no difference")
 
 
 def _fmt(r: Reading) -> str:
-    return f"{r.value:.3f} [{r.low:.3f}, {r.high:.3f}], {r.seeds} seeds"
+    return f"{r.value:.3f} [{r.low:.3f}, {r.high:.3f}], {r.seeds} seed{'s' if r.seeds != 1 else ''}"
 
 
 class _Reader:
@@ -143,6 +153,36 @@ class _Reader:
                   for k, per_seed in self.strata("convergence_episode", [apdt, other]).items()}
         return Reading.of(lambda s: s[(other, d)] / s[(apdt, d)], strata)
 
+    def online_effect(self, method: str) -> Reading | None:
+        """C0's statistic: 1 - final_aoi(method) / final_aoi(its frozen control), paired over seeds; None
+        where either did not run at the Fig. 3 density."""
+        frozen = method + FROZEN
+        if not (self.results.select(method, self.d) and self.results.select(frozen, self.d)):
+            return None
+        return self.reduction(method, frozen)
+
+    def learns(self, method: str) -> bool:
+        """C0 holds for it (before the `preliminary` rule): its online phase lowers final AoI against
+        its frozen control."""
+        effect = self.online_effect(method)
+        return effect is not None and one_sided(0.0, True)(effect) == "holds"
+
+    def improving_share(self, method: str) -> float:
+        """The share of its runs at the Fig. 3 density whose own episodes improve (`improved`)."""
+        flags = self.results.summary("improved", method, self.d)
+        return float(np.mean(flags)) if len(flags) and np.all(np.isfinite(flags)) else float("nan")
+
+    def learning_note(self, methods: list[str]) -> str:
+        """For each method: its online effect against the frozen control and the share of improving runs."""
+        parts = []
+        for m in methods:
+            effect, share = self.online_effect(m), self.improving_share(m)
+            runs = "" if not np.isfinite(share) else f", {share:.0%} of its runs improve"
+            parts.append(f"{m}: no frozen control ran{runs}" if effect is None else
+                         f"{m} {'learns' if self.learns(m) else 'does not learn'} online (C0 "
+                         f"{_fmt(effect)}{runs})")
+        return "; ".join(parts)
+
     def densities_of(self, methods: list[str]) -> list[float]:
         """The densities at which every one of `methods` has runs."""
         return [x for x in self.results.densities() if all(self.results.select(m, x) for m in methods)]
@@ -170,10 +210,6 @@ class _Reader:
         median = float(np.median(self.results.summary("convergence_episode", algorithm, self.d)))
         return median > (1.0 - SETTLE_TAIL) * episodes
 
-    def settles_at_once(self, algorithm: str) -> bool:
-        """Every run's convergence episode is 0: nothing to wait for (a stationary policy)."""
-        return bool(np.all(self.results.summary("convergence_episode", algorithm, self.d) == 0))
-
     def at_floor(self) -> bool:
         """hover-oldest meets the budget at every density and its AoI is within FLOOR_TOLERANCE of the
         oldest-first reference at the Fig. 3 density: then a method can meet the budget without trying."""
@@ -187,25 +223,27 @@ class _Reader:
 
 
 def _claim(cid: str, text: str, measured: str, claimed: str, reading: Reading, verdict: str, no_effect,
-           note: str = "") -> Claim:
+           note: str = "", rule: str = "threshold", subject: str = "APDT") -> Claim:
     notes = [note] if note else []
     if not (np.isfinite(reading.low) and np.isfinite(reading.high)):
-        verdict = "inconclusive"
-        notes.append("no finite CI")
+        verdict, rule = "inconclusive", "no CI"
     elif reading.seeds < MIN_SEEDS:
         seeds = f"{reading.seeds} seed" + ("s" if reading.seeds != 1 else "")
         notes.insert(0, f"{seeds} (< {MIN_SEEDS}): would read '{verdict}'")
-        verdict = "preliminary"
+        verdict, rule = "preliminary", f"{rule}, then preliminary"
     return Claim(cid, text, measured, claimed, reading.value, reading.low, reading.high,
-                 direction(reading, no_effect), verdict, reading.seeds, "; ".join(notes))
+                 direction(reading, no_effect, subject), verdict, reading.seeds, rule,
+                 "; ".join([f"rule: {rule}", *notes]))
 
 
 def _missing(cid: str, text: str, measured: str, claimed: str, what: str) -> Claim:
     nan = float("nan")
-    return Claim(cid, text, measured, claimed, nan, nan, nan, "n/a", "inconclusive", 0, f"no runs of {what}")
+    return Claim(cid, text, measured, claimed, nan, nan, nan, "n/a", "inconclusive", 0, "no runs",
+                 f"rule: no runs; no runs of {what}")
 
 
 TEXTS = {
+    "C0": ("online learning lowers AoI", "1 - final_aoi method / its frozen control", "> 0"),
     "C1": ("APDT converges 4.5x faster than conventional DRL",
            "(convergence_episode + 1) best DRL / APDT", ">= 4.5"),
     "C2": ("APDT's average AoI is > 15 % lower than conventional DRL", "1 - final_aoi APDT / best DRL",
@@ -235,6 +273,20 @@ def claims(results: Results, fig3_density: float) -> list[Claim]:
     def pointer_note(read: Callable[[str], Reading]) -> str:
         return f"{POINTER}: {_fmt(read(POINTER))}" if pointer else ""
 
+    for method in LEARNED:  # C0: the online phase against the same model with learning off
+        effect = r.online_effect(method)
+        if effect is None:
+            continue
+        text, measured, claimed = TEXTS["C0"]
+        share = r.improving_share(method)
+        frozen_share = r.improving_share(method + FROZEN)
+        note = (f"final AoI {np.mean(results.summary('final_aoi', method, r.d)):.3f} against "
+                f"{np.mean(results.summary('final_aoi', method + FROZEN, r.d)):.3f} frozen"
+                + (f"; runs that improve: {share:.0%} ({frozen_share:.0%} of the frozen control's)"
+                   if np.isfinite(share) and np.isfinite(frozen_share) else ""))
+        out.append(_claim(f"C0-{method}", f"{text}: {method}", f"{measured} ({method}{FROZEN})", claimed,
+                          effect, one_sided(0.0, True)(effect), 0.0, note, subject="learning"))
+
     for cid, other in (("C1", drl), ("C2", drl), ("C3", "dt"), ("C4", "dt")):
         text, measured, claimed = TEXTS[cid]
         if other is None or not results.select("apdt", r.d) or not results.select(other, r.d):
@@ -243,26 +295,20 @@ def claims(results: Results, fig3_density: float) -> list[Claim]:
         measured = f"{measured} ({other})" if other != "dt" else measured
         if cid in ("C1", "C4"):
             reading = r.speedup("apdt", other)
-            verdict = one_sided(4.5 if cid == "C1" else 2.0)(reading)
-            notes = [pointer_note(lambda a, o=other: r.speedup(a, o))]
+            verdict, rule = one_sided(4.5 if cid == "C1" else 2.0)(reading), "threshold"
+            notes = [f"final AoI 1 - APDT / {other}: {_fmt(r.reduction('apdt', other))}",
+                     pointer_note(lambda a, o=other: r.speedup(a, o))]
+            idle = [a for a in ("apdt", other) if not r.learns(a)]
             unsettled = [a for a in (other, "apdt") if r.never_settles(a)]
-            level = r.reduction("apdt", other)
-            if unsettled:  # a ratio of "not within the run" says nothing about speed
-                verdict = "inconclusive"
+            if idle:  # a speed of learning needs learning: settling at once is no speed
+                verdict, rule = NOT_TESTABLE, "not learning"
+                notes.insert(0, r.learning_note(["apdt", other]))
+            elif unsettled:  # a ratio of "not within the run" says nothing about speed
+                verdict, rule = "inconclusive", "never settles"
                 notes.insert(0, f"{' and '.join(unsettled)} did not settle before the last "
                                 f"{SETTLE_TAIL:.0%} of the run")
-            elif level.high < 0:  # settling at a worse level is not converging faster
-                verdict = "does not hold"
-                notes.insert(0, f"APDT ends at a clearly higher final AoI than {other} (1 - APDT / {other}: "
-                                f"{_fmt(level)}), so it does not converge to where {other} does")
-            else:  # what it settles to, beside how soon
-                notes.insert(0, f"final AoI 1 - APDT / {other}: {_fmt(level)}")
-                if r.settles_at_once("apdt"):
-                    notes.insert(0, "APDT settles at episode 0 in every run: its episodes do not improve "
-                                    "online (the default makes no gradient updates), so the ratio is "
-                                    f"{other}'s convergence episode + 1")
             out.append(_claim(cid, text, measured, claimed, reading, verdict, 1.0,
-                              "; ".join(n for n in notes if n)))
+                              "; ".join(n for n in notes if n), rule))
             continue
         reading = r.reduction("apdt", other)
         if cid == "C2":
@@ -273,7 +319,8 @@ def claims(results: Results, fig3_density: float) -> list[Claim]:
         size = ("larger than claimed" if reading.low > C3_BAND[1] else
                 "smaller than claimed" if reading.high < C3_BAND[0] else "")
         out.append(_claim(cid, text, measured, claimed, reading, verdict, 0.0,
-                          "; ".join(x for x in (size, pointer_note(lambda a: r.reduction(a, "dt"))) if x)))
+                          "; ".join(x for x in (size, pointer_note(lambda a: r.reduction(a, "dt"))) if x),
+                          "band"))
 
     text, measured, claimed = TEXTS["C5a"]
     methods = [a for a in ("apdt", *DRL) if a in r.have]
@@ -286,7 +333,7 @@ def claims(results: Results, fig3_density: float) -> list[Claim]:
                      "meeting it needs no trade-off")
         reading = r.worst_violation(methods)
         out.append(_claim("C5a", text, measured, claimed, reading, at_most(VIOLATION_RATE_OK)(reading), None,
-                          note))
+                          note, "budget"))
     text, measured, claimed = TEXTS["C5b"]
     if "dt" not in r.have:
         out.append(_missing("C5b", text, measured, claimed, "dt"))
@@ -295,32 +342,32 @@ def claims(results: Results, fig3_density: float) -> list[Claim]:
         out.append(_claim("C5b", text, measured, claimed, reading,
                           one_sided(VIOLATION_RATE_OK, strict=True)(reading), None,
                           "the budget cannot discriminate here: hover-oldest meets it at the AoI floor, so "
-                          "an unconstrained method need not exceed it" if r.at_floor() else ""))
+                          "an unconstrained method need not exceed it" if r.at_floor() else "", "budget"))
 
     text, measured, claimed = TEXTS["C6"]
     if drl is None or len(r.densities_of(["apdt", drl, "dt"])) < 2:
         out.append(_missing("C6", text, measured, claimed, "apdt, DT and a DRL method at 2+ densities"))
     else:
         reading = r.growth("apdt", [drl, "dt"])
-        verdict = one_sided(0.0, True)(reading)
+        verdict, rule = one_sided(0.0, True)(reading), "threshold"
         notes = ["relative gap per unit of rho"]
         shared = r.densities_of(["apdt", drl, "dt"])
         top = max(shared)
         never = [o for o in (drl, "dt") if all(r.reduction("apdt", o, x).high < 0 for x in shared)]
         ahead = all(r.reduction("apdt", o, top).low > 0 for o in (drl, "dt"))
         if never:  # a growing relative gap that stays negative is a shrinking disadvantage
-            verdict = "does not hold"
+            verdict, rule = "does not hold", "no advantage"
             notes.insert(0, f"APDT is worse than {' and '.join(never)} at every density: no advantage "
                             "to grow")
         elif verdict == "holds" and not ahead:
-            verdict = "inconclusive"
+            verdict, rule = "inconclusive", "not ahead"
             notes.insert(0, f"the gap grows, but APDT is not clearly ahead of both at rho = {top:g}")
         if len(shared) < len(results.densities()):
             notes.append(f"densities where apdt, {drl} and dt all ran: {', '.join(f'{x:g}' for x in shared)}")
         if POINTER in r.have and len(r.densities_of([POINTER, drl, "dt"])) >= 2:
             notes.append(f"{POINTER}: {_fmt(r.growth(POINTER, [drl, 'dt']))}")
         out.append(_claim("C6", text, f"{measured} ({drl}, dt)", claimed, reading, verdict, 0.0,
-                          "; ".join(notes)))
+                          "; ".join(notes), rule))
 
     for cid, suffix in ABLATIONS.items():
         text, measured, claimed = TEXTS[cid]

@@ -17,8 +17,9 @@ CURVES = ("aoi", "energy_kj", "oldest_first_aoi", "lower_bound_aoi", "violation"
           "repeat_choice_fraction")
 ORDER = ("apdt", "apdt-pointer", "dt", "dt-pointer", "sac-lag", "td3-lag", "ipo", "hover-oldest",
          "fly-oldest", "paced-oldest", "random")
-SUMMARIES = ("final_aoi", "final_violation_rate", "convergence_episode", "eval_aoi", "eval_violation_rate",
-             "eval_energy_kj", "run_wall_s", "pretrain_wall_s")
+SUMMARIES = ("final_aoi", "final_violation_rate", "improved", "improvement", "improvement_low",
+             "improvement_high", "convergence_episode", "eval_aoi", "eval_violation_rate", "eval_energy_kj",
+             "run_wall_s", "pretrain_wall_s")
 
 
 class ReportError(ValueError):

@@ -1,5 +1,6 @@
 """Check what `apdt reproduce` left in a results folder: every grid cell FINISHED exactly once with every
-episode logged once, the tags of docs/protocol.md §6, and the report's files with every claim. Used by
+episode logged once, the tags of docs/protocol.md §6, the report's files with every claim, and no stationary
+row (heuristic, `random`, frozen control) that reads as learning (§5.3). Used by
 CI after the smoke profile. Usage: python scripts/check_results.py RESULTS SWEEP (exit 1 with the reasons).
 """
 
@@ -10,7 +11,9 @@ import sys
 from pathlib import Path
 
 from apdt.results import RUN_TAGS, ResultsDB
-from reports.claims import TEXTS as CLAIM_IDS
+from reports.claims import FROZEN, LEARNED, TEXTS
+from reports.data import load as load_results
+from reports.learning import false_positives
 from sweeps.spec import load
 
 
@@ -30,7 +33,8 @@ def problems(root: Path, sweep_name: str) -> list[str]:
         steps = [s for s, _ in db.history(run.info.run_id, "aoi")]
         if steps != list(range(sweep.online_episodes)):
             found.append(f"{run.info.run_name}: aoi logged at steps {steps}")
-        keys = ("final_aoi", "final_violation_rate", "convergence_episode", "run_wall_s")
+        keys = ("final_aoi", "final_violation_rate", "improved", "improvement", "convergence_episode",
+                "run_wall_s")
         if sweep.eval_episodes:
             keys += ("eval_aoi", "eval_violation_rate", "eval_energy_kj")
         for key in keys:
@@ -46,14 +50,18 @@ def problems(root: Path, sweep_name: str) -> list[str]:
     if (folder / "claims.csv").is_file():
         with open(folder / "claims.csv") as handle:
             ids = [row["id"] for row in csv.DictReader(handle)]
-        if ids != list(CLAIM_IDS):
+        c0 = [f"C0-{m}" for m in LEARNED if m in sweep.algorithms and m + FROZEN in sweep.algorithms]
+        if ids != c0 + [c for c in TEXTS if c != "C0"]:
             found.append(f"claims.csv ids {ids}")
+    results = load_results(db, sweep.experiment)
+    found += [f"stationary row improves: {line}" for line in false_positives(results)]
     return found
 
 
 def fairness(sweep, runs) -> list[str]:
     """One budget for the DRL rows (equal `pretrain_episodes` params), and the expert's model is the
-    `td3-lag` row's at the data seed (its `pretrained_sha256` tag is the datasets' `expert_sha256`)."""
+    `td3-lag` row's at the data seed (its `pretrained_sha256` tag is the datasets' `expert_sha256`), and a
+    frozen control deploys its method's model (the same `pretrained_sha256` at each seed)."""
     found = []
     budgets = {r.data.params.get("config.pretrain_episodes") for r in runs
                if r.data.tags["base_algorithm"] in ("td3-lag", "sac-lag", "ipo")}
@@ -65,6 +73,11 @@ def fairness(sweep, runs) -> list[str]:
                 and tags.get("pretrained_sha256") != tags.get("expert_sha256"):
             found.append(f"{run.info.run_name}: pretrained_sha256 {tags.get('pretrained_sha256')} is not the "
                          f"datasets' expert_sha256 {tags.get('expert_sha256')}")
+    models = {(r.data.tags["algorithm"], r.data.tags["seed"]): r.data.tags.get("pretrained_sha256")
+              for r in runs}
+    for (algorithm, seed), sha in models.items():
+        if algorithm.endswith(FROZEN) and models.get((algorithm[:-len(FROZEN)], seed), sha) != sha:
+            found.append(f"{algorithm} seed {seed}: deploys another model than {algorithm[:-len(FROZEN)]}")
     return found
 
 

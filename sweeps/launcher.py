@@ -141,8 +141,8 @@ def _progress_callback(stage: str, total: int, key: int):
 
 
 def _grid(sweep: Sweep, stage: str) -> list[dict[str, Any]]:
-    pretraining = [{"algorithm": a, "seed": s} for a in registry.with_helpers(sweep.algorithms)
-                   for s in sweep.seeds]
+    trained = dict.fromkeys(sweep.pretrains_as(a) for a in registry.with_helpers(sweep.algorithms))
+    pretraining = [{"algorithm": a, "seed": s} for a in trained for s in sweep.seeds]
     if stage == "prepare":  # the data first: the longest trial starts first
         expert = {"algorithm": sweep.data.expert, "seed": sweep.data.seed}
         return [{"data": sweep.data.expert}] + [

@@ -87,7 +87,9 @@ def _build(sweep: Sweep, algorithm: str, seed: int, density: float | None = None
 def model_spec(sweep: Sweep, algorithm: str, seed: int, root: Path,
                digests: dict[str, str] | None = None) -> ModelSpec:
     """What the pre-trained model of (algorithm, seed) depends on; the target density is not part of it.
-    `digests`: the datasets' SHA-256 if the caller has them (else read and checked here)."""
+    `digests`: the datasets' SHA-256 if the caller has them (else read and checked here). A row that
+    differs from another only online (a frozen control) has that row's model."""
+    algorithm = sweep.pretrains_as(algorithm)
     cls = registry.algorithm_class(algorithm)
     if cls.uses_datasets and digests is None:
         digests = dataset_digests(data_paths(sweep, root))

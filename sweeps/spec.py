@@ -120,6 +120,11 @@ class Sweep:
             merged["pretrain_episodes"] = self.pretrain_episodes
         return merged
 
+    def pretrains_as(self, name: str) -> str:
+        """The row whose pre-trained model `name` deploys in this sweep (`registry.pretrains_as`, with the
+        sweep's own `[config.<variant>]` counted): a frozen control shares its method's."""
+        return registry.pretrains_as(name, lambda link: self.config.get(link, {}))
+
     def as_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 

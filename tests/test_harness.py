@@ -457,15 +457,31 @@ FINAL = {"apdt": (8.0, 9.0, 10.0), "dt": (10.0, 11.0, 12.0), "sac-lag": (10.0, 1
 SETTLE = {"apdt": 4.0, "dt": 9.0, "sac-lag": 24.0, "td3-lag": 30.0, "ipo": 40.0}
 
 
+def _five(final: dict[str, tuple[float, ...]]) -> dict[str, tuple[float, ...]]:
+    """The 3 seeds of FINAL and the first two again: 5 seeds."""
+    return {k: (*v, *v[:2]) for k, v in final.items()}
+
+
+def _with_frozen(final: dict, settle: dict, worse_by: dict[str, float]) -> tuple[dict, dict]:
+    """Frozen controls `<m>-frozen` that end `worse_by[m]` above m at every seed (learning online pays
+    that much) and settle at once."""
+    frozen = {f"{m}-frozen": tuple(v + worse_by[m] for v in final[m]) for m in worse_by}
+    return {**final, **frozen}, {**settle, **{m: 0.0 for m in frozen}}
+
+
+LEARNING = {"apdt": 2.0, "dt": 2.0, "sac-lag": 1.0, "td3-lag": 1.0, "ipo": 1.0}
+
+
 def test_claims_end_to_end_on_a_real_db(tmp_path):
     """Runs with spread logged through the results DB (3 seeds, 2 densities, one superseded duplicate),
     the report built, claims.csv against values and verdicts worked out by hand (FINAL, SETTLE):
-    C1 (24 + 1) / (4 + 1) = 5, every resample the same: holds. C2 1 - 9 / 10.5 = 0.1429 with per-seed
-    ratios 0.2, 0.1, 0.13: the CI straddles 0.15. C3 1 - 9 / 11 = 0.1818, every paired resample within
-    [1 - 10/12, 1 - 8/10] = [0.167, 0.2], wholly above 0.16: does not hold, larger than claimed. C4 10 / 5
-    = 2: holds. C5a violation 0: holds; C5b: does not hold. C6 the relative gaps shrink from rho 15 to
-    20 (DT: 0.2 -> 0.1818): the slope (0.1818 - 0.2) / 5 = -0.00364, does not hold. With 3 seeds every
-    verdict reads preliminary and the note says what it would read."""
+    C1 (24 + 1) / (4 + 1) = 5, every resample the same, but no frozen control ran: not testable. C2
+    1 - 9 / 10.5 = 0.1429 with per-seed ratios 0.2, 0.1, 0.13: the CI straddles 0.15. C3 1 - 9 / 11 =
+    0.1818, every paired resample within [1 - 10/12, 1 - 8/10] = [0.167, 0.2], wholly above 0.16: does not
+    hold, larger than claimed. C4 10 / 5 = 2: not testable either. C5a violation 0: holds; C5b: does not
+    hold. C6 the relative gaps shrink from rho 15 to 20 (DT: 0.2 -> 0.1818): the slope (0.1818 - 0.2) / 5
+    = -0.00364, does not hold. With 3 seeds every verdict reads preliminary and the note says what it
+    would read."""
     import csv
 
     from reports.claims import COLUMNS
@@ -496,8 +512,8 @@ def test_claims_end_to_end_on_a_real_db(tmp_path):
         assert tuple(reader.fieldnames) == COLUMNS
         rows = {row["id"]: row for row in reader}
     assert list(rows) == ["C1", "C2", "C3", "C4", "C5a", "C5b", "C6", "C7", "C8"]
-    expected = {"C1": (5.0, "holds"), "C2": (1 - 9 / 10.5, "inconclusive"),
-                "C3": (1 - 9 / 11, "does not hold"), "C4": (2.0, "holds"), "C5a": (0.0, "holds"),
+    expected = {"C1": (5.0, "not testable"), "C2": (1 - 9 / 10.5, "inconclusive"),
+                "C3": (1 - 9 / 11, "does not hold"), "C4": (2.0, "not testable"), "C5a": (0.0, "holds"),
                 "C5b": (0.0, "does not hold"), "C6": ((1 - 9 / 11 - 0.2) / 5, "does not hold")}
     for cid, (value, would) in expected.items():
         row = rows[cid]
@@ -512,50 +528,65 @@ def test_claims_end_to_end_on_a_real_db(tmp_path):
 
 
 def test_claims_with_five_seeds_give_verdicts():
+    """With frozen controls 2 (APDT, DT) and 1 (the DRL rows) above every seed, each method learns online:
+    C0-apdt = 1 - 9 / 11 (means over 5 seeds: 8.8 / 10.8), C0-sac-lag = 1 - 10.3 / 11.3; C1 = 25 / 5."""
     from reports.claims import claims
 
-    results = _synthetic({k: (*v, *v[:2]) for k, v in FINAL.items()}, SETTLE)
-    table = {c.id: c for c in claims(results, 20.0)}
-    assert table["C1"].verdict == "holds" and table["C1"].seeds == 5
-    assert table["C3"].verdict == "does not hold" and table["C5b"].verdict == "does not hold"
+    final, settle = _with_frozen(_five(FINAL), SETTLE, LEARNING)
+    table = {c.id: c for c in claims(_synthetic(final, settle), 20.0)}
+    assert [c for c in table if c.startswith("C0")] == [f"C0-{m}" for m in ("td3-lag", "sac-lag", "ipo", "dt",
+                                                                          "apdt")]
+    assert table["C0-apdt"].value == pytest.approx(1 - 8.8 / 10.8) and table["C0-apdt"].verdict == "holds"
+    assert table["C0-sac-lag"].value == pytest.approx(1 - 10.3 / 11.3)
+    assert table["C1"].verdict == "holds" and table["C1"].seeds == 5 and table["C1"].value == 5.0
+    assert table["C1"].note.startswith("rule: threshold")
+    assert table["C3"].verdict == "does not hold" and table["C3"].note.startswith("rule: band")
+    assert table["C5b"].verdict == "does not hold"
 
 
 def test_a_method_that_never_settles_makes_the_speed_claims_inconclusive():
     from reports.claims import claims
 
-    results = _synthetic({k: (*v, *v[:2]) for k, v in FINAL.items()}, {**SETTLE, "apdt": 48.0, "dt": 49.0})
-    table = {c.id: c for c in claims(results, 20.0)}
+    final, settle = _with_frozen(_five(FINAL), {**SETTLE, "apdt": 48.0, "dt": 49.0}, LEARNING)
+    table = {c.id: c for c in claims(_synthetic(final, settle), 20.0)}
     assert table["C1"].verdict == table["C4"].verdict == "inconclusive"
-    assert "did not settle" in table["C4"].note
+    assert "did not settle" in table["C4"].note and "rule: never settles" in table["C4"].note
 
 
-def test_a_speed_claim_says_what_apdt_settles_to_and_when_it_settles_at_once():
-    """APDT settles at episode 0 in every run (a stationary policy): C4 = (9 + 1) / (0 + 1) = 10 holds,
-    and its note says why and gives the final-AoI gap to DT (5 seeds: 1 - 8.8 / 10.8 = 0.185), which the ratio
-    leaves out. Settling at episode 4 (SETTLE) gives the gap without the 'at once' sentence."""
+def test_a_speed_claim_is_not_testable_where_a_compared_method_does_not_learn_online():
+    """APDT's frozen control ends where APDT does (C0-apdt = 0 at every seed: does not hold): C1 and C4
+    read 'not testable' whatever the ratio (here 25 / 5 and 10 / 5), and the note says who learns: DT
+    lowers its AoI by 1 - 10.8 / 12.8 = 0.156 against its control. Without DT's control C4 is not testable
+    either, and says so."""
     from reports.claims import claims
 
-    finals = {k: (*v, *v[:2]) for k, v in FINAL.items()}
-    table = {c.id: c for c in claims(_synthetic(finals, {**SETTLE, "apdt": 0.0}), 20.0)}
-    assert table["C4"].value == pytest.approx(10.0) and table["C4"].verdict == "holds"
-    assert "APDT settles at episode 0 in every run" in table["C4"].note
-    assert "final AoI 1 - APDT / dt: 0.185" in table["C4"].note
-    later = {c.id: c for c in claims(_synthetic(finals, SETTLE), 20.0)}
-    assert "final AoI 1 - APDT / dt: 0.185" in later["C4"].note and "at once" not in later["C4"].note
+    final, settle = _with_frozen(_five(FINAL), SETTLE, {**LEARNING, "apdt": 0.0})
+    table = {c.id: c for c in claims(_synthetic(final, settle), 20.0)}
+    assert table["C0-apdt"].verdict == "does not hold" and table["C0-apdt"].value == 0.0
+    for cid in ("C1", "C4"):
+        assert table[cid].verdict == "not testable", cid
+        assert table[cid].note.startswith("rule: not learning; apdt does not learn online (C0 0.000"), cid
+    assert "dt learns online (C0 0.156" in table["C4"].note
+    final = {k: v for k, v in final.items() if k != "dt-frozen"}
+    table = {c.id: c for c in claims(_synthetic(final, settle), 20.0)}
+    assert "C0-dt" not in table and "dt: no frozen control ran" in table["C4"].note
 
 
-def test_settling_at_a_worse_level_is_not_faster_and_a_shrinking_disadvantage_is_not_a_growing_advantage():
-    """APDT settles at episode 4 where the others take 9-40, but at twice their AoI: the ratio alone
-    (25 / 5 = 5 for C1) would read 'holds'. Its relative gap grows with rho (from 1 - 19/9.5 = -1.0 at
-    rho 15 to 1 - 20/10.5 = -0.90 at 20 against sac-lag): that is a shrinking disadvantage."""
+def test_settling_sooner_at_a_worse_level_is_speed_and_a_shrinking_disadvantage_is_no_growing_advantage():
+    """APDT settles at episode 4 where the others take 9-40, but at twice their AoI. C1 is about speed
+    alone (25 / 5 = 5: holds, its note gives the final-AoI gap); C2 says the level. Its relative gap grows
+    with rho (from 1 - 19/9.5 = -1.0 at rho 15 to 1 - 20/10.5 = -0.90 at 20 against sac-lag): that is a
+    shrinking disadvantage."""
     from reports.claims import claims
 
-    worse = {**{k: (*v, *v[:2]) for k, v in FINAL.items()}, "apdt": (20.0, 20.0, 20.0, 20.0, 20.0)}
-    table = {c.id: c for c in claims(_synthetic(worse, SETTLE), 20.0)}
-    assert table["C1"].value == pytest.approx(5.0) and table["C1"].verdict == "does not hold"
-    assert "does not converge to where sac-lag does" in table["C1"].note
+    worse = {**_five(FINAL), "apdt": (20.0, 20.0, 20.0, 20.0, 20.0)}
+    final, settle = _with_frozen(worse, SETTLE, LEARNING)
+    table = {c.id: c for c in claims(_synthetic(final, settle), 20.0)}
+    assert table["C1"].value == pytest.approx(5.0) and table["C1"].verdict == "holds"
+    assert "final AoI 1 - APDT / sac-lag: -0.942" in table["C1"].note
+    assert table["C2"].verdict == "does not hold"
     assert table["C6"].value > 0 and table["C6"].verdict == "does not hold"
-    assert "no advantage to grow" in table["C6"].note
+    assert "no advantage to grow" in table["C6"].note and "rule: no advantage" in table["C6"].note
 
 
 def test_a_missing_cell_or_a_gap_does_not_void_a_claim():
@@ -567,7 +598,7 @@ def test_a_missing_cell_or_a_gap_does_not_void_a_claim():
                                                {("a", 1.0): {0: 3.0, 1: float("nan"), 2: 5.0},
                                                 ("b", 1.0): {0: 1.0, 1: 1.0, 2: 1.0}})
     assert (value, seeds) == (pytest.approx(3.0), 2) and low <= 3.0 <= high
-    results = _synthetic({k: (*v, *v[:2]) for k, v in FINAL.items()}, SETTLE)
+    results = _synthetic(_five(FINAL), SETTLE)
     results.runs = [r for r in results.runs if not (r.algorithm == "ipo" and r.density == 15.0)]
     table = {c.id: c for c in claims(results, 20.0)}
     assert table["C5a"].verdict == "holds" and table["C5a"].seeds == 5

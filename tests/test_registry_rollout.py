@@ -62,9 +62,12 @@ def test_convergence_episode_and_final_window():
     # trailing 10-episode means reach 5 +- 5 % only once the window holds no 10: window ending at 29
     assert convergence_episode(aoi) == 29
     assert convergence_episode(np.full(30, 7.0)) == 0
-    # convergence is read on aoi / lower bound: a lower bound of 2.5 throughout gives the same episode
+    # convergence is read on aoi / lower bound: a lower bound of 2.5 throughout gives the same episode,
+    # and the run improves: its first 10 episodes (4.0) against its last (2.0), 4 / 2 - 1 = 1
     summary = run_summary(aoi, np.r_[np.ones(90), np.zeros(10)], np.full(100, 2.5))
-    assert summary == {"final_aoi": 5.0, "final_violation_rate": 0.0, "convergence_episode": 29.0}
+    assert {k: summary[k] for k in ("final_aoi", "final_violation_rate", "convergence_episode")} == {
+        "final_aoi": 5.0, "final_violation_rate": 0.0, "convergence_episode": 29.0}
+    assert summary["improved"] == 1.0 and summary["improvement"] == pytest.approx(1.0)
 
 
 def test_convergence_sees_learning_not_noise():

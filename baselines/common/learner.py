@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
@@ -49,6 +49,10 @@ class LearnerConfig:
     """Pre-training episodes between checkpoints (when a checkpoint path is given)."""
     torch_threads: int = 1
     """torch intra-op threads (1: parallel trials do not fight over cores; results stay bit-exact)."""
+    online_learning: bool = True
+    """False: the frozen control online (`<method>-frozen`): it explores as the learning row does, but
+    stores nothing, takes no gradient step and never updates its multiplier."""
+    online_only: ClassVar[tuple[str, ...]] = ("online_learning",)
 
 
 class OnlineLearner(Algorithm):
@@ -112,14 +116,14 @@ class OnlineLearner(Algorithm):
     def observe(self, transition: Transition) -> None:
         cost = cost_units(transition.cost, self.scenario)
         self.episode_cost += cost
-        if self.learning:
+        if self.learning and not self.frozen:
             self.store(flatten(transition.obs, self.scenario), np.asarray(transition.action, np.float32),
                        reward_units(transition.reward), cost, flatten(transition.next_obs, self.scenario),
                        transition.truncated)
 
     def end_episode(self) -> dict[str, float]:
         """`lambda` every episode; the latest losses when this episode learned."""
-        if not self.learning:
+        if not self.learning or self.frozen:
             return {"lambda": float(self.multiplier.value)}
         self.multiplier.update(float(self.episode_cost.mean()))
         self.finish_episode()

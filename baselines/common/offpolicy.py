@@ -138,6 +138,7 @@ class OffPolicyLearner(OnlineLearner):
         return ((-q_reward + lam * q_cost) / (1.0 + lam)).mean()
 
     def begin_online(self) -> None:
+        super().begin_online()
         self.buffer.mark()
 
     def extra_state(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:

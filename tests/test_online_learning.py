@@ -1,0 +1,178 @@
+"""Protocol v3 (docs/protocol.md §5.3): whether a run learns online, read from the run itself, and the
+frozen controls that say what learning online is worth."""
+
+import numpy as np
+import pytest
+import torch
+
+from apdt import registry
+from apdt.metrics import IMPROVE_LEVEL, MIN_IMPROVEMENT, episode_noise, run_summary
+from apdt.registry import PretrainSetup
+from apdt.rollout import run_episodes
+from apdt.scenario import Scenario
+from tests.test_baselines import OFF_POLICY_TINY, SMALL, TINY, quiet
+from tests.test_sequence_models import TARGET, datasets, trained  # noqa: F401 (a fixture)
+
+EPISODES = 200
+
+
+def _noise(seed: int, n: int = EPISODES, sd: float = 0.05) -> np.ndarray:
+    return 1.6 + sd * np.random.default_rng(seed).standard_normal(n)
+
+
+def _summary(ratio: np.ndarray) -> dict[str, float]:
+    return run_summary(ratio, np.zeros(len(ratio)), np.ones(len(ratio)))
+
+
+# ---------------------------------------------------------------------------------------------- the rule
+def test_improvement_by_hand():
+    """20 episodes at 2.0, then 180 at 1.0: early 2.0 against final 1.0, improvement 2 / 1 - 1 = 1. The
+    only successive difference is one of 1.0: noise sqrt(1 / 199 / 2) = 0.0501, standard error
+    0.0501 * sqrt(2 / 20) = 0.0159, so the gap of 1 is 63 of them: improved. It settles (one-sided band of
+    5 % of 1.0) where the last 10-episode window holding a 2.0 ends: episodes 19..28 average 1.1, the
+    window ending at episode 29 is all 1.0, so convergence_episode is 29."""
+    ratio = np.r_[np.full(20, 2.0), np.full(180, 1.0)]
+    assert episode_noise(ratio) == pytest.approx(np.sqrt(1 / 199 / 2))
+    summary = _summary(ratio)
+    assert summary["improved"] == 1.0 and summary["improvement"] == pytest.approx(1.0)
+    half = 1.96 * np.sqrt(1 / 199 / 2) * np.sqrt(2 / 20)
+    assert summary["improvement_low"] == pytest.approx(1.0 - half)
+    assert summary["improvement_high"] == pytest.approx(1.0 + half)
+    assert summary["convergence_episode"] == 29.0
+
+
+def test_iid_noise_does_not_improve_and_settles_at_once():
+    """A stationary policy: 400 runs of i.i.d. noise (normal, heavy-tailed t with 3 degrees of freedom,
+    log-normal), at 200 and at 40 episodes, never read `improved` (the level is 1e-4 per run)."""
+    flags = []
+    for seed in range(400):
+        rng = np.random.default_rng(seed)
+        for n in (EPISODES, 40):
+            for ratio in (_noise(seed, n), 1.6 + 0.03 * rng.standard_t(3, n),
+                          1.2 * np.exp(0.1 * rng.standard_normal(n))):
+                summary = _summary(ratio)
+                flags.append(summary["improved"])
+                assert summary["improved"] or summary["convergence_episode"] == 0.0
+    assert sum(flags) == 0
+
+
+def test_a_run_that_never_varies_does_not_improve():
+    """hover-oldest at the AoI floor: every episode exactly the reference (ratio 1), no noise to beat."""
+    assert _summary(np.ones(EPISODES))["improved"] == 0.0
+    assert _summary(np.r_[np.full(20, 1.0 + MIN_IMPROVEMENT / 2), np.ones(180)])["improved"] == 0.0
+
+
+def test_one_bad_episode_near_the_end_is_not_learning_nor_a_late_convergence():
+    ratio = _noise(1)
+    ratio[-3] += 1.0  # 20 standard deviations, in the final window: the run ends worse, one-sided
+    summary = _summary(ratio)
+    assert summary["improved"] == 0.0 and summary["convergence_episode"] == 0.0
+    assert summary["improvement"] < 0
+
+
+def test_a_step_improvement_and_a_slow_trend_are_learning():
+    step = _noise(2)
+    step[:30] += 0.3  # six standard deviations worse for the first 30 episodes
+    summary = _summary(step)
+    assert summary["improved"] == 1.0 and 29 <= summary["convergence_episode"] <= 45
+    assert summary["improvement_low"] > 0.15
+    trend = _noise(3) + np.linspace(0.3, 0.0, EPISODES)  # worse by 0.3 at the start, falling to 0
+    summary = _summary(trend)
+    assert summary["improved"] == 1.0 and summary["convergence_episode"] > 100  # it learns to the end
+
+
+def test_an_improvement_followed_by_a_relapse_is_not_learning():
+    ratio = _noise(4)
+    ratio[:20] += 0.3
+    ratio[100:] += 0.3  # better from episode 20 to 99, then back where it began
+    summary = _summary(ratio)
+    assert summary["improved"] == 0.0 and summary["convergence_episode"] == 0.0
+
+
+def test_being_better_than_the_final_level_is_not_being_unsettled():
+    """An improving run that dips below its final level mid-run (one-sided band): it has settled."""
+    ratio = _noise(5, sd=0.01)
+    ratio[:20] += 0.3
+    ratio[100:110] -= 0.3  # ten episodes far better than the end
+    assert _summary(ratio)["improved"] == 1.0
+    assert _summary(ratio)["convergence_episode"] < 40
+    assert IMPROVE_LEVEL == 1e-4  # the level docs/protocol.md states
+
+
+@pytest.mark.parametrize("preset", ["binding", "contested"])
+def test_the_stationary_policies_do_not_improve_on_real_episodes(preset):
+    """The heuristics and `random` over 40 online episodes at rho = 20 (quick's run length), 2 seeds."""
+    scenario = Scenario.preset(preset, density=20.0)
+    for name in ("hover-oldest", "fly-oldest", "paced-oldest", "random"):
+        for seed in (0, 1):
+            rows = run_episodes(scenario, registry.make(name, scenario=scenario, seed=seed), 40, seed=seed)
+            summary = run_summary(*(np.array([r[k] for r in rows])
+                                    for k in ("aoi", "violation", "oldest_first_aoi")))
+            assert summary["improved"] == 0.0, (preset, name, seed, summary)
+
+
+# ---------------------------------------------------------------------------------------------- frozen rows
+def test_every_learned_method_has_a_frozen_control_that_deploys_its_model():
+    for method in (*registry.LEARNED, "apdt-pointer", "dt-pointer"):
+        frozen = f"{method}-frozen"
+        assert registry.variant_overrides(frozen) == {**registry.variant_overrides(method),
+                                                      "online_learning": False}
+        assert registry.pretrains_as(frozen) == method
+        # a sweep that sets more than online fields for it makes it a model of its own
+        own = {frozen: {"hidden": 8}}
+        assert registry.pretrains_as(frozen, lambda link, own=own: own.get(link, {})) == frozen
+    assert registry.pretrains_as("apdt-pointer") == "apdt-pointer"  # the head changes pre-training
+
+
+def _learner(name: str, frozen: bool):
+    config = {**(TINY if name == "ipo" else OFF_POLICY_TINY), "online_learning": not frozen}
+    algo = registry.make(name, config, scenario=SMALL, seed=0)
+    algo.pretrain(PretrainSetup((SMALL,), seed=0, log=quiet))
+    algo.begin_online()
+    return algo
+
+
+def _weights(algo) -> dict[str, np.ndarray]:
+    arrays, _ = algo.state()
+    return {k: v.copy() for k, v in arrays.items() if not k.startswith("replay") and k != "torch_rng"}
+
+
+@pytest.mark.parametrize("name", ["td3-lag", "sac-lag", "ipo"])
+def test_a_frozen_learner_explores_as_its_row_but_never_updates(name):
+    """Same pre-trained model, same users: the learning row's first episode acts as the frozen row's
+    (exploration noise included: the same draws), then only the learning row changes its weights, its
+    multiplier and its buffer."""
+    learning, frozen = _learner(name, False), _learner(name, True)
+    assert frozen.frozen and not learning.frozen
+    before, lam = _weights(frozen), float(frozen.multiplier.value)
+    rows = {which: run_episodes(SMALL, algo, 3, seed=0) for which, algo in (("l", learning), ("f", frozen))}
+    assert rows["l"][0]["aoi"] == rows["f"][0]["aoi"] or name != "ipo"  # IPO updates only after an episode
+    after = _weights(frozen)
+    assert all(np.array_equal(before[k], after[k]) for k in before), name
+    assert float(frozen.multiplier.value) == lam
+    assert any(not np.array_equal(before[k], v) for k, v in _weights(learning).items()), name
+    frozen.learning = False  # evaluation: deterministic actions, as for every row
+    assert np.array_equal(frozen.act(_obs()), frozen.act(_obs()))
+
+
+def _obs():
+    from apdt.env import BatchedUavAoi
+
+    return BatchedUavAoi(SMALL, 1, seed=0).reset()
+
+
+def test_frozen_apdt_keeps_its_pre_training_prompts_and_frozen_dt_does_not_fine_tune(datasets):  # noqa: F811
+    apdt, _ = trained("apdt-frozen", datasets)
+    apdt.begin_online()
+    prompts = [p.ret for p in apdt.prompts]
+    run_episodes(TARGET, apdt, 2, seed=0)
+    assert [p.ret for p in apdt.prompts] == prompts  # P' not filled
+    learning, _ = trained("apdt", datasets)
+    learning.begin_online()
+    run_episodes(TARGET, learning, 2, seed=0)
+    assert [p.ret for p in learning.prompts] != prompts  # its own segments entered P'
+    dt, _ = trained("dt-frozen", datasets)
+    dt.begin_online()
+    weights = {k: v.clone() for k, v in dt.model.state_dict().items()}
+    assert run_episodes(TARGET, dt, 2, seed=0)[0].get("loss") is None
+    assert all(torch.equal(weights[k], v) for k, v in dt.model.state_dict().items())
