@@ -46,6 +46,12 @@ class APDTConfig(SequenceConfig):
     online_finetune_steps: int = 0
     """Variant, off by default (the paper makes no online updates): gradient steps after each online
     episode on its own last 20 episodes, prompted from P'."""
+    target_cost_kj: float = 0.0
+    """The initial cost-to-go C(1) at deployment, in kJ (0: the documented rule, the datasets'
+    `target_quantile` of episode energy, never above the budget)."""
+    target_cost: float = 0.0
+    """C(1) as a fraction of the target's energy budget (0: not set; at most one of the two is set)."""
+    online_only: ClassVar[tuple[str, ...]] = ("online_learning", "target_cost_kj", "target_cost")
 
 
 @dataclass
@@ -65,6 +71,9 @@ class APDT(DecisionAgent):
                "state_encoder": STATE_ENCODERS}
 
     def __init__(self, config: APDTConfig, scenario: Scenario, seed: int) -> None:
+        if config.target_cost_kj and config.target_cost:
+            raise ValueError(f"apdt.config.target_cost={config.target_cost!r}: give target_cost_kj or "
+                             "target_cost, not both")
         super().__init__(config, scenario, seed)
         self.prompts: collections.deque[Prompt] = collections.deque(maxlen=config.prompt_buffer)
         self.episode_prompt: Window | None = None
@@ -110,6 +119,16 @@ class APDT(DecisionAgent):
         segments, returns = prompt_segments(data, starts, scenario)
         for i in range(len(starts)):
             self.prompts.append(Prompt(segments.row(i), float(returns[i])))
+
+    def initial_targets(self, scenario: Scenario) -> tuple[float, float]:
+        """R(1) by the documented rule; C(1) from `target_cost_kj` or `target_cost` where one is set (one
+        pre-trained model then meets several budgets: the frontier, C9), else by the rule."""
+        ret, cost = super().initial_targets(scenario)
+        if self.config.target_cost_kj:
+            cost = self.config.target_cost_kj * 1e3
+        elif self.config.target_cost:
+            cost = self.config.target_cost * scenario.energy_budget_j
+        return ret, cost
 
     # ------------------------------------------------------------------ online: prompts from P'
     def prompts_at(self, picks) -> Window:

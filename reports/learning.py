@@ -63,3 +63,46 @@ def online_effect_rows(results: Results) -> list[list[str]]:
 
 ONLINE_EFFECT_HEADER = ["rho", "method", "seeds", "final AoI", "frozen", "online effect [95 % CI]",
                         "runs improving (frozen)"]
+
+
+def figure_online_effect(results: Results, density: float, color_of=lambda algorithm: None):
+    """Fig. 3's learning panel: for each learned method with a frozen control, AoI over the oldest-first
+    reference per online episode (mean over seeds, 95 % band), learning solid and frozen dashed, on the
+    same users. Where the two lines part, learning online did something; where they run together, the
+    method's online phase changed nothing. `color_of(method)`: the report's colour of a method."""
+    import matplotlib.pyplot as plt
+
+    from reports.stats import mean_band
+
+    methods = [a for a in results.algorithms()
+               if results.select(a, density) and results.select(a + FROZEN_SUFFIX, density)]
+    if not methods:
+        return None
+    cols = min(3, len(methods))
+    rows = (len(methods) + cols - 1) // cols
+    fig, axes = plt.subplots(rows, cols, figsize=(4.3 * cols, 3.2 * rows + 0.8), squeeze=False,
+                             sharex=True)
+    for ax, method in zip(axes.flat, methods, strict=False):
+        for name, style in ((method, "-"), (method + FROZEN_SUFFIX, "--")):
+            runs = results.select(name, density)
+            series = [r.curves["aoi"] / np.maximum(r.curves["oldest_first_aoi"], 1e-9) for r in runs]
+            length = min(len(v) for v in series)
+            mean, low, high = mean_band(np.stack([v[:length] for v in series]))
+            x = np.arange(1, length + 1)
+            (line,) = ax.plot(x, mean, linestyle=style, color=color_of(method), linewidth=1.4,
+                              label=f"{'frozen control' if name != method else 'learning online'} "
+                                    f"(n={len(runs)})")
+            ax.fill_between(x, low, high, color=line.get_color(), alpha=0.15, linewidth=0)
+        ax.set_title(method, fontsize=10)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, frameon=False)
+    for ax in axes.flat[len(methods):]:
+        ax.set_visible(False)
+    for ax in axes[-1]:
+        ax.set_xlabel("online episode")
+    for ax in axes[:, 0]:
+        ax.set_ylabel("AoI / oldest-first reference")
+    fig.suptitle(f"Learning online against the frozen control at rho = {density:g} (same pre-trained model, "
+                 "same users)", fontsize=11)
+    fig.tight_layout()
+    return fig

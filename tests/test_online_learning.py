@@ -12,6 +12,7 @@ from apdt.rollout import run_episodes
 from apdt.scenario import Scenario
 from tests.test_baselines import OFF_POLICY_TINY, SMALL, TINY, quiet
 from tests.test_sequence_models import TARGET, datasets, trained  # noqa: F401 (a fixture)
+from tests.test_sequence_models import TINY as TINY_SEQ
 
 EPISODES = 200
 
@@ -176,3 +177,20 @@ def test_frozen_apdt_keeps_its_pre_training_prompts_and_frozen_dt_does_not_fine_
     weights = {k: v.clone() for k, v in dt.model.state_dict().items()}
     assert run_episodes(TARGET, dt, 2, seed=0)[0].get("loss") is None
     assert all(torch.equal(weights[k], v) for k, v in dt.model.state_dict().items())
+
+
+def test_apdts_initial_cost_to_go_is_a_setting_and_keeps_the_pre_trained_model(datasets):  # noqa: F811
+    """C(1): by the rule (the datasets' quantile, at most the budget), `target_cost_kj` (50 kJ: 50 000 J,
+    above TARGET's budget too) or `target_cost` (1.1 of the budget); a variant that only sets it deploys
+    `apdt`'s own pre-trained model; both at once is refused."""
+    algo, _ = trained("apdt", datasets)
+    budget = TARGET.energy_budget_j
+    assert algo.initial_targets(TARGET)[1] == min(algo.targets["cost_j"], budget)
+    for overrides, expected in (({"target_cost_kj": 50.0}, 50_000.0), ({"target_cost": 1.1}, 1.1 * budget)):
+        other = registry.make("apdt", {**TINY_SEQ, **overrides}, scenario=TARGET, seed=0)
+        other.targets = dict(algo.targets)
+        assert other.initial_targets(TARGET) == (algo.initial_targets(TARGET)[0], pytest.approx(expected))
+    registry.register_variant("apdt-cost-1.1", "apdt", {"target_cost": 1.1})
+    assert registry.pretrains_as("apdt-cost-1.1") == "apdt"
+    with pytest.raises(ValueError, match="target_cost_kj or target_cost, not both"):
+        registry.make("apdt", {"target_cost_kj": 40.0, "target_cost": 0.9}, scenario=TARGET)
