@@ -166,10 +166,49 @@ def collect(policy: Algorithm, scenario: Scenario, steps: int, seed: int, noise_
             "collected_episodes": episodes, "kept_episodes": len(kept),
             "kept_fraction": len(kept) / episodes,
             "mean_aoi_kept": float(np.mean([rows[j]["aoi"] for j in keep])) if keep else float("nan"),
-            "prompt_len": PROMPT_LEN}
+            "prompt_len": PROMPT_LEN, **episode_columns([rows[j] for j in keep], policy.name)}
     if not kept:
         raise RuntimeError(f"no episode of {policy.name} stayed within the budget; nothing to keep")
+    return _dataset(kept, _prompt_rows(len(kept), scenario, seed, prompts), meta)
+
+
+def episode_columns(rows: list[dict[str, float]], policy: str) -> dict[str, list]:
+    """Each kept episode's energy, AoI and behaviour, for the manifest (the report's energy histogram)."""
+    return {"episode_energy_kj": [round(r["energy_kj"], 4) for r in rows],
+            "episode_aoi": [round(r["aoi"], 4) for r in rows], "episode_policy": [policy] * len(rows)}
+
+
+def _prompt_rows(episodes: int, scenario: Scenario, seed: int, prompts: int) -> np.ndarray:
+    """(episode, first slot) of `prompts` K-step segments drawn uniformly from the kept episodes."""
     draw = np.random.default_rng(derive_seed(seed, "expert:prompts"))
     starts = draw.integers(0, scenario.horizon - PROMPT_LEN + 1, size=prompts)
-    prompt_rows = np.stack([draw.integers(0, len(kept), size=prompts), starts], axis=1)
-    return _dataset(kept, prompt_rows, meta)
+    return np.stack([draw.integers(0, episodes, size=prompts), starts], axis=1)
+
+
+def collect_mixture(policies: dict[str, Algorithm], scenario: Scenario, steps: int, seed: int,
+                    noise_std: float = 0.05, num_envs: int = 16, prompts: int = 1000) -> Dataset:
+    """A behaviour mixture: equal shares of `steps` from each policy, every episode kept (the cost token
+    can only learn what over- and under-budget behaviour looks like if it sees both). Each share meets
+    the next users of the same role, so no two episodes share a population."""
+    episodes = steps // scenario.horizon
+    if episodes < len(policies):
+        raise ValueError(f"expert_steps={steps}: fewer episodes ({episodes}) than behaviours "
+                         f"({len(policies)}) in the mixture")
+    share = episodes // len(policies)
+    parts = [collect(p, scenario, share * scenario.horizon, seed, noise_std, num_envs, prompts=1,
+                     in_budget_only=False, first_episode=i * share) for i, p in enumerate(policies.values())]
+    for name, part in zip(policies, parts, strict=True):
+        part.meta["episode_policy"] = [name] * part.num_episodes
+    episodes_of = {k: np.concatenate([getattr(d, k) for d in parts])
+                   for k in Dataset.ARRAYS if k != "prompts"}
+    columns = {k: [v for d in parts for v in d.meta[k]] for k in ("episode_energy_kj", "episode_aoi",
+                                                                   "episode_policy")}
+    budget_kj = scenario.energy_budget_j / 1e3
+    meta = {**parts[0].meta, "policy": "mixture", "mixture": list(policies),
+            "mixture_episodes_each": share, "collected_episodes": share * len(policies),
+            "kept_episodes": share * len(policies), "kept_fraction": 1.0,
+            "in_budget_fraction": float(np.mean(np.array(columns["episode_energy_kj"]) <= budget_kj)),
+            "mean_aoi_kept": float(np.mean(columns["episode_aoi"])), **columns}
+    total = share * len(policies)
+    return Dataset(**episodes_of, prompts=_prompt_rows(total, scenario, seed, prompts).astype(np.int64),
+                   meta=meta)

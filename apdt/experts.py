@@ -12,7 +12,7 @@ from typing import Any
 
 from apdt import registry
 from apdt.checkpoint import config_hash, intact_or_aside, read_meta, recorded_sha256, verify
-from apdt.datasets import collect
+from apdt.datasets import collect, collect_mixture
 from apdt.pretrained import ModelSpec, pretrained_model
 from apdt.scenario import Scenario
 
@@ -26,11 +26,15 @@ def expert_spec(preset: str, users: tuple[int, ...], *, expert: str = "td3-lag",
     return ModelSpec(expert, dict(config or {}), seed, training)
 
 
+Mixture = dict[str, dict[str, Any]]
+"""A behaviour mixture: name (a heuristic or variant of one, or the expert) -> its config overrides."""
+
+
 def dataset_path(root: Path, preset: str, spec: ModelSpec, num_users: int, *, steps: int = 100_000,
-                 noise: float = 0.05) -> Path:
-    """Named by what makes it differ (the expert model's key, the budgets, the noise), so data from
-    another profile or expert is never taken for this one's."""
-    tag = config_hash({"expert_model": spec.key, "noise": noise})
+                 noise: float = 0.05, mixture: Mixture | None = None) -> Path:
+    """Named by what makes it differ (the expert model's key, the budgets, the noise, the mixture), so
+    data from another profile or expert is never taken for this one's."""
+    tag = config_hash({"expert_model": spec.key, "noise": noise, **({"mixture": mixture} if mixture else {})})
     return Path(root) / "datasets" / f"{preset}-u{num_users}-s{spec.seed}-{steps}-{tag}.npz"
 
 
@@ -41,11 +45,14 @@ def intact(path: Path, log: Log) -> bool:
 
 
 def expert_datasets(root: Path, preset: str, spec: ModelSpec, *, steps: int = 100_000, noise: float = 0.05,
-                    num_envs: int = 16, log: Log = print) -> dict[str, Path]:
+                    num_envs: int = 16, mixture: Mixture | None = None, log: Log = print) -> dict[str, Path]:
     """name (u<n>) -> dataset file of each training scenario of `spec`, collected unless intact ones
     are there. The expert model is made sure of either way (verified, or trained if it is missing or was
-    moved aside): other trials of the sweep reuse it and must not train it side by side."""
-    paths = {f"u{s.num_users}": dataset_path(root, preset, spec, s.num_users, steps=steps, noise=noise)
+    moved aside): other trials of the sweep reuse it and must not train it side by side. With a
+    `mixture`, each file holds equal shares of its behaviours' episodes, none filtered (the expert
+    among them plays its trained model)."""
+    paths = {f"u{s.num_users}": dataset_path(root, preset, spec, s.num_users, steps=steps, noise=noise,
+                                             mixture=mixture)
              for s in spec.training}
     missing = {name: p for name, p in paths.items() if not intact(p, log)}
     for path in paths.values():
@@ -64,15 +71,24 @@ def expert_datasets(root: Path, preset: str, spec: ModelSpec, *, steps: int = 10
         policy = registry.make(spec.algorithm, spec.config or None, scenario=scenario, seed=spec.seed)
         policy.load(model)
         policy.learning = False
-        data = collect(policy, scenario, steps, seed=spec.seed, noise_std=noise, num_envs=num_envs)
+        if mixture:
+            behaviours = {name: policy if name == spec.algorithm else
+                          registry.make(name, config or None, scenario=scenario, seed=spec.seed)
+                          for name, config in mixture.items()}
+            data = collect_mixture(behaviours, scenario, steps, seed=spec.seed, noise_std=noise,
+                                   num_envs=num_envs)
+        else:
+            data = collect(policy, scenario, steps, seed=spec.seed, noise_std=noise, num_envs=num_envs)
         data.meta["wall_s"] = time.perf_counter() - start  # since the expert was asked for (benchmarks)
         data.meta.update(expert_model=model.name, expert_model_key=spec.key, expert_sha256=digest,
                          expert_config=spec.full_config(), expert_summary=summary)
         file_digest = data.save(path)
         meta = data.meta
-        log(f"{path}: {data.num_episodes}/{meta['collected_episodes']} episodes kept "
-            f"({meta['kept_fraction']:.0%} within the budget), mean aoi {meta['mean_aoi_kept']:.3f}, "
-            f"sha256 {file_digest}")
+        kept = (f"{meta['mixture_episodes_each']} of each of {', '.join(meta['mixture'])}, all kept "
+                f"({meta['in_budget_fraction']:.0%} within the budget)" if mixture else
+                f"{data.num_episodes}/{meta['collected_episodes']} episodes kept "
+                f"({meta['kept_fraction']:.0%} within the budget)")
+        log(f"{path}: {kept}, mean aoi {meta['mean_aoi_kept']:.3f}, sha256 {file_digest}")
     return paths
 
 

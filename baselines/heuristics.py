@@ -98,6 +98,13 @@ class RandomPolicy(Algorithm):
         self._rng.bit_generator.state = values["bit_generator"]
 
 
+@dataclass(frozen=True)
+class PacedOldestConfig(FlyOldestConfig):
+    budget_scale: float = 1.0
+    """Pace as if the budget were this multiple of E_max (1: meet it; 0.9 spends less, 1.1 more, up to
+    what `fly-oldest` spends): the behaviour mixture's points along the energy axis."""
+
+
 class PacedOldest(FlyOldest):
     """`fly-oldest` within the energy budget: each slot's flight is at most what the budget's surplus
     over hovering for the rest of the episode, spread evenly over the remaining slots, pays for.
@@ -108,7 +115,7 @@ class PacedOldest(FlyOldest):
     energy then never exceeds E_max (unless hovering every slot already does)."""
 
     name = "paced-oldest"
-    config_cls = FlyOldestConfig
+    config_cls = PacedOldestConfig
 
     def begin_episode(self, obs: Observation) -> None:
         self._used = np.zeros(len(obs["uav"]))
@@ -118,7 +125,7 @@ class PacedOldest(FlyOldest):
         s = self.scenario
         action = super().act(obs)
         left = s.horizon - self._slot
-        budget = s.energy_budget_j * (1.0 - 1e-9)  # spending exactly E_max must not round to above it
+        budget = self.config.budget_scale * s.energy_budget_j * (1.0 - 1e-9)  # exactly E_max: not above it
         surplus = (budget - self._used - left * s.p_hover_w * s.slot_s) / left
         extra_w = s.p_fly_w - s.p_hover_w  # flying's power above hovering; if none, flying costs nothing more
         allowed = (np.clip(surplus * s.v_max_mps / extra_w, 0.0, s.d_max_m) if extra_w > 0

@@ -45,17 +45,22 @@ def expert_model_spec(sweep: Sweep) -> ModelSpec:
     return ModelSpec(d.expert, sweep.algorithm_config(d.expert), d.seed, sweep.training_scenarios())
 
 
+def mixture(sweep: Sweep) -> dict[str, dict[str, Any]]:
+    """`[data] mixture` with each behaviour's config overrides ({} without a mixture)."""
+    return {name: sweep.algorithm_config(name) for name in sweep.data.mixture}
+
+
 def data_paths(sweep: Sweep, root: Path) -> dict[str, Path]:
     d, spec = sweep.data, expert_model_spec(sweep)
-    return {f"u{n}": dataset_path(root, sweep.preset, spec, n, steps=d.expert_steps, noise=d.noise)
-            for n in d.users}
+    return {f"u{n}": dataset_path(root, sweep.preset, spec, n, steps=d.expert_steps, noise=d.noise,
+                                  mixture=mixture(sweep)) for n in d.users}
 
 
 def collect_data(sweep: Sweep, root: Path, log: Log = print) -> dict[str, Path]:
     """Every training scenario's dataset, with the expert trained first unless it is cached."""
     d = sweep.data
     return expert_datasets(root, sweep.preset, expert_model_spec(sweep), steps=d.expert_steps,
-                           noise=d.noise, log=log)
+                           noise=d.noise, mixture=mixture(sweep), log=log)
 
 
 def verify_cache(sweep: Sweep, root: Path, log: Log = print) -> int:

@@ -53,6 +53,9 @@ class DataSpec:
     """Std of the Gaussian action noise while collecting."""
     seed: int = 0
     """Seed of the expert data; the same datasets serve every run seed."""
+    mixture: tuple[str, ...] = ()
+    """A behaviour mixture in place of the expert's in-budget episodes: heuristics (or variants of them)
+    and the expert itself, equal shares of `expert_steps`, every episode kept (docs/baselines.md)."""
 
 
 @dataclass(frozen=True)
@@ -289,7 +292,8 @@ def parse(raw: dict[str, Any], source: str = "<sweep>") -> Sweep:
         checkpoint_every=_typed(raw, "checkpoint_every", int, where, 10),
         max_failures=_typed(raw, "max_failures", int, where, 2), plugins=plugins, variants=variants,
         eval_episodes=eval_episodes, pretrain_episodes=budget, tuned_at=tuned_at, source=source)
-    needed = {*registry.with_helpers(algorithms), data.expert, *config}
+    _check_mixture(data, f"{where}.data")
+    needed = {*registry.with_helpers(algorithms), data.expert, *data.mixture, *config}
     for name in sorted(needed):  # every config builds, or the sweep does not start
         overrides = sweep.algorithm_config(name)
         try:
@@ -360,10 +364,24 @@ def _data(raw: dict[str, Any], where: str, preset: str) -> DataSpec:
             _typed(raw, key, kind, where)
     if not 0 <= raw.get("seed", 0) <= MAX_SEED:
         raise SweepError(f"{where}.seed={raw['seed']}: must be in [0, {MAX_SEED}]")
-    spec = DataSpec(**{**raw, "users": tuple(users)})
+    mixture = raw.get("mixture", [])
+    if not isinstance(mixture, list) or not all(isinstance(m, str) for m in mixture) \
+            or len(set(mixture)) != len(mixture) or len(mixture) == 1:
+        raise SweepError(f"{where}.mixture={mixture!r}: expected a list of 2 or more distinct names")
+    spec = DataSpec(**{**raw, "users": tuple(users), "mixture": tuple(mixture)})
     if spec.expert not in registry.names():
         raise SweepError(f"{where}.expert={spec.expert!r}: unknown algorithm")
     return spec
+
+
+def _check_mixture(data: DataSpec, where: str) -> None:
+    """Every behaviour of the mixture plays without a model of its own: a heuristic, or the expert."""
+    for name in data.mixture:
+        if name not in registry.names():
+            raise SweepError(f"{where}.mixture: {name!r} unknown (declare it in [variants])")
+        if name != data.expert and registry.base_algorithm(name) in registry.LEARNED:
+            raise SweepError(f"{where}.mixture: {name!r} needs a trained model; only heuristics and the "
+                             f"expert ({data.expert!r}) can be in the mixture")
 
 
 def _merged_config(raw: dict[str, Any], tuned: str | None, where: str

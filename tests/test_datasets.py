@@ -105,3 +105,29 @@ def test_dataset_names_tell_experts_apart(tmp_path):
     assert len(names) == 4 and all(n.startswith("binding-u11-s0-100000-") for n in names)
     explicit = expert_spec("binding", (11, 13, 15), config={"pretrain_episodes": 1920})
     assert dataset_path(tmp_path, "binding", explicit, 11).name in names  # the same model, the same data
+
+
+def test_a_behaviour_mixture_keeps_every_episode_in_equal_shares_and_lists_them():
+    """Three behaviours over 9 episodes of 100 slots under `contested` (flying costs, 90 Mb packets): 3
+    episodes each, in order, every one kept (fly-oldest's break the 46.75 kJ budget), and the manifest's
+    energy per episode is the episode's summed cost. paced-oldest at 0.9 of the budget spends at most
+    0.9 x 46.75 = 42.1 kJ, at 1.0 at most 46.75 kJ."""
+    from apdt.datasets import collect_mixture
+
+    scenario = Scenario.preset("contested", num_users=6)
+    budget = scenario.energy_budget_j
+    names = {"paced-0.9": ("paced-oldest", {"budget_scale": 0.9}), "paced-oldest": ("paced-oldest", {}),
+             "fly-oldest": ("fly-oldest", {})}
+    behaviours = {n: registry.make(a, c or None, scenario=scenario, seed=0) for n, (a, c) in names.items()}
+    data = collect_mixture(behaviours, scenario, 900, seed=0, noise_std=0.0, num_envs=3)
+    meta = data.meta
+    assert data.num_episodes == 9 and meta["mixture"] == list(names) and meta["mixture_episodes_each"] == 3
+    assert meta["episode_policy"] == ["paced-0.9"] * 3 + ["paced-oldest"] * 3 + ["fly-oldest"] * 3
+    energy = data.costs.sum(axis=1)
+    np.testing.assert_allclose(meta["episode_energy_kj"], energy / 1e3, atol=1e-3)
+    assert (energy[:3] <= 0.9 * budget + 0.05).all() and (energy[3:6] <= budget + 0.05).all()  # float32
+    assert (energy[6:] > budget).all()  # over the budget, and kept
+    assert meta["in_budget_fraction"] == pytest.approx(6 / 9) and meta["kept_fraction"] == 1.0
+    assert len(data.prompts) == 1000 and data.prompts[:, 0].max() < 9
+    with pytest.raises(ValueError, match="fewer episodes"):
+        collect_mixture(behaviours, scenario, 200, seed=0)
