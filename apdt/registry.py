@@ -196,6 +196,13 @@ LEARNED = ("td3-lag", "sac-lag", "ipo", "dt", "apdt")
 FROZEN_SUFFIX = "-frozen"
 for _name in (*LEARNED, "apdt-pointer", "dt-pointer"):
     _VARIANTS[_name + FROZEN_SUFFIX] = (_name, {"online_learning": False})
+
+
+def frontier_row(row: str, target: float) -> str:
+    """The name of `row` deployed at an initial cost-to-go of `target` x the budget (the frontier, C9)."""
+    return f"{row}-c{target:g}"
+
+
 ONLINE_ONLY_FIELDS = "online_only"
 """Name of a config class's tuple of fields that act only online: a variant that sets nothing else
 deploys its parent's pre-trained model (`pretrains_as`)."""

@@ -23,6 +23,7 @@ them all):
 - `never settles` (C1, C4): inconclusive when either method's median run settles only in the last 10 %.
 - `no advantage` (C6): does not hold when APDT is clearly worse than best DRL or DT at every density;
   `not ahead` (C6): inconclusive when the gap grows but APDT is not clearly ahead of both at the top one.
+- `threshold` also decides C9 (bar 0.8 on the mean rank correlation of target and final energy).
 - `preliminary`: fewer than 5 common seeds; the note says what the verdict would read.
 - `no runs` / `no CI`: a claim whose rows did not run, or whose CI is not finite, is inconclusive.
 """
@@ -36,6 +37,7 @@ import numpy as np
 
 from apdt.metrics import VIOLATION_RATE_OK
 from reports.data import Results
+from reports.frontier import final_energy, points, rank_correlations
 from reports.stats import paired_bootstrap, slope
 
 DRL = ("sac-lag", "td3-lag", "ipo")
@@ -261,7 +263,13 @@ TEXTS = {
            "1 - final_aoi APDT / APDT with the flat state (apdt-flat)", "> 0"),
     "C8": ("the prompt lowers AoI (against no prompt, all else equal)",
            "1 - final_aoi APDT / APDT without the prompt (apdt-no-prompt)", "> 0"),
+    "C9": ("the cost token lets one pre-trained APDT meet different budgets (beyond the paper)",
+           "mean over seeds of the rank correlation between the target C(1) and the final energy", "> 0.8"),
 }
+FRONTIER_BAR = 0.8
+"""C9 holds when the CI of the mean rank correlation lies above this."""
+MET_TOLERANCE = 0.05
+"""A target counts as met when the final energy is at most this fraction above it (C9's note)."""
 
 
 def claims(results: Results, fig3_density: float) -> list[Claim]:
@@ -380,4 +388,31 @@ def claims(results: Results, fig3_density: float) -> list[Claim]:
         note = (f"{POINTER} against {pointer_ablated}: {_fmt(r.reduction(POINTER, pointer_ablated))}"
                 if pointer and results.select(pointer_ablated, r.d) else "")
         out.append(_claim(cid, text, measured, claimed, reading, one_sided(0.0, True)(reading), 0.0, note))
+    out.append(_frontier_claim(results, r.d))
     return out
+
+
+def _frontier_claim(results: Results, d: float) -> Claim:
+    """C9 on the `apdt-c<target>` rows: per seed the rank correlation of target and final energy, its
+    mean over seeds with a bootstrap CI; the note gives how many targets at or above hovering's energy
+    were met, and the same correlation for apdt-pointer and for apdt-no-cost (the control)."""
+    text, measured, claimed = TEXTS["C9"]
+    correlations = rank_correlations(results, "apdt", d)
+    if not correlations:
+        return _missing("C9", text, measured, claimed, f"apdt at 2+ cost targets at rho = {d:g}")
+    reading = Reading.of(lambda s: s[("apdt", d)], {("apdt", d): correlations})
+    budget = results.budget_kj()
+    hover = [final_energy(r) for r in results.select("hover-oldest", d)]
+    floor = float(np.mean(hover)) if hover else 0.0
+    feasible = [(t, e) for t, e, _ in points(results, "apdt", d) if t * budget >= floor]
+    met = sum(e <= (1.0 + MET_TOLERANCE) * t * budget for t, e in feasible)
+    notes = [f"targets at or above hovering's energy ({floor:.1f} kJ) met within {MET_TOLERANCE:.0%}: "
+             f"{met} of {len(feasible)}"]
+    for other in (POINTER, "apdt-no-cost"):
+        others = rank_correlations(results, other, d)
+        if others:
+            mean = Reading.of(lambda s, o=other: s[(o, d)], {(other, d): others})
+            notes.append(f"{other}{' (control: no cost token)' if other == 'apdt-no-cost' else ''}: "
+                         f"{_fmt(mean)}")
+    return _claim("C9", text, measured, claimed, reading, one_sided(FRONTIER_BAR, True)(reading), None,
+                  "; ".join(notes))

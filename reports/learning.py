@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from apdt.registry import FROZEN_SUFFIX, base_algorithm
+from apdt.registry import FROZEN_SUFFIX
 from reports.data import Results
 from reports.stats import paired_bootstrap
 
@@ -16,8 +16,10 @@ FLOOR = 0.95
 """The share of a stationary row's runs per density that must read `improved = 0`."""
 
 
-def stationary(algorithm: str) -> bool:
-    return algorithm.endswith(FROZEN_SUFFIX) or base_algorithm(algorithm) in STATIONARY
+def stationary(results: Results, algorithm: str) -> bool:
+    """A frozen control, or a row whose class (its runs' `base_algorithm` tag) is a stationary policy."""
+    bases = {r.tags.get("base_algorithm", r.algorithm) for r in results.runs if r.algorithm == algorithm}
+    return algorithm.endswith(FROZEN_SUFFIX) or bool(bases & set(STATIONARY))
 
 
 def improving_share(results: Results, algorithm: str, density: float) -> float:
@@ -30,7 +32,7 @@ def false_positives(results: Results) -> list[str]:
     share (a run without `improved`, logged before protocol 4, counts as a failure of the check)."""
     out = []
     for algorithm in results.algorithms():
-        if not stationary(algorithm):
+        if not stationary(results, algorithm):
             continue
         for d in results.densities():
             flags = results.summary("improved", algorithm, d)

@@ -95,6 +95,10 @@ class Sweep:
     pretrain_episodes: int | None = None
     """One pre-training budget for every DRL method (each algorithm whose config has this field: TD3-Lag,
     SAC-Lag, IPO, the expert); None: their default, 1 920."""
+    target_costs: tuple[float, ...] = ()
+    """The frontier (C9): APDT's initial cost-to-go C(1) as fractions of the budget; every row of
+    `algorithms` with a `target_cost` setting (frozen controls aside) also runs once per target as
+    `<row>-c<target>`, deploying the row's own pre-trained model."""
     source: str = ""
     """The file this came from."""
 
@@ -282,6 +286,20 @@ def parse(raw: dict[str, Any], source: str = "<sweep>") -> Sweep:
         if "pretrain_episodes" in spec["config"] and has_drl_budget(name):
             raise SweepError(f"{where}.variants.{name}.config.pretrain_episodes: set the top-level "
                              "pretrain_episodes instead (one budget for every DRL method)")
+    targets = _target_costs(raw, where)
+    frontier = [a for a in algorithms if targets and not a.endswith(registry.FROZEN_SUFFIX) and "target_cost"
+                in {f.name for f in dataclasses.fields(registry.algorithm_class(a).config_cls)}]
+    if targets and not frontier:
+        raise SweepError(f"{where}.target_costs: no row of `algorithms` has a cost target (apdt and its "
+                         "variants do)")
+    for row in frontier:
+        for target in targets:
+            name = registry.frontier_row(row, target)
+            variants[name] = {"algorithm": row, "config": {"target_cost": target},
+                              **({"densities": variants[row]["densities"]}
+                                 if "densities" in variants.get(row, {}) else {})}
+            registry.register_variant(name, row, {"target_cost": target})
+            algorithms += (name,)
     fig3 = float(_typed(raw, "fig3_density", (int, float), where, 20.0))
     if fig3 not in densities:
         raise SweepError(f"{where}.fig3_density={fig3:g}: must be one of the densities {list(densities)}")
@@ -291,7 +309,8 @@ def parse(raw: dict[str, Any], source: str = "<sweep>") -> Sweep:
         config=config, tuned=tuned, fig3_density=fig3,
         checkpoint_every=_typed(raw, "checkpoint_every", int, where, 10),
         max_failures=_typed(raw, "max_failures", int, where, 2), plugins=plugins, variants=variants,
-        eval_episodes=eval_episodes, pretrain_episodes=budget, tuned_at=tuned_at, source=source)
+        eval_episodes=eval_episodes, pretrain_episodes=budget, tuned_at=tuned_at, source=source,
+        target_costs=targets)
     _check_mixture(data, f"{where}.data")
     needed = {*registry.with_helpers(algorithms), data.expert, *data.mixture, *config}
     for name in sorted(needed):  # every config builds, or the sweep does not start
@@ -372,6 +391,15 @@ def _data(raw: dict[str, Any], where: str, preset: str) -> DataSpec:
     if spec.expert not in registry.names():
         raise SweepError(f"{where}.expert={spec.expert!r}: unknown algorithm")
     return spec
+
+
+def _target_costs(raw: dict[str, Any], where: str) -> tuple[float, ...]:
+    targets = _typed(raw, "target_costs", list, where, [])
+    if not all(isinstance(t, (int, float)) and not isinstance(t, bool) and 0 < t <= 5 for t in targets) \
+            or len(set(targets)) != len(targets) or len(targets) == 1:
+        raise SweepError(f"{where}.target_costs={targets!r}: expected 2 or more distinct fractions of the "
+                         "budget in (0, 5]")
+    return tuple(float(t) for t in targets)
 
 
 def _check_mixture(data: DataSpec, where: str) -> None:

@@ -333,7 +333,7 @@ def test_the_report_is_built_from_the_db_and_byte_identical_when_rebuilt(tmp_pat
     assert {p.name: p.read_bytes() for p in folder.iterdir()} == first
     claims = (folder / "claims.csv").read_text().splitlines()
     assert [line.split(",")[0] for line in claims[1:]] == ["C1", "C2", "C3", "C4", "C5a", "C5b", "C6", "C7",
-                                                           "C8"]
+                                                           "C8", "C9"]
     assert "no runs of apdt" in claims[1]
 
 
@@ -369,7 +369,7 @@ def test_publish_copies_the_tables_and_figures_with_provenance_and_refuses_anoth
     assert "runs: 2 FINISHED" in text and f"protocol {PROTOCOL}" in text and "online 1.00 h" in text
     assert "CPU " in text and "git " in text
     table = readme_table(dest).splitlines()
-    assert table[0] == "| id | claim | claimed | value | 95 % CI | verdict |" and len(table) == 2 + 9
+    assert table[0] == "| id | claim | claimed | value | 95 % CI | verdict |" and len(table) == 2 + 10
     assert table[2].startswith("| C1 | APDT converges 4.5x faster than conventional DRL | ")
     run = db.runs("tiny")[0]
     db.client.set_tag(run.info.run_id, "protocol", "2")
@@ -511,7 +511,7 @@ def test_claims_end_to_end_on_a_real_db(tmp_path):
         reader = csv.DictReader(handle)
         assert tuple(reader.fieldnames) == COLUMNS
         rows = {row["id"]: row for row in reader}
-    assert list(rows) == ["C1", "C2", "C3", "C4", "C5a", "C5b", "C6", "C7", "C8"]
+    assert list(rows) == ["C1", "C2", "C3", "C4", "C5a", "C5b", "C6", "C7", "C8", "C9"]
     expected = {"C1": (5.0, "not testable"), "C2": (1 - 9 / 10.5, "inconclusive"),
                 "C3": (1 - 9 / 11, "does not hold"), "C4": (2.0, "not testable"), "C5a": (0.0, "holds"),
                 "C5b": (0.0, "does not hold"), "C6": ((1 - 9 / 11 - 0.2) / 5, "does not hold")}

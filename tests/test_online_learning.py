@@ -194,3 +194,37 @@ def test_apdts_initial_cost_to_go_is_a_setting_and_keeps_the_pre_trained_model(d
     assert registry.pretrains_as("apdt-cost-1.1") == "apdt"
     with pytest.raises(ValueError, match="target_cost_kj or target_cost, not both"):
         registry.make("apdt", {"target_cost_kj": 40.0, "target_cost": 0.9}, scenario=TARGET)
+
+
+def _frontier_results(energy_of):
+    """Runs of apdt-c<t> and apdt-no-cost-c<t> (5 seeds, rho 20, 10 episodes), whose final energy is
+    energy_of(row, target, seed) kJ, and hover-oldest at 40 kJ; budget 46.75 kJ."""
+    from reports.data import Results, Run
+
+    runs = []
+    rows = [(f"{row}-c{t:g}", row, t) for row in ("apdt", "apdt-no-cost") for t in (0.8, 0.9, 1.0, 1.1)]
+    for name, row, target in [*rows, ("hover-oldest", "hover-oldest", 0.0)]:
+        for seed in range(5):
+            energy = 40.0 if row == "hover-oldest" else energy_of(row, target, seed)
+            curves = {"aoi": np.full(10, 30.0), "energy_kj": np.full(10, energy),
+                      "oldest_first_aoi": np.full(10, 20.0), "violation": np.zeros(10)}
+            runs.append(Run(f"{name}{seed}", name, 20.0, seed, "h", "sha", {"final_aoi": 30.0}, curves,
+                            {"energy_budget_kj": 46.75, "config": {"target_cost": target}}, {}))
+    return Results("frontier", runs)
+
+
+def test_c9_reads_the_rank_correlation_of_target_and_final_energy_by_hand():
+    """apdt spends 40 + 5 t + 0.1 seed kJ: rank correlation 1 at every seed, CI [1, 1] above 0.8: holds.
+    Targets at or above hovering's 40 kJ: 0.9, 1.0 and 1.1 of 46.75 (0.8 x 46.75 = 37.4 is below it).
+    Means over seeds 44.7, 45.2 and 45.7 kJ against 1.05 x (42.08, 46.75, 51.43) = 44.18, 49.09, 54.0:
+    the first is missed, 2 of 3 met. The control without the cost token spends 41 kJ whatever the
+    target: correlation 0."""
+    from reports.claims import claims
+
+    results = _frontier_results(lambda row, t, s: 41.0 if row == "apdt-no-cost" else 40.0 + 5 * t + 0.1 * s)
+    c9 = {c.id: c for c in claims(results, 20.0)}["C9"]
+    assert (c9.value, c9.low, c9.high, c9.verdict) == (1.0, 1.0, 1.0, "holds")
+    assert "met within 5%: 2 of 3" in c9.note
+    assert "apdt-no-cost (control: no cost token): 0.000 [0.000, 0.000], 5 seeds" in c9.note
+    flat = _frontier_results(lambda row, t, s: 41.0 + 0.1 * ((s + int(10 * t)) % 3))  # no order in t
+    assert {c.id: c for c in claims(flat, 20.0)}["C9"].verdict == "does not hold"

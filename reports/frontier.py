@@ -1,0 +1,96 @@
+"""The reward-cost frontier (C9, beyond the paper): one pre-trained APDT deployed at several initial
+cost-to-go targets C(1) (`target_cost`, fractions of the budget; rows `<row>-c<target>`), each target's
+final energy against its final AoI, beside the heuristics and the budget."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.stats import spearmanr
+
+from apdt.metrics import final_window
+from apdt.registry import frontier_row
+from reports.data import Results
+
+
+def final_energy(run) -> float:
+    energy = run.curves["energy_kj"]
+    return float(energy[-final_window(len(energy)):].mean())
+
+
+def targets_of(results: Results, row: str, density: float) -> dict[float, str]:
+    """target -> frontier row name, for the targets at which `row` ran at `density`."""
+    found = {}
+    for algorithm in results.algorithms():
+        runs = results.select(algorithm, density)
+        target = runs[0].config.get("config", {}).get("target_cost", 0.0) if runs else 0.0
+        if target and algorithm == frontier_row(row, target):
+            found[float(target)] = algorithm
+    return dict(sorted(found.items()))
+
+
+def rank_correlations(results: Results, row: str, density: float) -> dict[int, float]:
+    """seed -> Spearman correlation between target and final energy over the row's targets (0 where the
+    energy does not change at all: the target then steers nothing)."""
+    targets = targets_of(results, row, density)
+    per_seed: dict[int, dict[float, float]] = {}
+    for target, name in targets.items():
+        for run in results.select(name, density):
+            per_seed.setdefault(run.seed, {})[target] = final_energy(run)
+    out = {}
+    for seed, energy in per_seed.items():
+        if len(energy) == len(targets) >= 2:
+            values = [energy[t] for t in targets]
+            out[seed] = 0.0 if np.ptp(values) == 0 else float(spearmanr(list(targets), values)[0])
+    return out
+
+
+def points(results: Results, row: str, density: float) -> list[tuple[float, float, float]]:
+    """(target, final energy kJ, final AoI), means over seeds, per target."""
+    out = []
+    for target, name in targets_of(results, row, density).items():
+        runs = results.select(name, density)
+        out.append((target, float(np.mean([final_energy(r) for r in runs])),
+                    float(np.mean([r.summary["final_aoi"] for r in runs]))))
+    return out
+
+
+def frontier_rows(results: Results, density: float) -> list[str]:
+    """The rows deployed at 2 or more targets."""
+    rows = []
+    for algorithm in results.algorithms():
+        if len(targets_of(results, algorithm, density)) >= 2:
+            rows.append(algorithm)
+    return rows
+
+
+def figure_frontier(results: Results, density: float, budget_kj: float, color_of=lambda a: None,
+                    heuristics: tuple[str, ...] = ("hover-oldest", "fly-oldest", "paced-oldest", "random")):
+    """Final energy against final AoI, one point per target per row (labelled with the target), the
+    heuristics as single points, the budget as a vertical line. A row whose cost token steers spreads
+    along the energy axis; its control without the token should stay in one place."""
+    import matplotlib.pyplot as plt
+
+    rows = frontier_rows(results, density)
+    if not rows:
+        return None
+    fig, ax = plt.subplots(figsize=(9, 5.6))
+    for row in rows:
+        pts = points(results, row, density)
+        (line,) = ax.plot([p[1] for p in pts], [p[2] for p in pts], marker="o", color=color_of(row),
+                          label=f"{row} at C(1) = {', '.join(f'{p[0]:g}' for p in pts)} x budget")
+        for target, energy, aoi in pts:
+            ax.annotate(f"{target:g}", (energy, aoi), textcoords="offset points", xytext=(4, 4), fontsize=7,
+                        color=line.get_color())
+    for name in heuristics:
+        runs = results.select(name, density)
+        if runs:
+            ax.plot(np.mean([final_energy(r) for r in runs]), np.mean([r.summary["final_aoi"] for r in runs]),
+                    marker="s", linestyle="none", color=color_of(name) or "gray", label=name)
+    ax.axvline(budget_kj, color="red", linestyle="--", linewidth=1.0, label=f"budget {budget_kj:g} kJ")
+    ax.set(xlabel="final energy per episode (kJ, last 10 % of episodes, mean over seeds)",
+           ylabel="final AoI", title=f"Reward-cost frontier at rho = {density:g}: one pre-trained model per "
+                                     "row, several cost targets")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, frameon=False, loc="best")
+    fig.tight_layout()
+    return fig
