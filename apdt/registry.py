@@ -28,7 +28,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from apdt.checkpoint import load_arrays, manifest_path, save_arrays
-from apdt.scenario import Scenario
+from apdt.scenario import Scenario, preset_of
 
 Observation = dict[str, np.ndarray]
 
@@ -143,7 +143,7 @@ class Algorithm(abc.ABC):
         if not replay:
             arrays = {k: v for k, v in arrays.items() if not (k.startswith("replay.") or ".replay." in k)}
         meta = {"algorithm": self.name, "config": dataclasses.asdict(self.config), "seed": self.seed,
-                "values": values, "replay": replay}
+                "values": values, "replay": replay, "preset": preset_of(self.scenario)}
         return save_arrays(path, arrays, meta)
 
     def resume(self, checkpoint: str | Path | None) -> Path | None:

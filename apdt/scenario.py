@@ -183,6 +183,21 @@ class Scenario:
         return config_hash(self.to_dict())
 
 
+POPULATION_FIELDS = ("num_users", "density", "max_users")
+"""The fields a sweep or `simulate` varies within one preset."""
+
+
+def preset_of(scenario: Scenario) -> str | None:
+    """The preset whose physics `scenario` has (its population aside), None if it has none's: what a saved
+    model was trained under, so that deploying it elsewhere can say so."""
+    physics = {k: v for k, v in scenario.to_dict().items() if k not in POPULATION_FIELDS}
+    for name in PRESETS:
+        other = Scenario.preset(name).to_dict()
+        if physics == {k: v for k, v in other.items() if k not in POPULATION_FIELDS}:
+            return name
+    return None
+
+
 def binding_budget_j(horizon: int = 100, slot_s: float = 5.0, p_fly_w: float = 110.0,
                      p_hover_w: float = 80.0, d_max_m: float = 90.0, v_max_mps: float = 20.0) -> float:
     """T [P_h delta + (P_f - P_h) d_max / (2 v_max)]: on average at most half the maximum flight."""

@@ -6,7 +6,6 @@ import argparse
 import contextlib
 import functools
 import os
-import signal
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -47,12 +46,29 @@ def _simulate(args: argparse.Namespace) -> int:
         raise UsageError(f"--episodes={args.episodes}: must be >= 1")
     if args.num_envs < 1:
         raise UsageError(f"--num-envs={args.num_envs}: must be >= 1")
-    policies = [p for group in args.policy for p in group.split(",") if p]
-    if args.model is not None and len(policies) != 1:
-        raise UsageError(f"--model={args.model}: give exactly one --policy to deploy it as")
+    policies = [p for group in args.policy or [] for p in group.split(",") if p]
+    model = _model_meta(args.model) if args.model is not None else None
+    if model is not None:
+        trained = model.get("algorithm")
+        if not policies:  # the checkpoint names its algorithm
+            policies = [trained]
+            print(f"--model {args.model}: a pre-trained {trained} (deployed as --policy {trained})")
+        elif len(policies) != 1:
+            raise UsageError(f"--model={args.model}: give one --policy to deploy it as, or none (the "
+                             f"checkpoint's own, {trained})")
+        own = model.get("preset")
+        if args.preset is None:
+            args.preset = own or "binding"
+        elif own and args.preset != own:
+            print(f"warning: --model {args.model} was trained under --preset {own}; deploying it under "
+                  f"{args.preset}, a scenario it has not seen", file=sys.stderr)
+    if args.preset is None:
+        args.preset = "binding"
+    if not policies:
+        policies = list(DEFAULT_POLICIES)
     try:
         scenario = Scenario.preset(args.preset, **overrides)
-        algos = [_policy(name, scenario, args) for name in policies]
+        algos = [_policy(name, scenario, args, model) for name in policies]
     except ValueError as error:
         raise UsageError(str(error)) from None
 
@@ -85,14 +101,29 @@ def _simulate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _policy(name: str, scenario, args: argparse.Namespace):
-    """A policy for `simulate`: a pre-trained model from --model, else the algorithm as it starts; a
-    method that needs pre-training on datasets is refused without one, a learner says it starts untrained."""
-    from apdt import registry
+DEFAULT_POLICIES = ("hover-oldest", "fly-oldest", "random")
+"""What `simulate` runs without --policy or --model."""
+
+
+def _model_meta(path: str) -> dict:
+    """The metadata of a checkpoint given to --model (its algorithm, config, preset), or a UsageError."""
     from apdt.checkpoint import IntegrityError, load_arrays
 
+    try:
+        _, meta = load_arrays(path)
+    except (OSError, IntegrityError, ValueError, KeyError) as error:
+        raise UsageError(f"--model={path}: {error}") from None
+    return meta
+
+
+def _policy(name: str, scenario, args: argparse.Namespace, model: dict | None = None):
+    """A policy for `simulate`: the pre-trained model of --model (`model`: its metadata), else the
+    algorithm as it starts; a method that needs pre-training on datasets is refused without one, a
+    learner says it starts untrained."""
+    from apdt import registry
+
     cls = registry.algorithm_class(name)
-    if args.model is None:
+    if model is None:
         if cls.uses_datasets:
             raise UsageError(f"--policy {name}: needs a pre-trained model; give --model PATH (a "
                              f"<results>/models/{name}-*.npz written by `apdt sweep`)")
@@ -101,14 +132,11 @@ def _policy(name: str, scenario, args: argparse.Namespace):
             print(f"{name}: starts untrained and learns during these episodes (--model PATH deploys a "
                   "pre-trained one)")
         return algo
-    try:
-        _, meta = load_arrays(args.model)
-    except (OSError, IntegrityError, ValueError, KeyError) as error:
-        raise UsageError(f"--model={args.model}: {error}") from None
-    if meta.get("algorithm") != cls.name:
-        raise UsageError(f"--model={args.model}: a checkpoint of {meta.get('algorithm')!r}, not of "
-                         f"{name!r} ({cls.name})")
-    algo = registry.make(name, dict(meta["config"]), scenario=scenario, seed=args.seed)
+    if model.get("algorithm") != cls.name:
+        raise UsageError(f"--model={args.model}: the checkpoint is a {model.get('algorithm')} model, and "
+                         f"--policy {name} needs a {cls.name} one; leave --policy out to deploy it as "
+                         f"{model.get('algorithm')}")
+    algo = registry.make(name, dict(model["config"]), scenario=scenario, seed=args.seed)
     algo.load(args.model)
     algo.learning = False  # deploy it as it was trained
     print(f"{name}: pre-trained model {args.model} (learning off)")
@@ -248,13 +276,17 @@ def _report(args: argparse.Namespace) -> int:
 
     check_db(tracking_uri(results_dir(args)), reading=True)  # read only: never a schema written
     experiment = args.experiment
+    db = ResultsDB.at(results_dir(args))
+    names = db.experiments() if db.exists() else []
     if experiment is None:
-        db = ResultsDB.at(results_dir(args))
-        names = db.experiments() if db.exists() else []
         if len(names) != 1:
             raise UsageError(f"{db.uri}: " + (f"holds the experiments {', '.join(names)}; choose one with "
                                               "--experiment" if names else "no finished runs yet"))
         experiment = names[0]
+    elif db.exists() and experiment not in names:
+        raise UsageError(f"--experiment={experiment}: no finished runs of it in {db.uri}; the experiments "
+                         f"with results are {', '.join(names)}" if names else
+                         f"--experiment={experiment}: {db.uri} holds no finished runs yet")
     rows = _sweep_rows(experiment)
     try:
         if args.publish:
@@ -301,47 +333,52 @@ def _tune(args: argparse.Namespace) -> int:
 
 
 def _ui(args: argparse.Namespace) -> int:
-    import subprocess
+    from apdt.results import ResultsDB, ResultsUnavailableError, check_db, tracking_uri
+    from apdt_bench import ui
 
-    from apdt.results import ResultsDB, check_db, tracking_uri
-
-    uri = tracking_uri(results_dir(args))
+    root = results_dir(args)
+    uri = tracking_uri(root)
     check_db(uri, reading=True)
     if not ResultsDB(uri).exists():
         raise UsageError(f"{uri}: no results DB yet (run `apdt reproduce` or `apdt sweep` first)")
+    if args.ready_timeout <= 0:
+        raise UsageError(f"--ready-timeout={args.ready_timeout:g}: must be > 0 seconds")
+    if ui.port_in_use(args.host, args.port):
+        raise UsageError(f"--port={args.port}: something already answers on {args.host}:{args.port}; stop it "
+                         "or choose another port")
     env = {**os.environ, "MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false"}
     command = [sys.executable, "-m", "mlflow", "ui", "--backend-store-uri", uri, "--host", args.host,
                "--port", str(args.port)]
-    artifacts = results_dir(args) / "artifacts"
     if uri.startswith("sqlite:"):
-        command += ["--default-artifact-root", artifacts.as_uri()]
-    print(f"MLflow UI on http://{args.host}:{args.port} over {uri} (Ctrl-C stops it)", flush=True)
-    db = ResultsDB(uri)
-    for name in db.experiments():  # MLflow 3 opens on its GenAI welcome page: here are the runs pages
-        print(f"  {name}: http://{args.host}:{args.port}/#/experiments/{db.experiment_id(name, create=False)}"
-              "/runs", flush=True)
-    # the server runs in its own process group (mlflow, uvicorn and its workers): SIGTERM or SIGINT to
-    # this process ends the whole group, so nothing is left holding the port
-    server: subprocess.Popen | None = None
+        command += ["--default-artifact-root", (root / "artifacts").as_uri()]
+    log = None if args.verbose else root / "ui.log"  # MLflow's and Uvicorn's banners and warnings
+    base = f"http://{args.host}:{args.port}"
+    print(f"starting the MLflow UI over {uri}" + (f" (its output: {log})" if log else ""), flush=True)
 
-    def stop(signum, _frame) -> None:
-        if server is not None and server.poll() is None:
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(server.pid, signal.SIGTERM)
-            try:
-                server.wait(timeout=8)
-            except subprocess.TimeoutExpired:
-                with contextlib.suppress(ProcessLookupError):
-                    os.killpg(server.pid, signal.SIGKILL)
-        raise SystemExit(128 + signum)
+    def ready() -> None:
+        print(f"MLflow UI on {base} (Ctrl-C stops it)", flush=True)
+        db = ResultsDB(uri)
+        for name in db.experiments():  # MLflow 3 opens on its GenAI welcome page: here are the runs pages
+            print(f"  {name}: {base}/#/experiments/{db.experiment_id(name, create=False)}/runs", flush=True)
 
-    previous = {s: signal.signal(s, stop) for s in (signal.SIGTERM, signal.SIGINT)}
     try:
-        server = subprocess.Popen(command, env=env, start_new_session=True)
-        return server.wait()
-    finally:
-        for s, handler in previous.items():
-            signal.signal(s, handler)
+        return ui.serve(command, args.host, args.port, log, env, args.ready_timeout, ready)
+    except ui.ServerError as error:
+        raise ResultsUnavailableError(str(error)) from None
+    except OSError as error:  # the log cannot be written (a read-only results folder)
+        raise ResultsUnavailableError(f"{error.filename or root}: cannot write the UI's log "
+                                      f"({error.strerror}); use --verbose to show it here instead") from None
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("apdt-bench")
+    except PackageNotFoundError:  # a checkout run without installing it
+        from apdt_bench import __version__
+
+        return __version__
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -350,6 +387,7 @@ def build_parser() -> argparse.ArgumentParser:
     from sweeps.spec import PROFILES
 
     parser = OneLineParser(prog="apdt", description="apdt-bench: re-run the APDT paper's experiments.")
+    parser.add_argument("--version", action="version", version=f"apdt-bench {_version()}")
     parser.add_argument("--results", metavar="DIR",
                         help="results folder (default: $APDT_RESULTS or ./results)")
     parser.add_argument("--verbose", action="store_true",
@@ -369,21 +407,22 @@ def build_parser() -> argparse.ArgumentParser:
     sim = verb("simulate", help="run policies in a scenario and print per-episode metrics",
                 description="Run policies in one scenario; every policy meets the same "
                             "users (paired). Prints one line per episode and a summary.")
-    sim.add_argument("--preset", default="paper", choices=list(PRESETS),
-                     help="scenario preset (default: paper)")
+    sim.add_argument("--preset", choices=list(PRESETS),
+                     help="scenario preset (default: the --model's own, else binding, as in the sweeps)")
     population = sim.add_mutually_exclusive_group()
     population.add_argument("--density", type=float, help="dynamic population with mean rho users")
     population.add_argument("--num-users", type=int, help="fixed population of N users")
     sim.add_argument("--policy", action="append", metavar="NAME",
                      help=f"policy (repeat or comma-separate); one of {', '.join(registry.names())} "
-                          "(default: the heuristics)")
+                          "(default: the --model's algorithm, else hover-oldest, fly-oldest, random)")
     sim.add_argument("--episodes", type=int, default=10, help="episodes per policy (default: 10)")
     sim.add_argument("--seed", type=int, default=0, help="run seed (default: 0)")
     sim.add_argument("--num-envs", type=int, default=16,
                      help="episodes simulated side by side (default: 16); results do not depend on it")
     sim.add_argument("--model", metavar="PATH",
                      help="a pre-trained model (.npz from <results>/models/ or a run's checkpoint) to "
-                          "deploy as the one --policy, learning off; dt and apdt need one")
+                          "deploy, learning off, as its own algorithm (or the one --policy); dt and apdt "
+                          "need one")
     sim.set_defaults(run=_simulate, policy=None)
 
     col = verb("collect", help="train the expert and collect the offline datasets",
@@ -450,6 +489,8 @@ def build_parser() -> argparse.ArgumentParser:
                description="Serve the MLflow UI over the same DB (127.0.0.1 unless told).")
     ui.add_argument("--host", default="127.0.0.1", help="bind address (default: 127.0.0.1)")
     ui.add_argument("--port", type=int, default=5000, help="port (default: 5000)")
+    ui.add_argument("--ready-timeout", type=float, default=300.0, metavar="S",
+                    help="seconds to wait for the server to answer (default: 300; it takes 5-45 s)")
     ui.set_defaults(run=_ui)
     return parser
 
@@ -457,8 +498,6 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    if getattr(args, "policy", "unset") is None:
-        args.policy = ["hover-oldest,fly-oldest,random"]
     try:
         return args.run(args)
     except (UsageError, FolderBusyError) as error:  # the lock's refusal: the user picks the folder

@@ -145,14 +145,19 @@ def profile_sweeps(profile: str) -> list[str]:
 
 
 def resolve(name_or_path: str | Path) -> Path:
-    """A path as given, else `sweeps/<name>.toml`."""
-    path = Path(name_or_path)
-    if path.is_file():
-        return path.resolve()
-    candidate = SWEEPS_DIR / f"{name_or_path}.toml"
-    if candidate.is_file():
-        return candidate
-    raise SweepError(f"{name_or_path}: no such sweep file (nor {candidate})")
+    """A sweep file given as a path (with or without `.toml`), a name in `sweeps/` (`smoke`), or
+    `sweeps/NAME` from anywhere."""
+    given = Path(name_or_path)
+    stem = given.name.removesuffix(".toml")
+    candidates = [given, given.with_name(f"{given.name}.toml"), SWEEPS_DIR / f"{stem}.toml"]
+    if given.parent != Path(".") and given.parent.name != SWEEPS_DIR.name:
+        candidates.pop()  # another folder's file is not looked for in sweeps/
+    for candidate in candidates:
+        if candidate.is_file():
+            return candidate.resolve()
+    names = ", ".join(sorted(p.stem for p in SWEEPS_DIR.glob("*.toml")))
+    raise SweepError(f"{name_or_path}: no such sweep file; give a path or one of the names in "
+                     f"{SWEEPS_DIR}: {names}")
 
 
 def read_table(path: Path) -> dict[str, Any]:
@@ -192,7 +197,18 @@ def _typed(raw: dict, key: str, kind: type | tuple[type, ...], where: str, defau
 
 
 def parse(raw: dict[str, Any], source: str = "<sweep>") -> Sweep:
-    """Validate a parsed TOML table; every error names `source` and the field."""
+    """Validate a parsed TOML table; every error names `source`, then the field (`FILE: data.seed=-1:
+    must be in ...`)."""
+    try:
+        return _parse(raw, source)
+    except SweepError as error:
+        text = str(error)
+        if text.startswith(source + "."):  # the file, then its field, apart
+            raise SweepError(f"{source}: {text[len(source) + 1:]}") from None
+        raise
+
+
+def _parse(raw: dict[str, Any], source: str) -> Sweep:
     where = source
     known = {f.name for f in dataclasses.fields(Sweep)} - {"source", "tuned_at"}
     for key in raw:

@@ -126,37 +126,86 @@ def test_a_sqlite_db_with_a_remote_cluster_is_refused(tmp_path, capsys, monkeypa
 
 
 
-def test_apdt_ui_serves_the_db_on_localhost(tmp_path):
+def _marked(mark: str) -> list[int]:
+    """The live processes whose environment carries `mark`: everything a test's `apdt ui` started."""
+    found = []
+    for environ in Path("/proc").glob("[0-9]*/environ"):
+        with contextlib.suppress(OSError):
+            if mark.encode() in environ.read_bytes():
+                stat = (environ.parent / "stat").read_text().rpartition(")")[2].split()
+                if stat[0] != "Z":
+                    found.append(int(environ.parent.name))
+    return found
+
+
+def _lines_until(stream, text: str, timeout_s: float) -> list[str]:
+    """The lines of `stream` up to the first containing `text`, waiting at most `timeout_s` (readiness)."""
+    import selectors
+
+    deadline, seen = time.monotonic() + timeout_s, []
+    with selectors.DefaultSelector() as selector:
+        selector.register(stream, selectors.EVENT_READ)
+        while time.monotonic() < deadline:
+            if selector.select(timeout=1.0):
+                line = stream.readline()
+                if not line:
+                    break
+                seen.append(line)
+                if text in line:
+                    return seen
+    raise AssertionError(f"no line with {text!r} in {seen!r}")
+
+
+@pytest.mark.parametrize("kill", [signal.SIGTERM, signal.SIGKILL])
+def test_apdt_ui_answers_when_it_says_so_and_leaves_nothing_when_killed(tmp_path, kill):
     import socket
     import urllib.request
+    import uuid
 
-    ResultsDB.at(tmp_path).experiment_id("seen-in-the-ui")
+    db = ResultsDB.at(tmp_path)
+    run = db.client.create_run(db.experiment_id("seen-in-the-ui"))
+    db.client.set_terminated(run.info.run_id, "FINISHED")  # the UI links the experiments with results
     with socket.socket() as probe:
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
+    mark = f"apdt-ui-test-{uuid.uuid4().hex}"
     ui = subprocess.Popen([sys.executable, "-m", "apdt_bench.cli", "--results", str(tmp_path), "ui", "--port",
-                           str(port)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                          start_new_session=True)
+                           str(port)], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+                          env={**os.environ, "APDT_TEST_MARK": mark})
     try:
-        deadline, body = time.monotonic() + 90, ""
-        while time.monotonic() < deadline and not body:
-            time.sleep(1.0)
-            try:
-                url = f"http://127.0.0.1:{port}/api/2.0/mlflow/experiments/search?max_results=5"
-                body = urllib.request.urlopen(url, timeout=5).read().decode()
-            except OSError:
-                pass
-        assert "seen-in-the-ui" in body
-        ui.send_signal(signal.SIGTERM)  # to `apdt ui` only, as `kill PID` would: it ends the server's group
-        ui.wait(timeout=10)
-        deadline = time.monotonic() + 10
-        while time.monotonic() < deadline:
-            with socket.socket() as probe:
-                if probe.connect_ex(("127.0.0.1", port)) != 0:
-                    break
+        lines = _lines_until(ui.stdout, "seen-in-the-ui: http://", timeout_s=600)
+        link = lines[-1].split(": ", 1)[1].strip()
+        page = urllib.request.urlopen(link, timeout=30).read().decode()  # at once: it said it is ready
+        assert "<html" in page.lower()
+        url = f"http://127.0.0.1:{port}/api/2.0/mlflow/experiments/search?max_results=5"
+        assert "seen-in-the-ui" in urllib.request.urlopen(url, timeout=30).read().decode()
+        assert [line.split()[0] for line in lines] == ["starting", "MLflow", "seen-in-the-ui:"]  # no banners
+        ui.send_signal(kill)  # to `apdt ui` only, as `kill PID` or `kill -9 PID` would
+        ui.wait(timeout=30)
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and _marked(mark):
             time.sleep(0.5)
+        assert _marked(mark) == [], "processes of the UI's server outlived `apdt ui`"
         with socket.socket() as probe:
             assert probe.connect_ex(("127.0.0.1", port)) != 0, "the UI's port is still served"
     finally:
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(ui.pid, signal.SIGKILL)
+        for pid in _marked(mark):  # only what this test started carries its mark
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+        ui.stdout.close()
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            ui.wait(timeout=5)
+
+
+def test_apdt_ui_refuses_a_port_in_use(tmp_path, capsys):
+    import socket
+
+    ResultsDB.at(tmp_path).experiment_id("x")
+    capsys.readouterr()  # MLflow's own lines while it made the DB
+    with socket.socket() as server:
+        server.bind(("127.0.0.1", 0))
+        server.listen()
+        port = server.getsockname()[1]
+        assert main(["--results", str(tmp_path), "ui", "--port", str(port)]) == 2
+    err = capsys.readouterr().err
+    assert f"--port={port}: something already answers" in err and err.count("\n") == 1
