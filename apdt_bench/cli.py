@@ -217,8 +217,11 @@ def _sweep_rows(experiment: str) -> tuple[str, ...] | None:
 
 
 def _run_sweeps(names: list[str], root: Path, resume: bool, verbose: bool = False) -> int:
-    from apdt.results import check_cluster, check_db, tracking_uri
-    from sweeps.launcher import banners, init_ray, run_sweep, shutdown_ray
+    from apdt.results import ResultsDB, check_cluster, check_db, tracking_uri
+    from apdt.wording import count
+    from sweeps.launcher import banners, init_ray, plan, run_sweep, shutdown_ray
+    from sweeps.pipeline import finished_cells
+    from sweeps.progress import JobProgress
 
     loaded = [_load_sweep(name) for name in names]  # every file valid before anything runs
     try:
@@ -229,18 +232,41 @@ def _run_sweeps(names: list[str], root: Path, resume: bool, verbose: bool = Fals
     status = 0
     with contextlib.ExitStack() as stack:
         stack.enter_context(writer_lock(root))  # a second writer is refused before Ray starts
+        with banners(root, verbose):  # what is already in the DB, read before Ray starts
+            finished = [finished_cells(sweep, root, ResultsDB.at(root)) for sweep, _ in loaded]
+        todo = []
+        for (sweep, raw), done in zip(loaded, finished, strict=True):
+            if len(done) < len(sweep.cells()):
+                todo.append((sweep, raw, done))
+            else:
+                print(f"sweep {sweep.source}: all {count(len(sweep.cells()), 'run')} of experiment "
+                      f"{sweep.experiment!r} are FINISHED in {root}; nothing to do", flush=True)
+        if not todo:
+            return 0
         stack.callback(shutdown_ray)  # and its temporary files
         with banners(root, verbose):
             init_ray(verbose)  # a cluster that refuses: one line, the folder left as it was
-        for sweep, raw in loaded:
-            print(f"sweep {sweep.source}: experiment {sweep.experiment!r}, {len(sweep.cells())} runs "
-                  f"({len(sweep.algorithms)} algorithms, {len(sweep.densities)} densities, "
-                  f"{len(sweep.seeds)} seeds), {sweep.online_episodes} online episodes each, results in "
-                  f"{root}", flush=True)
+        job = JobProgress(_cores())
+        for sweep, _, done in todo:
+            plan(job, sweep, root, done)
+        print(f"job: {job.summary()} ({count(len(todo), 'sweep')})", flush=True)
+        for sweep, raw, done in todo:
+            runs = count(len(sweep.cells()), "run")
+            print(f"sweep {sweep.source}: experiment {sweep.experiment!r}, {runs} "
+                  f"({count(len(sweep.algorithms), 'algorithm')}, {count(len(sweep.densities), 'density')}, "
+                  f"{count(len(sweep.seeds), 'seed')}; {len(done)} FINISHED before), "
+                  f"{count(sweep.online_episodes, 'online episode')} each, results in {root}", flush=True)
             failed = run_sweep(sweep, raw, root, resume=resume, verbose=verbose,
-                               log=functools.partial(print, file=sys.stdout, flush=True))
+                               log=functools.partial(print, file=sys.stdout, flush=True), job=job)
             status = status or (1 if failed else 0)
     return status
+
+
+def _cores() -> int:
+    """The CPUs Ray gives the trials (one each)."""
+    import ray
+
+    return int(ray.cluster_resources().get("CPU", 1)) or 1
 
 
 def _sweep(args: argparse.Namespace) -> int:

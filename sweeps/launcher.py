@@ -21,14 +21,15 @@ import os
 import shutil
 import sys
 import tempfile
-import time
 from pathlib import Path
 from typing import Any
 
-from apdt import registry
+from apdt import pretrained, registry
 from apdt.checkpoint import IntegrityError
 from apdt.results import EnvironmentFaultError, ResultsDB, StageClock, check_cluster, tracking_uri
-from sweeps import pipeline
+from apdt.wording import count
+from sweeps import pipeline, progress
+from sweeps.progress import JobProgress
 from sweeps.spec import Sweep, parse, register_plugins
 
 STAGES = ("prepare", "pretrain", "online", "online-after")
@@ -95,49 +96,84 @@ def _to_trial_log(line: str) -> None:
     print(line, flush=True)
 
 
-def _duration(seconds: float) -> str:
-    if seconds != seconds:  # nothing finished yet
-        return "?"
-    minutes, secs = divmod(int(round(seconds)), 60)
-    return f"{minutes // 60}h{minutes % 60:02d}m" if minutes >= 60 else f"{minutes}m{secs:02d}s"
-
-
-def _progress_callback(stage: str, total: int, key: int):
+def _progress_callback(stage: str, grid: list[dict[str, Any]], key: str, verbose: bool):
     from ray import tune
 
     class ProgressLines(tune.Callback):
-        """One driver line per trial report: which cell, how far, its latest AoI; a finished trial's
-        line says done/total, the stage's elapsed time and an ETA from the finished trials' pace."""
+        """One driver line per finished trial: the stage's and the job's done/total, elapsed and ETA
+        (sweeps/progress.py), the cell and its final AoI; with --verbose also one per checkpoint report."""
 
-        def __init__(self) -> None:
-            self.finished = 0
-            self.start = time.monotonic()
+        def job(self) -> JobProgress | None:
+            sink = _SINKS.get(key)
+            return sink[2] if sink else None  # a restored callback in a new process: none
 
-        def setup(self, **info) -> None:  # at the start of every fit, a restored one included
-            self.finished, self.start = 0, time.monotonic()
+        def index(self, trial) -> int:
+            return grid.index(trial.config["cell"])
 
-        def clock(self) -> str:
-            elapsed = time.monotonic() - self.start
-            left = elapsed / self.finished * (total - self.finished) if self.finished else float("nan")
-            return f"elapsed {_duration(elapsed)}, ETA {_duration(left)}"
+        def on_trial_start(self, iteration, trials, trial, **info) -> None:
+            job = self.job()
+            if job is not None:
+                job.trial_started(key, self.index(trial))
+
+        def finished(self, trial) -> str:
+            job = self.job()
+            if job is None:
+                return f"[{stage}]"
+            job.trial_finished(key, self.index(trial))
+            return job.line(key)
 
         def on_trial_result(self, iteration, trials, trial, result, **info) -> None:
             cell = ", ".join(f"{k}={v}" for k, v in trial.config["cell"].items())
             if "non_finite" in result:
-                self.finished += 1
-                _emit(key, f"[{stage} {self.finished}/{total}, {self.clock()}] {cell} FAILED: "
-                    f"{result['non_finite']}")
+                _emit(key, f"{self.finished(trial)} {cell} FAILED: {result['non_finite']}")
             elif result.get("done"):
-                self.finished += 1
-                extra = (f" final_aoi {result['final_aoi']:.3f}" if "final_aoi" in result else "")
-                _emit(key, f"[{stage} {self.finished}/{total}, {self.clock()}] {cell} done{extra}")
-            elif "episode" in result:
+                if result.get("skipped"):
+                    extra = " (finished before, not redone)"
+                else:
+                    extra = f" final_aoi {result['final_aoi']:.3f}" if "final_aoi" in result else ""
+                _emit(key, f"{self.finished(trial)} {cell} done{extra}")
+            elif "episode" in result and verbose:
                 _emit(key, f"[{stage}] {cell}: episode {result['episode']}, aoi {result['aoi']:.3f}")
 
         def on_trial_error(self, iteration, trials, trial, **info) -> None:
-            _emit(key, f"[{stage}] {trial.config['cell']} failed")
+            _emit(key, f"{self.finished(trial)} {trial.config['cell']} failed")
 
     return ProgressLines()
+
+
+def stage_key(sweep: Sweep, stage: str) -> str:
+    """A stage's name in the job's progress (and its progress sink's): the same in a resumed driver."""
+    return f"{sweep.experiment}:{stage}"
+
+
+def plan(job: JobProgress, sweep: Sweep, root: Path, finished: set[pipeline.Cell] | None = None) -> None:
+    """Add every stage of `sweep` to `job`, each trial with its kind: what is already there (a FINISHED
+    run, a cached model, the datasets) is a skip, whose estimate is its own."""
+    root = Path(root).resolve()
+    finished = pipeline.finished_cells(sweep, root, ResultsDB.at(root)) if finished is None else finished
+    paths = pipeline.data_paths(sweep, root)
+    have_data = all(p.exists() for p in paths.values())
+    digests = None
+    with contextlib.suppress(IntegrityError):
+        digests = pipeline.dataset_digests(paths) if have_data else None
+
+    def kind(cell: dict[str, Any]) -> str:
+        if "data" in cell:
+            return progress.SKIP if have_data else "data"
+        algorithm = cell["algorithm"]
+        if "density" in cell:
+            done = pipeline.Cell(algorithm, float(cell["density"]), int(cell["seed"])) in finished
+            return progress.SKIP if done else f"online {algorithm}"
+        if pipeline.needs_datasets(algorithm) and digests is None:
+            return f"pretrain {algorithm}"
+        spec = pipeline.model_spec(sweep, algorithm, cell["seed"], root, digests)
+        cached = pretrained.model_path(root, spec).with_suffix(".summary.json").exists()
+        return progress.SKIP if cached else f"pretrain {algorithm}"
+
+    for stage in STAGES:
+        grid = _grid(sweep, stage)
+        if grid:
+            job.plan(stage_key(sweep, stage), [kind(c) for c in grid], label=stage)
 
 
 def _grid(sweep: Sweep, stage: str) -> list[dict[str, Any]]:
@@ -205,15 +241,15 @@ def init_ray(verbose: bool = True) -> None:
         raise ClusterError(f"RAY_ADDRESS={address!r}: cannot connect ({lines[-1][:200]}){hint}") from None
 
 
-_SINKS: dict[int, tuple[Any, Any]] = {}
-"""Progress sinks by key: (log, the stdout it writes to). Tune pickles its callbacks, so a callback holds
-only a key, never the log or a stream."""
+_SINKS: dict[str, tuple[Any, Any, JobProgress]] = {}
+"""Progress sinks by stage key: (log, the stdout it writes to, the job's progress). Tune pickles its
+callbacks, so a callback holds only a key, never the log, a stream or the job."""
 
 
-def _emit(key: int, line: str) -> None:
+def _emit(key: str, line: str) -> None:
     """`log(line)` with stdout as it was when the sink was made: also while `banners` redirects it (a
     `print` or a lambda that looks sys.stdout up when called would otherwise write into driver.log)."""
-    log, stream = _SINKS.get(key) or (print, sys.__stdout__)  # a restored callback in a new process
+    log, stream, _ = _SINKS.get(key) or (print, sys.__stdout__, None)  # a restored callback elsewhere
     with contextlib.redirect_stdout(stream):
         log(line)
 
@@ -297,9 +333,10 @@ def shutdown_ray() -> None:
 
 
 def run_sweep(sweep: Sweep, raw: dict[str, Any], root: Path, resume: bool = False,
-              log=print, verbose: bool = False) -> dict[str, list[str]]:
+              log=print, verbose: bool = False, job: JobProgress | None = None) -> dict[str, list[str]]:
     """All three stages; returns the failed trials, per stage (a failed data or pre-training trial stops
-    the sweep: later stages need every dataset and model)."""
+    the sweep: later stages need every dataset and model). `job`: the progress of the whole job this
+    sweep is part of (planned by `plan`); None: this sweep alone."""
     root = Path(root).resolve()
     check_cluster(tracking_uri(root), os.environ.get("RAY_ADDRESS"))
     with banners(root, verbose):
@@ -308,13 +345,17 @@ def run_sweep(sweep: Sweep, raw: dict[str, Any], root: Path, resume: bool = Fals
         db.experiment_id(sweep.experiment)  # create the DB schema and the experiment before any trial
         stale = db.mark_stale(sweep.experiment)
     if stale:
-        log(f"{len(stale)} run(s) left RUNNING by an interrupted sweep marked KILLED")
+        log(f"{count(len(stale), 'run')} left RUNNING by an interrupted sweep marked KILLED")
     if pipeline.verify_cache(sweep, root, log):
         log("the corrupted files above are rebuilt by this sweep")
+    if job is None or stage_key(sweep, STAGES[0]) not in job.stages:
+        job = job or JobProgress(int(_cpus()) or 1)
+        with banners(root, verbose):
+            plan(job, sweep, root)
     failed: dict[str, list[str]] = {}
     for stage in STAGES:
         with StageClock(root, sweep.experiment, stage):  # an interrupted stage's time counts too
-            errors = run_stage(sweep, raw, root, stage, resume, log, verbose)
+            errors = run_stage(sweep, raw, root, stage, resume, log, verbose, job)
         if errors:
             failed[stage] = errors
             if stage in ("prepare", "pretrain"):  # a failed run leaves the others' inputs intact
@@ -322,19 +363,23 @@ def run_sweep(sweep: Sweep, raw: dict[str, Any], root: Path, resume: bool = Fals
     with banners(root, verbose):  # every trial has ended: a RUNNING run now is a killed worker's
         left = db.mark_stale(sweep.experiment)
     if left:
-        log(f"{len(left)} run(s) whose worker died marked KILLED (not results; the next sweep redoes them)")
+        log(f"{count(len(left), 'run')} whose worker died marked KILLED (not results; the next sweep redoes "
+            "them)")
     return failed
 
 
 def run_stage(sweep: Sweep, raw: dict[str, Any], root: Path, stage: str, resume: bool = False,
-              log=print, verbose: bool = False) -> list[str]:
+              log=print, verbose: bool = False, job: JobProgress | None = None) -> list[str]:
     """One grid through Tune; returns its failed trials. Raises KeyboardInterrupt if Tune was stopped."""
 
     grid = _grid(sweep, stage)
     if not grid:
         return []
-    key = len(_SINKS) + 1
-    _SINKS[key] = (log, sys.stdout)
+    key = stage_key(sweep, stage)
+    if job is None or key not in job.stages:
+        job = JobProgress(int(_cpus()) or 1)
+        job.plan(key, [f"{stage} trial"] * len(grid), label=stage)
+    _SINKS[key] = (log, sys.stdout, job)
     try:
         return _run_grid(sweep, raw, root, stage, grid, resume, key, verbose)
     finally:
@@ -346,7 +391,7 @@ LOST_CHECKPOINT = "does not exist on storage anymore"
 
 
 def _run_grid(sweep: Sweep, raw: dict[str, Any], root: Path, stage: str, grid: list[dict[str, Any]],
-              resume: bool, key: int, verbose: bool) -> list[str]:
+              resume: bool, key: str, verbose: bool) -> list[str]:
     from ray import tune
 
     def log(line: str) -> None:
@@ -355,7 +400,7 @@ def _run_grid(sweep: Sweep, raw: dict[str, Any], root: Path, stage: str, grid: l
     name = f"{sweep.experiment}-{stage}"
     storage = Path(root) / "ray"
     trainable = tune.with_resources(online_trial if stage.startswith("online") else prepare_trial, {"cpu": 1})
-    log(f"[{stage}] {len(grid)} trial(s) on {int(_cpus())} CPU(s)")
+    log(f"[{stage}] {count(len(grid), 'trial')} on {count(int(_cpus()), 'CPU')}")
     path = storage / name
     fingerprint = storage / f"{name}.sweep.json"  # what the stored Tune experiment was started with
     same = fingerprint.exists() and json.loads(fingerprint.read_text()) == json.loads(json.dumps(raw))
@@ -373,7 +418,7 @@ def _run_grid(sweep: Sweep, raw: dict[str, Any], root: Path, stage: str, grid: l
             tune_config=tune.TuneConfig(reuse_actors=True),
             run_config=tune.RunConfig(
                 name=name, storage_path=str(storage), verbose=0,
-                callbacks=[_progress_callback(stage, len(grid), key)],
+                callbacks=[_progress_callback(stage, grid, key, verbose)],
                 failure_config=tune.FailureConfig(max_failures=sweep.max_failures),
                 checkpoint_config=tune.CheckpointConfig(num_to_keep=1)))
     with banners(Path(root), verbose):
@@ -384,16 +429,18 @@ def _run_grid(sweep: Sweep, raw: dict[str, Any], root: Path, stage: str, grid: l
                for r in results if r.error is None and "non_finite" in (r.metrics or {})]
     unfinished = [r for r in results if r.error is None and not (r.metrics or {}).get("done")]
     if unfinished:  # Tune stopped early (Ctrl-C): the next stage must not start
-        log(f"[{stage}] interrupted with {len(unfinished)} trial(s) unfinished; "
+        log(f"[{stage}] interrupted with {count(len(unfinished), 'trial')} unfinished; "
             "continue with `apdt sweep FILE --resume`")
         raise KeyboardInterrupt
     lost = [line for line in errors if LOST_CHECKPOINT in line]
     if restored and lost:  # Tune's state named a checkpoint a SIGKILL left unwritten or half-replaced
-        log(f"[{stage}] {len(lost)} trial(s) could not be restored: their last checkpoint is gone (the "
-            "sweep was killed while Ray replaced it); the stage runs again as a fresh grid, finished "
+        log(f"[{stage}] {count(len(lost), 'trial')} could not be restored: their last checkpoint is gone "
+            "(the sweep was killed while Ray replaced it); the stage runs again as a fresh grid, finished "
             "runs kept")
+        job = _SINKS[key][2]
+        job.plan(key, job.stages[key].kinds, label=stage)  # its trials from the start again
         return _run_grid(sweep, raw, root, stage, grid, False, key, verbose)
-    log(f"[{stage}] {len(results) - len(errors)} of {len(results)} trial(s) done"
+    log(f"[{stage}] {len(results) - len(errors)} of {count(len(results), 'trial')} done"
         + (f", {len(errors)} failed" if errors else ""))
     for line in errors:
         log(f"  failed {line}")

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from apdt import pretrained, registry
-from apdt.checkpoint import config_hash, intact_or_aside, recorded_sha256
+from apdt.checkpoint import IntegrityError, config_hash, intact_or_aside, recorded_sha256
 from apdt.datasets import Dataset, recorded, recorder
 from apdt.experts import dataset_digests, dataset_path, expert_datasets, expert_sha256, intact
 from apdt.metrics import evaluation_summary, run_summary
@@ -126,14 +126,16 @@ class Cell:
         return f"{self.algorithm}-rho{self.density:g}-s{self.seed}"
 
 
-def run_identity(sweep: Sweep, cell: Cell, root: Path) -> tuple[str, dict[str, Any], dict[str, str]]:
-    """(config_hash, tags, params) of a cell: the hash covers everything that determines its numbers."""
+def run_identity(sweep: Sweep, cell: Cell, root: Path, known: dict[str, str] | None = None
+                 ) -> tuple[str, dict[str, Any], dict[str, str]]:
+    """(config_hash, tags, params) of a cell: the hash covers everything that determines its numbers.
+    `known`: the datasets' digests if the caller has checked them (else read and checked here)."""
     paths = data_paths(sweep, root)
     # a method without data runs before the data exist too (`apdt tune`); then its tags name none
     have = needs_datasets(cell.algorithm) or all(p.exists() for p in paths.values())
     paths = paths if have else {}
-    digests = dataset_digests(paths)
-    pre_key = model_spec(sweep, cell.algorithm, cell.seed, root).key
+    digests = {k: v for k, v in known.items() if k in paths} if known is not None else dataset_digests(paths)
+    pre_key = model_spec(sweep, cell.algorithm, cell.seed, root, known).key
     algo_config = dataclasses.asdict(_build(sweep, cell.algorithm, cell.seed).config)
     config = {"experiment": sweep.experiment, "profile": sweep.profile, "preset": sweep.preset,
               "algorithm": cell.algorithm, "density": cell.density, "seed": cell.seed,
@@ -152,6 +154,21 @@ def run_identity(sweep: Sweep, cell: Cell, root: Path) -> tuple[str, dict[str, A
             "sweep_file": Path(sweep.source).name, **package_versions(),
             **{f"dataset_sha256.{k}": v for k, v in digests.items()}}
     return key, tags, {**flatten_params(config), "config_full": json.dumps(config, sort_keys=True)}
+
+
+def finished_cells(sweep: Sweep, root: Path, db: ResultsDB) -> set[Cell]:
+    """The cells that already have a FINISHED run of their config_hash (never run again); none when the
+    datasets the hashes depend on are not there yet or not intact."""
+    paths = data_paths(sweep, root)
+    if not (db.exists() and all(p.exists() for p in paths.values())):
+        return set()
+    try:
+        digests = dataset_digests(paths)
+    except IntegrityError:  # a corrupted dataset: the sweep says so and rebuilds it
+        return set()
+    done = {r.data.tags.get("config_hash") for r in db.runs(sweep.experiment)}
+    cells = [Cell(a, d, s) for a, d, s in sweep.cells()]
+    return {c for c in cells if run_identity(sweep, c, root, digests)[0] in done}
 
 
 @dataclass

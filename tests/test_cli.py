@@ -34,7 +34,7 @@ def test_simulate_prints_episodes_and_a_summary(capsys):
     (["simulate", "--preset", "binding", "--policy", "apdt", "--episodes", "1"], "--policy apdt: needs a "
                                                                                  "pre-trained model"),
     (["simulate", "--policy", "dt-pointer"], "--policy dt-pointer: needs a pre-trained model"),
-    (["simulate", "--model", "nowhere.npz"], "--model=nowhere.npz: give exactly one --policy"),
+    (["simulate", "--model", "nowhere.npz"], "--model=nowhere.npz: "),
     (["simulate", "--policy", "apdt", "--model", "nowhere.npz"], "--model=nowhere.npz:"),
     (["report", "--results", "r"], "no finished runs yet"),
 ])
@@ -78,3 +78,97 @@ def test_console_script_is_installed():
     done = subprocess.run([str(script), "simulate", "--help"], capture_output=True, text=True, env=env,
                           check=False)
     assert done.returncode == 0 and "--density" in done.stdout
+
+
+def test_a_model_alone_deploys_its_own_algorithm_and_another_preset_warns_once(tmp_path, capsys):
+    """`--model` without `--policy` deploys the checkpoint's algorithm and says which; it runs under the
+    preset it was trained under unless told, and under another one with one warning line."""
+    from apdt import registry
+    from apdt.scenario import Scenario
+
+    algo = registry.make("td3-lag", {"hidden": 16}, scenario=Scenario.preset("contested", num_users=4),
+                         seed=3)
+    algo.save(tmp_path / "td3.npz")
+    common = ["simulate", "--num-users", "4", "--model", str(tmp_path / "td3.npz"), "--episodes", "1",
+              "--num-envs", "1"]
+    assert main(common) == 0
+    captured = capsys.readouterr()
+    out = captured.out.splitlines()
+    assert out[0] == f"--model {tmp_path / 'td3.npz'}: a pre-trained td3-lag (deployed as --policy td3-lag)"
+    assert out[2].startswith("preset=contested ") and captured.err == ""
+    assert main([*common, "--preset", "binding"]) == 0
+    captured = capsys.readouterr()
+    assert captured.err.count("\n") == 1 and "trained under --preset contested" in captured.err
+    assert any(line.startswith("preset=binding ") for line in captured.out.splitlines())
+
+
+def test_a_model_of_another_algorithm_is_refused_in_a_sentence(tmp_path, capsys):
+    from apdt import registry
+    from apdt.scenario import Scenario
+
+    registry.make("td3-lag", {"hidden": 16}, scenario=Scenario.preset("binding", num_users=4),
+                  seed=3).save(tmp_path / "td3.npz")
+    assert main(["simulate", "--policy", "sac-lag", "--model", str(tmp_path / "td3.npz")]) == 2
+    err = capsys.readouterr().err
+    assert (f"--model={tmp_path / 'td3.npz'}: the checkpoint is a td3-lag model, and --policy sac-lag needs "
+            "a sac-lag one; leave --policy out to deploy it as td3-lag") in err
+
+
+def test_version(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--version"])
+    assert exit_info.value.code == 0 and capsys.readouterr().out.strip() == "apdt-bench 0.1.0"
+
+
+def test_counts_read_as_words():
+    from apdt.wording import count
+
+    assert [count(1, "density"), count(3, "density"), count(1, "seed"), count(0, "trial"),
+            count(2, "online episode"), count(1, "CPU"), count(2, "CPU")] == [
+        "1 density", "3 densities", "1 seed", "0 trials", "2 online episodes", "1 CPU", "2 CPUs"]
+
+
+@pytest.mark.parametrize("given", ["smoke", "smoke.toml", "sweeps/smoke", "sweeps/smoke.toml",
+                                   "SWEEPS/smoke"])
+def test_a_sweep_is_found_by_name_or_path(given, tmp_path, monkeypatch):
+    from sweeps.spec import SWEEPS_DIR, resolve
+
+    monkeypatch.chdir(tmp_path)  # not the checkout: `sweeps/NAME` still means the suite's
+    given = given.replace("SWEEPS", str(SWEEPS_DIR))
+    assert resolve(given) == (SWEEPS_DIR / "smoke.toml").resolve()
+
+
+def test_a_sweep_elsewhere_is_found_with_or_without_toml(tmp_path, monkeypatch):
+    from sweeps.spec import SweepError, resolve
+
+    (tmp_path / "mine.toml").write_text("")
+    monkeypatch.chdir(tmp_path)
+    found = {resolve("mine"), resolve("mine.toml"), resolve(str(tmp_path / "mine"))}
+    assert found == {(tmp_path / "mine.toml").resolve()}
+    with pytest.raises(SweepError, match="other/smoke: no such sweep file; give a path or one of the names"):
+        resolve(str(tmp_path / "other" / "smoke"))  # another folder's file is not looked for in sweeps/
+
+
+def test_a_sweep_field_error_names_the_file_then_the_field():
+    from sweeps.spec import SweepError, parse
+
+    raw = {"experiment": "x", "profile": "smoke", "preset": "binding", "algorithms": ["td3-lag"],
+           "densities": "20", "seeds": [0], "online_episodes": 2}
+    with pytest.raises(SweepError) as error:
+        parse(raw, "/x/wrong_type.toml")
+    assert str(error.value) == "/x/wrong_type.toml: densities='20': expected list"
+
+
+def test_report_of_an_unknown_experiment_lists_those_with_results(tmp_path, capsys, monkeypatch):
+    from apdt.results import ResultsDB
+
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    db = ResultsDB.at(tmp_path)
+    for name in ("quick", "smoke"):
+        run = db.client.create_run(db.experiment_id(name))
+        db.client.set_terminated(run.info.run_id, "FINISHED")
+    db.experiment_id("empty")
+    capsys.readouterr()
+    assert main(["--results", str(tmp_path), "report", "--experiment", "nope"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.endswith("the experiments with results are quick, smoke\n")

@@ -102,7 +102,7 @@ def test_kill_9_mid_sweep_then_resume_matches_an_uninterrupted_sweep(tmp_path, c
     again = subprocess.run(command(root, "sweep", str(path), "--resume"), env=environment(),
                            capture_output=True, text=True, timeout=300)
     assert again.returncode == 0, again.stdout[-2000:] + again.stderr[-2000:]
-    assert "1 run(s) left RUNNING by an interrupted sweep marked KILLED" in again.stdout
+    assert "1 run left RUNNING by an interrupted sweep marked KILLED" in again.stdout
     if checkpoint_lost:
         assert "their last checkpoint is gone" in again.stdout
     steps = finished_steps(db, "tiny")  # fails on a cell FINISHED twice

@@ -1,0 +1,114 @@
+"""Progress of a whole job (every stage of every sweep it runs): done/total, elapsed and ETA for the
+stage and for the job, one line per finished trial.
+
+A trial's duration is estimated from the finished trials of its own kind (the expert data, one method's
+pre-training, one method's online runs, a run already in the DB), else of its stage, else of any kind;
+a stage's remaining time is its remaining work over the cores (never less than its longest remaining
+trial), and stages run one after another, so the job's is the sum of its stages'.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import defaultdict
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from apdt.wording import count
+
+SKIP = "skip"
+"""The kind of a trial whose result is already there (a FINISHED run, a cached model)."""
+
+
+def duration(seconds: float | None) -> str:
+    """`1h05m`, `4m07s`, `?` (no estimate yet)."""
+    if seconds is None or seconds != seconds:
+        return "?"
+    minutes, secs = divmod(int(round(seconds)), 60)
+    return f"{minutes // 60}h{minutes % 60:02d}m" if minutes >= 60 else f"{minutes}m{secs:02d}s"
+
+
+@dataclass
+class Stage:
+    """The planned trials of one stage: trial kind per grid index; what started when; what finished."""
+
+    label: str
+    kinds: list[str]
+    started: dict[int, float] = field(default_factory=dict)
+    finished: set[int] = field(default_factory=set)
+    start: float | None = None
+
+
+class JobProgress:
+    """The plan of a job and the durations of its finished trials, by kind."""
+
+    def __init__(self, cpus: int = 1, clock: Callable[[], float] = time.monotonic) -> None:
+        self.stages: dict[str, Stage] = {}
+        self.durations: dict[str, list[float]] = defaultdict(list)
+        self.cpus, self.clock, self.start = max(1, cpus), clock, clock()
+
+    def plan(self, stage: str, kinds: list[str], label: str | None = None) -> None:
+        """Add a stage's trials (in its grid's order) to the job, under the key `stage`; `label` names
+        it in the lines (default: the key)."""
+        self.stages[stage] = Stage(label or stage, list(kinds))
+
+    def trial_started(self, stage: str, index: int) -> None:
+        s = self.stages[stage]
+        s.start = self.clock() if s.start is None else s.start
+        s.started.setdefault(index, self.clock())
+
+    def trial_finished(self, stage: str, index: int) -> None:
+        s = self.stages[stage]
+        if index in s.finished:
+            return
+        now = self.clock()
+        s.start = now if s.start is None else s.start
+        s.finished.add(index)
+        self.durations[s.kinds[index]].append(now - s.started.get(index, now))
+
+    def estimate(self, kind: str) -> float | None:
+        """Mean duration of finished trials of this kind, else of the same family ("online dt" ->
+        "online"), else of everything but skips; None before any trial finished."""
+        if self.durations.get(kind):
+            return _mean(self.durations[kind])
+        family = [d for k, ds in self.durations.items() if k.split()[0] == kind.split()[0] for d in ds]
+        if family:
+            return _mean(family)
+        if kind == SKIP:
+            return 1.0
+        rest = [d for k, ds in self.durations.items() if k != SKIP for d in ds]
+        return _mean(rest) if rest else None
+
+    def left_s(self, stage: str) -> float | None:
+        """The stage's remaining seconds; None if some remaining trial has no estimate yet."""
+        s, now, work, longest = self.stages[stage], self.clock(), 0.0, 0.0
+        for index, kind in enumerate(s.kinds):
+            if index in s.finished:
+                continue
+            guess = self.estimate(kind)
+            if guess is None:
+                return None
+            left = max(guess - (now - s.started[index]), 0.0) if index in s.started else guess
+            work, longest = work + left, max(longest, left)
+        return max(work / self.cpus, longest)
+
+    def line(self, stage: str) -> str:
+        """`[online 5/11, 0m23s, ETA 0m12s | job 18/26, 1m05s, ETA 0m40s]`"""
+        s, now = self.stages[stage], self.clock()
+        lefts = [self.left_s(name) for name in self.stages
+                 if len(self.stages[name].finished) < len(self.stages[name].kinds)]
+        job_left = None if any(v is None for v in lefts) else sum(lefts)
+        done = sum(len(x.finished) for x in self.stages.values())
+        total = sum(len(x.kinds) for x in self.stages.values())
+        stage_elapsed = now - (s.start if s.start is not None else now)
+        return (f"[{s.label} {len(s.finished)}/{len(s.kinds)}, {duration(stage_elapsed)}, ETA "
+                f"{duration(self.left_s(stage))} | job {done}/{total}, {duration(now - self.start)}, "
+                f"ETA {duration(job_left)}]")
+
+    def summary(self) -> str:
+        total = sum(len(x.kinds) for x in self.stages.values())
+        return f"{count(total, 'trial')} in {count(len(self.stages), 'stage')}"
+
+
+def _mean(values: list[float]) -> float:
+    return sum(values) / len(values)

@@ -1,0 +1,55 @@
+"""The job's progress lines: done/total, elapsed and ETA for the stage and the job, estimated from the
+finished trials of the same kind (sweeps/progress.py), on a clock the test sets."""
+
+from sweeps.progress import SKIP, JobProgress, duration
+
+
+class Clock:
+    def __init__(self) -> None:
+        self.now = 0.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+def test_the_eta_comes_from_trials_of_the_same_kind_over_the_cores():
+    clock = Clock()
+    job = JobProgress(cpus=2, clock=clock)
+    job.plan("x:prepare", ["data", "pretrain sac-lag", "pretrain ipo"], label="prepare")
+    job.plan("x:online", ["online apdt", "online apdt", "online dt", SKIP], label="online")
+    job.trial_started("x:prepare", 0)
+    job.trial_started("x:prepare", 1)
+    clock.now = 10.0
+    job.trial_finished("x:prepare", 1)  # a pre-training took 10 s
+    job.trial_started("x:prepare", 2)
+    # prepare: the data trial is guessed from the family "data" (none), then from everything: 10 s, of
+    # which 10 s have passed -> 0; ipo from the family "pretrain": 10 s -> max(10 / 2, 10) = 10 s.
+    # online: apdt, apdt, dt guessed 10 s each (no online trial yet), the skip 1 s: 31 / 2 = 15.5 s.
+    assert job.line("x:prepare") == "[prepare 1/3, 0m10s, ETA 0m10s | job 1/7, 0m10s, ETA 0m26s]"
+    clock.now = 40.0
+    job.trial_finished("x:prepare", 0)  # the data took 40 s
+    job.trial_finished("x:prepare", 2)  # ipo took 30 s
+    job.trial_started("x:online", 0)
+    job.trial_started("x:online", 3)
+    clock.now = 41.0
+    job.trial_finished("x:online", 3)  # the skip took 1 s
+    job.trial_started("x:online", 1)
+    clock.now = 46.0
+    job.trial_finished("x:online", 0)  # apdt took 6 s
+    # left: apdt (started 5 s ago, 6 s each -> 1 s) and dt (family "online": 6 s): 7 / 2 = 3.5, at least
+    # the longest, 6 s -> 6 s for the stage and the job
+    assert job.line("x:online") == "[online 2/4, 0m06s, ETA 0m06s | job 5/7, 0m46s, ETA 0m06s]"
+
+
+def test_no_estimate_before_any_trial_finished():
+    clock = Clock()
+    job = JobProgress(cpus=2, clock=clock)
+    job.plan("x:online", ["online apdt", "online dt"], label="online")
+    job.trial_started("x:online", 0)
+    clock.now = 3.0
+    assert job.line("x:online") == "[online 0/2, 0m03s, ETA ? | job 0/2, 0m03s, ETA ?]"
+    assert job.summary() == "2 trials in 1 stage"
+
+
+def test_durations_read_as_minutes_or_hours():
+    assert [duration(None), duration(7.4), duration(125), duration(3725)] == ["?", "0m07s", "2m05s", "1h02m"]
