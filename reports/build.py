@@ -20,41 +20,29 @@ import numpy as np  # noqa: E402
 from matplotlib.backends.backend_pdf import PdfPages  # noqa: E402
 
 from apdt.results import ResultsDB  # noqa: E402
+from apdt.wording import count  # noqa: E402
 from reports.claims import COLUMNS, MIN_SEEDS, Claim, claims  # noqa: E402
 from reports.data import ReportError, Results, attention, load  # noqa: E402
 from reports.stats import bootstrap_ci, iqm, mean_band, paired_bootstrap  # noqa: E402
-from reports.tables import table_pages  # noqa: E402
+from reports.style import (  # noqa: E402
+    SMOKE_NOTE,
+    caption,
+    coinciding,
+    is_smoke,
+    joined,
+    label,
+    split_rows,
+    style,
+)
+from reports.tables import keep_together, table_pages  # noqa: E402
 
 __all__ = ["ReportError", "build_report"]
 
-HEURISTICS = ("hover-oldest", "fly-oldest", "paced-oldest", "random")
 PDF_METADATA = {"CreationDate": None, "ModDate": None, "Producer": "apdt-bench", "Creator": "apdt report"}
 PNG_METADATA = {"Software": None}
-
-
-COLORS = {"apdt": "tab:blue", "dt": "tab:orange", "sac-lag": "tab:green", "td3-lag": "tab:red",
-          "ipo": "tab:purple", "hover-oldest": "tab:brown", "fly-oldest": "tab:pink", "random": "tab:gray",
-          "paced-oldest": "darkgreen",
-          "apdt-pointer": "tab:cyan", "dt-pointer": "gold"}
-EXTRA_COLORS = ("tab:olive", "navy", "teal", "maroon", "darkkhaki", "slateblue", "sienna", "black")
-
-
-def _style(algorithm: str, results: Results | None = None) -> dict:
-    """The same colour for a method on every figure (variants beyond the built-ins in a fixed order);
-    heuristics dashed, ablation variants dotted."""
-    style = {"linestyle": "--", "linewidth": 1.0} if algorithm in HEURISTICS else {"linewidth": 1.6}
-    if algorithm in COLORS:
-        return {**style, "color": COLORS[algorithm]}
-    others = sorted(a for a in (results.algorithms() if results else []) if a not in COLORS)
-    color = EXTRA_COLORS[others.index(algorithm) % len(EXTRA_COLORS)] if algorithm in others else "tab:olive"
-    return {**style, "linestyle": ":", "color": color}
-
-
-def _label(algorithm: str, results: Results) -> str:
-    """Legend name; the pointer head is this suite's extension, not the paper's, and says so."""
-    runs = [r for r in results.runs if r.algorithm == algorithm]
-    pointer = bool(runs) and runs[0].config.get("config", {}).get("user_head") == "pointer"
-    return f"{algorithm} (extension)" if pointer else algorithm
+REFERENCES = (("oldest_first_aoi", ":", "oldest-first reference"), ("lower_bound_aoi", "-.",
+                                                                    "lower bound (provable)"))
+MAX_VARIANTS_PER_PANEL = 6
 
 
 def _fig3_density(results: Results) -> float:
@@ -67,109 +55,208 @@ def _integer_episodes(ax) -> None:
     ax.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(integer=True))
 
 
-def _curves(ax, results: Results, density: float, values, ylabel: str) -> None:
-    """Mean over seeds and its 95 % band per episode, one line per algorithm; `values(run)` per episode."""
-    for algorithm in results.algorithms():
+Band = tuple[np.ndarray, np.ndarray, np.ndarray, int]
+"""(mean, low, high, seeds) per episode."""
+
+
+def _bands(results: Results, density: float, rows: Sequence[str], values) -> dict[str, Band]:
+    """Mean over seeds and its 95 % band per episode of each row; `values(run)` per episode."""
+    out = {}
+    for algorithm in rows:
         runs = results.select(algorithm, density)
-        if not runs:
+        if runs:
+            series = [values(r) for r in runs]
+            length = min(len(v) for v in series)
+            out[algorithm] = (*mean_band(np.stack([v[:length] for v in series])), len(runs))
+    return out
+
+
+def _reference_bands(results: Results, density: float, ratio: bool) -> dict[str, Band]:
+    """The oldest-first reference and the provable lower bound per episode (the same users for all)."""
+    runs = [r for r in results.runs if r.density == density]
+    out = {}
+    for key, _, name in REFERENCES:
+        series = [r.curves[key] / (np.maximum(r.curves["oldest_first_aoi"], 1e-9) if ratio else 1.0)
+                  for r in runs if len(r.curves.get(key, ()))]
+        if series:
+            length = min(len(v) for v in series)
+            mean = np.mean([v[:length] for v in series], axis=0)
+            out[name] = (mean, mean, mean, 0)
+    return out
+
+
+def _draw_bands(ax, results: Results, bands: dict[str, Band], groups: list[list[str]]) -> None:
+    """One line per group of coinciding curves (labelled with every member), its band shaded; the
+    references black."""
+    references = {name: style for _, style, name in REFERENCES}
+    for group in groups:
+        present = [name for name in group if name in bands]
+        if not present:
             continue
-        series = [values(r) for r in runs]
-        length = min(len(v) for v in series)
-        mean, low, high = mean_band(np.stack([v[:length] for v in series]))
-        x = np.arange(1, length + 1)
-        (line,) = ax.plot(x, mean, label=f"{_label(algorithm, results)} (n={len(runs)})",
-                          **_style(algorithm, results))
-        ax.fill_between(x, low, high, color=line.get_color(), alpha=0.15, linewidth=0)
-    ax.set(xlabel="online episode", ylabel=ylabel)
+        mean, low, high, _ = bands[present[0]]
+        methods = [n for n in present if n not in references]
+        names = [label(n, results) if n in methods else n for n in present]
+        x = np.arange(1, len(mean) + 1)
+        if methods:
+            look = style(methods[0], results)
+            if len(present) > 1:
+                look = {**look, "linewidth": look["linewidth"] + 1.2, "alpha": 0.85}
+            (line,) = ax.plot(x, mean, label=joined(names), **look)
+            ax.fill_between(x, low, high, color=line.get_color(), alpha=0.15, linewidth=0)
+        else:
+            ax.plot(x, mean, color="black", linestyle=references[present[0]], linewidth=1.0,
+                    label=joined(names))
     ax.grid(alpha=0.3)
     _integer_episodes(ax)
 
 
-def _references(ax, results: Results, density: float) -> None:
-    """The oldest-first reference and the provable lower bound, per episode (the same users for all)."""
-    runs = [r for r in results.runs if r.density == density]
-    for key, style, label in (("oldest_first_aoi", ":", "oldest-first reference"),
-                              ("lower_bound_aoi", "-.", "lower bound (provable)")):
-        series = [r.curves[key] for r in runs if len(r.curves.get(key, ()))]
-        if series:
-            length = min(len(v) for v in series)
-            ax.plot(np.arange(1, length + 1), np.mean([v[:length] for v in series], axis=0), color="black",
-                    linestyle=style, linewidth=1.0, label=label)
+def _panel_rows(results: Results, density: float) -> list[tuple[str, list[str]]]:
+    """(title, rows) of each panel row of a per-episode figure: the base algorithms, then the variants
+    (rows that are not one of the base algorithms) on panels of their own, a few to a panel."""
+    base, variants = split_rows(results)
+    base = [a for a in base if results.select(a, density)]
+    variants = [a for a in variants if results.select(a, density)]
+    panels = [("the methods", base)] if base else []
+    for start in range(0, len(variants), MAX_VARIANTS_PER_PANEL):
+        chunk = variants[start:start + MAX_VARIANTS_PER_PANEL]
+        panels.append(("variants", chunk))
+    return panels
+
+
+def _seeds(bands: dict[str, Band]) -> str:
+    """How many seeds the curves average: "5 seeds", or "1-5 seeds" where rows differ."""
+    counts = sorted({band[3] for band in bands.values() if band[3]})
+    if not counts:
+        return "no seeds"
+    return count(counts[0], "seed") if len(counts) == 1 else f"{counts[0]}-{counts[-1]} seeds"
+
+
+def _grouped(bands: dict[str, Band]) -> list[list[str]]:
+    return coinciding({name: band[0] for name, band in bands.items()})
+
+
+def _legend(ax) -> None:
+    ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize=8, frameon=False)
 
 
 def figure_fig3(results: Results, density: float):
     """Fig. 3 as the paper draws it (AoI per episode) and as AoI over the oldest-first reference per
     episode: every method meets the same users at a seed, so the ratio removes the population's noise
-    and shows learning."""
-    fig, (left, right) = plt.subplots(1, 2, figsize=(13, 5.2))
-    _curves(left, results, density, lambda r: r.curves["aoi"],
-            "episode mean AoI (mean over seeds, 95 % band)")
-    _references(left, results, density)
-    left.set_title(f"Fig. 3: AoI per online episode at rho = {density:g}")
-    _curves(right, results, density,
-            lambda r: r.curves["aoi"] / np.maximum(r.curves["oldest_first_aoi"], 1e-9),
-            "AoI / oldest-first reference")
-    right.axhline(1.0, color="black", linestyle=":")
-    right.set_title("the same, over each episode's oldest-first reference")
-    handles, labels = left.get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=min(6, len(labels)), fontsize=8, frameon=False)
-    fig.tight_layout(rect=(0, 0.12, 1, 1))
+    and shows learning. The variants are on a row of panels of their own; curves that coincide (the
+    oldest-first heuristics under `binding`, which are the reference there) are one line."""
+    panels = _panel_rows(results, density)
+    fig, axes = plt.subplots(len(panels), 2, figsize=(15, 0.6 + 4.6 * len(panels)), squeeze=False)
+    for (title, rows), (left, right) in zip(panels, axes, strict=True):
+        aoi = {**_bands(results, density, rows, lambda r: r.curves["aoi"]),
+               **_reference_bands(results, density, ratio=False)}
+        ratio = {**_bands(results, density, rows,
+                          lambda r: r.curves["aoi"] / np.maximum(r.curves["oldest_first_aoi"], 1e-9)),
+                 **_reference_bands(results, density, ratio=True)}
+        groups = _grouped(aoi)  # the same grouping on both panels
+        _draw_bands(left, results, aoi, groups)
+        _draw_bands(right, results, ratio, groups)
+        left.set(xlabel="online episode", ylabel="episode mean AoI (mean over seeds, 95 % band)",
+                 title=f"Fig. 3, rho = {density:g}, {title}: AoI per episode ({_seeds(aoi)})")
+        right.set(xlabel="online episode", ylabel="AoI / oldest-first reference",
+                  title="the same over each episode's oldest-first reference")
+        _legend(right)
+    caption(fig, ["Read: how each method's AoI moves over the online episodes (left) and how far it stays "
+                  "above the oldest-first reference, which serves the oldest user every slot (right; 1 = "
+                  "the reference,",
+                  "lower is better). A line named with several methods is their common curve: they coincide "
+                  "episode for episode. Bands: 95 % bootstrap over seeds."], is_smoke(results))
+    fig.tight_layout(rect=(0, 0.08 if len(panels) == 1 else 0.05, 1, 1))
     return fig
 
 
 def figure_energy(results: Results, density: float, budget: float):
-    fig, ax = plt.subplots(figsize=(11, 5.2))
-    _curves(ax, results, density, lambda r: r.curves["energy_kj"], "episode energy (kJ)")
-    ax.axhline(budget, color="red", linestyle=":", label=f"budget {budget:g} kJ")
-    ax.set_title(f"Energy per online episode at rho = {density:g}")
-    ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize=8, frameon=False)
-    fig.tight_layout()
+    panels = _panel_rows(results, density)
+    fig, axes = plt.subplots(1, len(panels), figsize=(7.5 * len(panels), 5.6), squeeze=False)
+    for (title, rows), ax in zip(panels, axes[0], strict=True):
+        bands = _bands(results, density, rows, lambda r: r.curves["energy_kj"])
+        _draw_bands(ax, results, bands, _grouped(bands))
+        ax.axhline(budget, color="red", linestyle=":", label=f"budget {budget:g} kJ")
+        ax.set(xlabel="online episode", ylabel="episode energy (kJ, mean over seeds, 95 % band)",
+               title=f"Energy per episode, rho = {density:g}, {title} ({_seeds(bands)})")
+        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=2, fontsize=8, frameon=False)
+    caption(fig, ["Read: each method's energy per episode against the budget (red): a line above it breaks "
+                  "the budget in that episode.",
+                  "Under `binding` hovering meets the budget at the AoI floor, so meeting it costs no AoI; "
+                  "bands: 95 % bootstrap over seeds."], is_smoke(results))
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
     return fig
 
 
+def _density_axis(ax, densities: list[float]) -> None:
+    """Ticks at the densities that ran, the axis a little wider than their span."""
+    pad = max(1.0, 0.06 * (max(densities) - min(densities)))
+    ax.set_xlim(min(densities) - pad, max(densities) + pad)
+    ax.set_xticks(densities, [f"{d:g}" for d in densities])
+
+
 def figure_density(results: Results):
-    """Fig. 4 in both readings: the online phase's final AoI and the evaluation episodes' AoI."""
-    fig, axes = plt.subplots(1, 2, figsize=(13, 5.2), sharey=True)
+    """Fig. 4 in both readings: the online phase's final AoI and the evaluation episodes' AoI; the
+    variants on a row of panels of their own; points that coincide at every density drawn once."""
     densities = results.densities()
-    for ax, key, title in ((axes[0], "final_aoi", "final AoI of the online phase (the paper's)"),
-                           (axes[1], "eval_aoi", "evaluation: learning off, deterministic")):
-        for algorithm in results.algorithms():
-            xs, ys, lows, highs = [], [], [], []
-            for d in densities:
-                values = results.summary(key, algorithm, d)
-                values = values[np.isfinite(values)]
-                if len(values):
-                    low, high = bootstrap_ci(lambda s, k=(algorithm, d): s[k], {(algorithm, d): values})
-                    xs.append(d), ys.append(float(iqm(values))), lows.append(low), highs.append(high)
-            if xs:
-                err = np.array([np.array(ys) - lows, np.array(highs) - ys])
-                ax.errorbar(xs, ys, yerr=np.maximum(err, 0), marker="o", capsize=3,
-                            label=_label(algorithm, results), **_style(algorithm, results))
-        for key, style, label in (("oldest_first_aoi", ":", "oldest-first reference"),
-                                  ("lower_bound_aoi", "-.", "lower bound (provable)")):
-            level = [np.mean([r.curves[key].mean() for r in results.runs if r.density == d
-                              and len(r.curves.get(key, ()))] or [np.nan]) for d in densities]
-            ax.plot(densities, level, color="black", linestyle=style, marker="x", linewidth=1.0, label=label)
-        ax.set(xlabel="user density rho", title=title)
-        ax.grid(alpha=0.3)
-    axes[0].set_ylabel("AoI (IQM over seeds, 95 % CI)")
-    handles, labels = axes[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=min(6, len(labels)), fontsize=8, frameon=False)
-    fig.suptitle("Fig. 4: AoI against user density")
-    fig.tight_layout(rect=(0, 0.12, 1, 1))
+    base, variants = split_rows(results)
+    panels = [("the methods", base)] + ([("variants", variants)] if variants else [])
+    fig, axes = plt.subplots(len(panels), 2, figsize=(15, 0.8 + 4.6 * len(panels)), sharey="row",
+                             squeeze=False)
+    for (title, rows), row_axes in zip(panels, axes, strict=True):
+        for ax, key, reading in ((row_axes[0], "final_aoi", "final AoI of the online phase (the paper's)"),
+                                 (row_axes[1], "eval_aoi", "evaluation: learning off, deterministic")):
+            points = {}
+            for algorithm in rows:
+                ys, lows, highs = [], [], []
+                for d in densities:
+                    values = results.summary(key, algorithm, d)
+                    values = values[np.isfinite(values)]
+                    low, high = (bootstrap_ci(lambda s, k=(algorithm, d): s[k], {(algorithm, d): values})
+                                 if len(values) else (np.nan, np.nan))
+                    ys.append(float(iqm(values)) if len(values) else np.nan)
+                    lows.append(low), highs.append(high)
+                if np.isfinite(ys).any():
+                    points[algorithm] = (np.array(ys), np.array(lows), np.array(highs))
+            for group in coinciding({a: np.nan_to_num(p[0], nan=-1.0) for a, p in points.items()}):
+                ys, lows, highs = points[group[0]]
+                look = style(group[0], results)
+                if len(group) > 1:
+                    look = {**look, "linewidth": look["linewidth"] + 1.2, "alpha": 0.85}
+                err = np.maximum(np.array([ys - lows, highs - ys]), 0)
+                ax.errorbar(densities, ys, yerr=np.nan_to_num(err), marker="o", capsize=3,
+                            label=joined([label(a, results) for a in group]), **look)
+            for ref, line_style, name in REFERENCES:
+                level = [np.mean([r.curves[ref].mean() for r in results.runs if r.density == d
+                                  and len(r.curves.get(ref, ()))] or [np.nan]) for d in densities]
+                ax.plot(densities, level, color="black", linestyle=line_style, marker="x", linewidth=1.0,
+                        label=name)
+            ax.set(xlabel="user density rho", title=f"Fig. 4, {title}: {reading}")
+            ax.grid(alpha=0.3)
+            _density_axis(ax, densities)
+        row_axes[0].set_ylabel("AoI (IQM over seeds, 95 % CI)")
+        _legend(row_axes[1])
+    caption(fig, ["Read: how each method's AoI grows with the user density rho, against the oldest-first "
+                  "reference and the provable lower bound (black); lower is better.",
+                  "Left: the last online episodes, as the paper reads it; right: the evaluation episodes "
+                  "with learning off. Error bars: 95 % bootstrap CI over seeds."], is_smoke(results))
+    fig.tight_layout(rect=(0, 0.08 if len(panels) == 1 else 0.05, 1, 1))
     return fig
 
 
 def figure_attention(weights: np.ndarray, meta: dict):
-    fig, ax = plt.subplots(figsize=(8, 5))
+    fig, ax = plt.subplots(figsize=(11, 6.5))
     present = np.nonzero(weights.sum(axis=0) > 0)[0]
     shown = weights[:, : (present.max() + 1 if len(present) else 1)]
     image = ax.imshow(shown.T, aspect="auto", origin="lower", cmap="viridis", interpolation="nearest")
     fig.colorbar(image, ax=ax, label="pooling weight")
-    ax.set(xlabel="slot", ylabel="user row (arrival order)",
+    ax.set(xlabel="slot of the episode", ylabel="user row (arrival order)",
            title=f"APDT attention pooling, one episode ({meta['algorithm']}, seed {meta['seed']}, "
                  f"run {meta['run_id'][:8]})")
-    fig.tight_layout()
+    caption(fig, ["What it shows: the pooling weight APDT gives each present user (row k: the k-th present "
+                  "user in order of arrival) at each slot of its last online episode.",
+                  "Read: a column sums to 1; an even column attends to all present users alike, one bright "
+                  "cell to a single user; rows above the users present are 0."], meta.get("smoke", False))
+    fig.tight_layout(rect=(0, 0.1, 1, 1))
     return fig
 
 
@@ -241,7 +328,20 @@ DENSITY_HEADER = ["rho", "algorithm", "seeds", "final_aoi IQM [CI]", "eval_aoi I
                   "final_violation_rate [CI]", "convergence_episode [CI]", "oldest-first ref",
                   "lower bound",
                   "final energy kJ", "oldest chosen", "just-served chosen", "wall s"]
-DENSITY_WIDTHS = [4, 14, 5, 19, 19, 19, 19, 8, 7, 7, 7, 8, 5]
+DENSITY_COLUMNS = [
+    ("rho", "rho", 4), ("row", "the algorithm or variant", 14), ("n", "seeds", 2),
+    ("final AoI [CI]", "final_aoi, the mean AoI of the online phase's last 10 % of episodes, IQM over seeds "
+                       "[95 % CI]", 17),
+    ("eval AoI [CI]", "eval_aoi, the same over the evaluation episodes (learning off)", 17),
+    ("violation [CI]", "final_violation_rate, the share of those last episodes over the budget", 15),
+    ("converged [CI]", "convergence_episode, the episode at which the run settles", 17),
+    ("ref", "the oldest-first reference's AoI (mean over the last 10 % of episodes)", 6),
+    ("bound", "the provable lower bound's AoI (the same)", 6), ("kJ", "energy per episode (the same)", 6),
+    ("oldest", "share of slots serving the oldest user", 6),
+    ("repeat", "share of slots serving the user served the slot before", 6),
+    ("wall s", "wall seconds of the run", 6)]
+"""The per-density table on the page: (short header, what it is, width); the CSV and Markdown files keep
+DENSITY_HEADER's full names."""
 ABLATION_HEADER = ["row", "reference", "metric", "1 - reference / row", "95% CI", "seeds"]
 ABLATION_WIDTHS = [28, 24, 10, 20, 20, 6]
 
@@ -345,15 +445,23 @@ def build_report(root: Path, experiment: str, log: Callable[[str], None] = print
     why = ([f"'preliminary': fewer than {MIN_SEEDS} seeds; the value and CI are shown, the note of the "
             "claims page says what the verdict would read. The paper-scale profile runs 5 seeds."]
            if preliminary else [])
-    pages = [("summary", table_pages(f"apdt-bench report: {experiment}", SUMMARY_HEADER, summary,
-                                     SUMMARY_WIDTHS, intro=provenance(results, shown_uri) + why))]
+    smoke = is_smoke(results)
+    title = f"apdt-bench report: {experiment}" + (" (a pipeline check: its numbers mean nothing)" if smoke
+                                                   else "")
+    pages = [("summary", table_pages(title, SUMMARY_HEADER, summary, SUMMARY_WIDTHS,
+                                     intro=([SMOKE_NOTE] if smoke else []) + provenance(results, shown_uri)
+                                     + why))]
     pages += [("fig3", [figure_fig3(results, d3)]),
               ("energy", [figure_energy(results, d3, results.budget_kj())]),
               ("fig4", [figure_density(results)]),
               ("claims", table_pages("Claims of the paper, 95 % paired bootstrap CIs over seeds",
                                      CLAIM_HEADER, rows, CLAIM_WIDTHS, footer=_claims_footer())),
-              ("per_density", table_pages("Per-density results (IQM over seeds, 95 % CI)", DENSITY_HEADER,
-                                          per_density, DENSITY_WIDTHS))]
+              ("per_density", table_pages(
+                  "Per-density results (IQM over seeds, 95 % CI)", [c[0] for c in DENSITY_COLUMNS],
+                  [[keep_together(cell) for cell in row] for row in per_density],
+                  [c[2] for c in DENSITY_COLUMNS],
+                  legend=["Columns: " + "; ".join(f"{short}: {what}" for short, what, _ in DENSITY_COLUMNS
+                                                  if short != what)]))]
     if ablations:
         pages.append(("ablation", table_pages(
             f"Ablations and variants at rho = {d3:g}: each row against the row it modifies", ABLATION_HEADER,
@@ -373,7 +481,8 @@ def build_report(root: Path, experiment: str, log: Callable[[str], None] = print
     with tempfile.TemporaryDirectory() as scratch:
         found = attention(db, results, d3, Path(scratch))
     if found is not None:
-        pages.append(("attention", [figure_attention(*found)]))
+        weights, meta = found
+        pages.append(("attention", [figure_attention(weights, {**meta, "smoke": smoke})]))
     else:
         why = (f"no run at rho = {d3:g} kept pooling weights (an APDT row with the attention pooling); "
                "or its artifacts are not under this results folder")

@@ -1,8 +1,11 @@
-"""Tables typeset on report pages: monospace columns at a readable size, long cells wrapped (never cut),
-verdicts coloured, a table too long for one page continued on the next."""
+"""Tables typeset on report pages: monospace columns at a readable size, cells and headers wrapped at
+word boundaries (never cut, never into the next column: a column is at least as wide as its longest
+word), verdicts coloured, a table too long for one page continued on the next without leaving one row
+alone there, and an optional legend under the table for short headers."""
 
 from __future__ import annotations
 
+import re
 import textwrap
 
 import matplotlib.pyplot as plt
@@ -16,36 +19,87 @@ VERDICT_COLORS = {"holds": "#1a7f37", "does not hold": "#cf222e", "inconclusive"
                   "preliminary": "#0969da"}
 
 
+PAGE_CHARS = int((PAGE_IN[0] - 2 * MARGIN_IN) / CHAR_IN)
+GAP = 2
+"""Characters between two columns."""
+KEEP = "\u00a0"
+"""A space a cell is never wrapped at (`keep_together`)."""
+MIN_LAST_ROWS = 2
+"""A continued table's last page holds at least this many rows (when the page before can spare them)."""
+
+
 def _wrap(cell: str, width: int) -> list[str]:
     lines = textwrap.wrap(cell, width, break_long_words=True, break_on_hyphens=False)
     return lines or [""]
 
 
-def table_pages(title: str, header: list[str], rows: list[list[str]], widths: list[int],
-                intro: list[str] = (), footer: list[str] = ()) -> list[plt.Figure]:
-    """One or more landscape pages; `widths` are the columns' widths in characters."""
-    lefts = [MARGIN_IN + CHAR_IN * sum(w + 1 for w in widths[:i]) for i in range(len(widths))]
-    if lefts[-1] + CHAR_IN * widths[-1] > PAGE_IN[0] - MARGIN_IN + 1e-9:
-        raise ValueError(f"table {title!r}: {sum(widths) + len(widths)} characters do not fit the page")
-    intro = [part for line in intro for part in _wrap(line, 150)]
-    footer = [part for line in footer for part in (_wrap(line, 160) if line else [""])]
-    wrapped = [[_wrap(c, w) for c, w in zip(row, widths, strict=True)] for row in rows]
+def keep_together(text: str, inside: str = "[]") -> str:
+    """`text` with the spaces between `inside`'s brackets kept: "19.0 [18.2, 20.1]" wraps, if it must,
+    to "19.0" over "[18.2, 20.1]"."""
+    out, depth = [], 0
+    for char in text:
+        depth += (char == inside[0]) - (char == inside[1])
+        out.append(KEEP if char == " " and depth > 0 else char)
+    return "".join(out)
+
+
+def _longest_word(text: str) -> int:
+    """The longest run of characters `_wrap` cannot break (KEEP is not a space to it)."""
+    return max((len(word) for word in re.split(r"[ \t\n]+", text)), default=0)
+
+
+def fit_widths(header: list[str], rows: list[list[str]], widths: list[int]) -> list[int]:
+    """`widths` widened so that no word of a header or cell is broken, then narrowed where columns have
+    room to spare until the table fits the page; a ValueError if its words alone are too wide."""
+    least = [max([_longest_word(h)] + [_longest_word(r[i]) for r in rows]) for i, h in enumerate(header)]
+    fitted = [max(w, m) for w, m in zip(widths, least, strict=True)]
+    while sum(fitted) + GAP * (len(fitted) - 1) > PAGE_CHARS:
+        spare = [w - m for w, m in zip(fitted, least, strict=True)]
+        if max(spare) <= 0:
+            raise ValueError(f"{sum(least) + GAP * len(least)} characters of unbreakable words do not fit "
+                             "the page")
+        fitted[spare.index(max(spare))] -= 1
+    return fitted
+
+
+def _paginate(heights: list[float], room: float) -> list[list[int]]:
+    """Row indices per page; a last page of fewer than MIN_LAST_ROWS rows takes rows from the one before."""
     pages, chunk, used = [], [], 0.0
-    header_lines = max(len(_wrap(h, w)) for h, w in zip(header, widths, strict=True))
-    room = PAGE_IN[1] - 0.9 - LINE_IN * (len(intro) * 1.15 + header_lines + 1.5) - MARGIN_IN
-    for row in wrapped:
-        height = LINE_IN * (max(len(c) for c in row) + 0.4)
+    for index, height in enumerate(heights):
         if chunk and used + height > room:
             pages.append(chunk)
             chunk, used = [], 0.0
-        chunk.append(row)
+        chunk.append(index)
         used += height
     pages.append(chunk)
-    footer_alone = used + LINE_IN * (len(footer) + 1) > room
-    if footer and footer_alone:
+    while (len(pages) > 1 and len(pages[-1]) < MIN_LAST_ROWS and len(pages[-2]) > MIN_LAST_ROWS
+           and sum(heights[i] for i in pages[-1]) + heights[pages[-2][-1]] <= room):
+        pages[-1].insert(0, pages[-2].pop())
+    return pages
+
+
+def table_pages(title: str, header: list[str], rows: list[list[str]], widths: list[int],
+                intro: list[str] = (), footer: list[str] = (), legend: list[str] = ()) -> list[plt.Figure]:
+    """One or more landscape pages; `widths` are the columns' widths in characters (widened to the
+    longest word, see `fit_widths`); `legend`: lines under the table that explain short headers."""
+    try:
+        widths = fit_widths(header, rows, widths)
+    except ValueError as error:
+        raise ValueError(f"table {title!r}: {error}") from None
+    lefts = [MARGIN_IN + CHAR_IN * sum(w + GAP for w in widths[:i]) for i in range(len(widths))]
+    intro = [part for line in intro for part in _wrap(line, 150)]
+    footer = [part for line in [*legend, *([""] if legend and footer else []), *footer]
+              for part in (_wrap(line, 160) if line else [""])]
+    wrapped = [[_wrap(c, w) for c, w in zip(row, widths, strict=True)] for row in rows]
+    header_cells = [_wrap(h, w) for h, w in zip(header, widths, strict=True)]
+    header_lines = max(len(c) for c in header_cells)
+    room = PAGE_IN[1] - 0.9 - LINE_IN * (len(intro) * 1.15 + header_lines + 1.5) - MARGIN_IN
+    heights = [LINE_IN * (max(len(c) for c in row) + 0.4) for row in wrapped]
+    pages = [[wrapped[i] for i in page] for page in _paginate(heights, room)]
+    used = sum(LINE_IN * (max(len(c) for c in row) + 0.4) for row in pages[-1])
+    if footer and used + LINE_IN * (len(footer) + 1) > room:
         pages.append([])
     figures = []
-    header_cells = [_wrap(h, w) for h, w in zip(header, widths, strict=True)]
     for number, chunk in enumerate(pages):
         fig = plt.figure(figsize=PAGE_IN)
         cont = f" (continued, {number + 1}/{len(pages)})" if number else ""
