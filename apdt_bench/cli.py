@@ -473,10 +473,12 @@ def build_parser() -> argparse.ArgumentParser:
     col.set_defaults(run=_collect)
 
     swp = verb("sweep", help="run a sweep definition through Ray Tune into the results DB",
-                description="Run a sweep file (a path, or a name in sweeps/: smoke, quick, paper, "
-                            "paper-contested): expert data, pre-training, the online grid. "
-                            "Runs already FINISHED in the DB are not redone.")
-    swp.add_argument("sweep_file", metavar="SWEEP_FILE", help="sweep definition (path or name in sweeps/)")
+                description="Run a sweep file (a name in sweeps/: smoke, quick, quick-contested, paper, "
+                            "paper-contested, ablation, sensitivity; sweeps/NAME; or a path; with or "
+                            "without .toml): expert data, pre-training, the online grid. Runs already "
+                            "FINISHED in the DB are not redone; with all of them FINISHED, nothing runs.")
+    swp.add_argument("sweep_file", metavar="SWEEP",
+                     help="sweep file: a name in sweeps/, sweeps/NAME or a path, with or without .toml")
     swp.add_argument("--resume", action="store_true",
                      help="continue an interrupted sweep from its trial checkpoints")
     swp.set_defaults(run=_sweep)

@@ -209,3 +209,21 @@ def test_apdt_ui_refuses_a_port_in_use(tmp_path, capsys):
         assert main(["--results", str(tmp_path), "ui", "--port", str(port)]) == 2
     err = capsys.readouterr().err
     assert f"--port={port}: something already answers" in err and err.count("\n") == 1
+
+
+def test_a_finished_sweep_run_again_says_nothing_to_do_before_ray_starts(tmp_path, capsys, monkeypatch):
+    """Every cell FINISHED in the DB: the sweep says so in one line and starts no stage (no Ray)."""
+    from sweeps import pipeline
+    from tests.test_harness import prepared
+
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    sweep, root, db = prepared(tmp_path)
+    first = pipeline.Cell("hover-oldest", 4.0, 0)
+    pipeline.online_run(sweep, first, root, db, log=lambda line: None)
+    assert pipeline.finished_cells(sweep, root, db) == {first}  # random's run is still to do
+    pipeline.online_run(sweep, pipeline.Cell("random", 4.0, 0), root, db, log=lambda line: None)
+    capsys.readouterr()
+    assert main(["--results", str(root), "sweep", str(tmp_path / "tiny")]) == 0
+    out = capsys.readouterr().out
+    assert out == (f"sweep {tmp_path / 'tiny.toml'}: all 2 runs of experiment 'tiny' are FINISHED in {root}; "
+                   "nothing to do\n")
