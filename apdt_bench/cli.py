@@ -48,11 +48,12 @@ def _simulate(args: argparse.Namespace) -> int:
         raise UsageError(f"--num-envs={args.num_envs}: must be >= 1")
     policies = [p for group in args.policy or [] for p in group.split(",") if p]
     model = _model_meta(args.model) if args.model is not None else None
+    said, warned = [], []  # printed once the input is known to be good: bad input prints nothing else
     if model is not None:
         trained = model.get("algorithm")
         if not policies:  # the checkpoint names its algorithm
             policies = [trained]
-            print(f"--model {args.model}: a pre-trained {trained} (deployed as --policy {trained})")
+            said.append(f"--model {args.model}: a pre-trained {trained} (deployed as --policy {trained})")
         elif len(policies) != 1:
             raise UsageError(f"--model={args.model}: give one --policy to deploy it as, or none (the "
                              f"checkpoint's own, {trained})")
@@ -60,17 +61,21 @@ def _simulate(args: argparse.Namespace) -> int:
         if args.preset is None:
             args.preset = own or "binding"
         elif own and args.preset != own:
-            print(f"warning: --model {args.model} was trained under --preset {own}; deploying it under "
-                  f"{args.preset}, a scenario it has not seen", file=sys.stderr)
+            warned.append(f"warning: --model {args.model} was trained under --preset {own}; deploying it "
+                          f"under {args.preset}, a scenario it has not seen")
     if args.preset is None:
         args.preset = "binding"
     if not policies:
         policies = list(DEFAULT_POLICIES)
     try:
         scenario = Scenario.preset(args.preset, **overrides)
-        algos = [_policy(name, scenario, args, model) for name in policies]
+        algos = [_policy(name, scenario, args, model, said) for name in policies]
     except ValueError as error:
         raise UsageError(str(error)) from None
+    for line in warned:
+        print(line, file=sys.stderr)
+    for line in said:
+        print(line)
 
     population = (f"rho={scenario.density:g}" if scenario.dynamic else f"{scenario.num_users} users")
     print(f"preset={args.preset} ({population}, channel={scenario.channel}, "
@@ -116,10 +121,10 @@ def _model_meta(path: str) -> dict:
     return meta
 
 
-def _policy(name: str, scenario, args: argparse.Namespace, model: dict | None = None):
+def _policy(name: str, scenario, args: argparse.Namespace, model: dict | None, said: list[str]):
     """A policy for `simulate`: the pre-trained model of --model (`model`: its metadata), else the
     algorithm as it starts; a method that needs pre-training on datasets is refused without one, a
-    learner says it starts untrained."""
+    learner says (into `said`) that it starts untrained."""
     from apdt import registry
 
     cls = registry.algorithm_class(name)
@@ -129,8 +134,8 @@ def _policy(name: str, scenario, args: argparse.Namespace, model: dict | None = 
                              f"<results>/models/{name}-*.npz written by `apdt sweep`)")
         algo = registry.make(name, scenario=scenario, seed=args.seed)
         if algo.learning:
-            print(f"{name}: starts untrained and learns during these episodes (--model PATH deploys a "
-                  "pre-trained one)")
+            said.append(f"{name}: starts untrained and learns during these episodes (--model PATH deploys a "
+                        "pre-trained one)")
         return algo
     if model.get("algorithm") != cls.name:
         raise UsageError(f"--model={args.model}: the checkpoint is a {model.get('algorithm')} model, and "
@@ -139,7 +144,7 @@ def _policy(name: str, scenario, args: argparse.Namespace, model: dict | None = 
     algo = registry.make(name, dict(model["config"]), scenario=scenario, seed=args.seed)
     algo.load(args.model)
     algo.learning = False  # deploy it as it was trained
-    print(f"{name}: pre-trained model {args.model} (learning off)")
+    said.append(f"{name}: pre-trained model {args.model} (learning off)")
     return algo
 
 
