@@ -104,8 +104,7 @@ def _progress_callback(stage: str, grid: list[dict[str, Any]], key: str, verbose
         (sweeps/progress.py), the cell and its final AoI; with --verbose also one per checkpoint report."""
 
         def job(self) -> JobProgress | None:
-            sink = _SINKS.get(key)
-            return sink[2] if sink else None  # a restored callback in a new process: none
+            return _job(key)  # a module function: the pickled callback holds no sink, stream or job
 
         def index(self, trial) -> int:
             return grid.index(trial.config["cell"])
@@ -244,6 +243,12 @@ def init_ray(verbose: bool = True) -> None:
 _SINKS: dict[str, tuple[Any, Any, JobProgress]] = {}
 """Progress sinks by stage key: (log, the stdout it writes to, the job's progress). Tune pickles its
 callbacks, so a callback holds only a key, never the log, a stream or the job."""
+
+
+def _job(key: str) -> JobProgress | None:
+    """The job's progress of a stage key (none for a restored callback in a new process)."""
+    sink = _SINKS.get(key)
+    return sink[2] if sink else None
 
 
 def _emit(key: str, line: str) -> None:
