@@ -110,16 +110,17 @@ def _draw_bands(ax, results: Results, bands: dict[str, Band], groups: list[list[
     _integer_episodes(ax)
 
 
-def _panel_rows(results: Results, density: float) -> list[tuple[str, list[str]]]:
-    """(title, rows) of each panel row of a per-episode figure: the base algorithms, then the variants
-    (rows that are not one of the base algorithms) on panels of their own, a few to a panel."""
+def _panel_rows(results: Results, density: float | None = None) -> list[tuple[str, list[str]]]:
+    """(title, rows) of each panel row of a figure: the base algorithms, then the variants (rows that are
+    not one of the base algorithms) on panels of their own, grouped by what they vary, a few to a panel;
+    `density`: only the rows that ran there."""
     base, variants = split_rows(results)
-    base = [a for a in base if results.select(a, density)]
-    variants = [a for a in variants if results.select(a, density)]
+    if density is not None:
+        base = [a for a in base if results.select(a, density)]
+        variants = [a for a in variants if results.select(a, density)]
     panels = [("the methods", base)] if base else []
     for start in range(0, len(variants), MAX_VARIANTS_PER_PANEL):
-        chunk = variants[start:start + MAX_VARIANTS_PER_PANEL]
-        panels.append(("variants", chunk))
+        panels.append(("variants", variants[start:start + MAX_VARIANTS_PER_PANEL]))
     return panels
 
 
@@ -171,8 +172,11 @@ def figure_fig3(results: Results, density: float):
 
 def figure_energy(results: Results, density: float, budget: float):
     panels = _panel_rows(results, density)
-    fig, axes = plt.subplots(1, len(panels), figsize=(7.5 * len(panels), 5.6), squeeze=False)
-    for (title, rows), ax in zip(panels, axes[0], strict=True):
+    columns, lines = min(2, len(panels)), -(-len(panels) // 2)
+    fig, axes = plt.subplots(lines, columns, figsize=(7.5 * columns, 0.8 + 5.0 * lines), squeeze=False)
+    for ax in axes.flat[len(panels):]:
+        ax.set_visible(False)
+    for (title, rows), ax in zip(panels, axes.flat, strict=False):
         bands = _bands(results, density, rows, lambda r: r.curves["energy_kj"])
         _draw_bands(ax, results, bands, _grouped(bands))
         ax.axhline(budget, color="red", linestyle=":", label=f"budget {budget:g} kJ")
@@ -183,7 +187,7 @@ def figure_energy(results: Results, density: float, budget: float):
                   "the budget in that episode.",
                   "Under `binding` hovering meets the budget at the AoI floor, so meeting it costs no AoI; "
                   "bands: 95 % bootstrap over seeds."], is_smoke(results))
-    fig.tight_layout(rect=(0, 0.08, 1, 1))
+    fig.tight_layout(rect=(0, 0.08 / lines, 1, 1))
     return fig
 
 
@@ -198,8 +202,7 @@ def figure_density(results: Results):
     """Fig. 4 in both readings: the online phase's final AoI and the evaluation episodes' AoI; the
     variants on a row of panels of their own; points that coincide at every density drawn once."""
     densities = results.densities()
-    base, variants = split_rows(results)
-    panels = [("the methods", base)] + ([("variants", variants)] if variants else [])
+    panels = _panel_rows(results)
     fig, axes = plt.subplots(len(panels), 2, figsize=(15, 0.8 + 4.6 * len(panels)), sharey="row",
                              squeeze=False)
     for (title, rows), row_axes in zip(panels, axes, strict=True):
@@ -321,7 +324,7 @@ def ablation_rows(results: Results, density: float) -> list[list[str]]:
 
 
 CLAIM_HEADER = list(COLUMNS)
-CLAIM_WIDTHS = [4, 22, 20, 12, 6, 6, 6, 13, 13, 5, 32]
+CLAIM_WIDTHS = [10, 18, 18, 10, 6, 6, 6, 10, 12, 5, 32]
 SUMMARY_HEADER = ["id", "claim", "value", "low", "high", "direction", "verdict", "seeds"]
 SUMMARY_WIDTHS = [4, 60, 7, 7, 7, 14, 14, 5]
 DENSITY_HEADER = ["rho", "algorithm", "seeds", "final_aoi IQM [CI]", "eval_aoi IQM [CI]",
@@ -334,7 +337,8 @@ DENSITY_COLUMNS = [
                        "[95 % CI]", 17),
     ("eval AoI [CI]", "eval_aoi, the same over the evaluation episodes (learning off)", 17),
     ("violation [CI]", "final_violation_rate, the share of those last episodes over the budget", 15),
-    ("converged [CI]", "convergence_episode, the episode at which the run settles", 17),
+    ("converged [CI]", "convergence_episode, the episode at which an improving run settles (0 for a run "
+                       "that does not improve)", 17),
     ("ref", "the oldest-first reference's AoI (mean over the last 10 % of episodes)", 6),
     ("bound", "the provable lower bound's AoI (the same)", 6), ("kJ", "energy per episode (the same)", 6),
     ("oldest", "share of slots serving the oldest user", 6),

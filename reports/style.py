@@ -26,15 +26,23 @@ VARIANT_DASHES = (":", (0, (5, 1, 1, 1)), (0, (3, 1, 1, 1, 1, 1)))
 
 def is_variant(algorithm: str, results: Results) -> bool:
     """A row that is not one of the base algorithms (`apdt-pointer`, `apdt-flat`, `<method>-frozen`...)."""
+    return base_of(algorithm, results) != algorithm
+
+
+def base_of(algorithm: str, results: Results) -> str:
     runs = [r for r in results.runs if r.algorithm == algorithm]
-    return bool(runs) and runs[0].tags.get("base_algorithm", algorithm) != algorithm
+    return runs[0].tags.get("base_algorithm", algorithm) if runs else algorithm
 
 
 def split_rows(results: Results) -> tuple[list[str], list[str]]:
-    """(base rows, variant rows), each in the report's order."""
+    """(base rows, variant rows): the base rows in the report's order, the variants grouped by the
+    algorithm they vary (in that order), so that a panel holds related rows."""
     rows = results.algorithms()
     variants = [a for a in rows if is_variant(a, results)]
-    return [a for a in rows if a not in variants], variants
+    base = [a for a in rows if a not in variants]
+    order = {name: i for i, name in enumerate(base)}
+    variants.sort(key=lambda a: (order.get(base_of(a, results), len(order)), rows.index(a)))
+    return base, variants
 
 
 def style(algorithm: str, results: Results | None = None) -> dict:

@@ -62,8 +62,10 @@ def fit_widths(header: list[str], rows: list[list[str]], widths: list[int]) -> l
     return fitted
 
 
-def _paginate(heights: list[float], room: float) -> list[list[int]]:
-    """Row indices per page; a last page of fewer than MIN_LAST_ROWS rows takes rows from the one before."""
+def _paginate(heights: list[float], room: float, tail: float = 0.0) -> list[list[int]]:
+    """Row indices per page. The last page also holds `tail` (the legend and footer under the table): if
+    it does not fit there, the last rows go on to a new page with it; a last page of fewer than
+    MIN_LAST_ROWS rows takes rows from the one before."""
     pages, chunk, used = [], [], 0.0
     for index, height in enumerate(heights):
         if chunk and used + height > room:
@@ -72,8 +74,20 @@ def _paginate(heights: list[float], room: float) -> list[list[int]]:
         chunk.append(index)
         used += height
     pages.append(chunk)
+
+    def used_by(page: list[int]) -> float:
+        return sum(heights[i] for i in page)
+
+    if tail and used_by(pages[-1]) + tail > room:  # the tail goes on with a few rows, never alone
+        moved: list[int] = []
+        while (pages[-1] and len(moved) < MIN_LAST_ROWS
+               and used_by(moved) + heights[pages[-1][-1]] + tail <= room):
+            moved.insert(0, pages[-1].pop())
+        if not pages[-1]:
+            pages.pop()
+        pages.append(moved)
     while (len(pages) > 1 and len(pages[-1]) < MIN_LAST_ROWS and len(pages[-2]) > MIN_LAST_ROWS
-           and sum(heights[i] for i in pages[-1]) + heights[pages[-2][-1]] <= room):
+           and used_by(pages[-1]) + heights[pages[-2][-1]] + tail <= room):
         pages[-1].insert(0, pages[-2].pop())
     return pages
 
@@ -95,10 +109,8 @@ def table_pages(title: str, header: list[str], rows: list[list[str]], widths: li
     header_lines = max(len(c) for c in header_cells)
     room = PAGE_IN[1] - 0.9 - LINE_IN * (len(intro) * 1.15 + header_lines + 1.5) - MARGIN_IN
     heights = [LINE_IN * (max(len(c) for c in row) + 0.4) for row in wrapped]
-    pages = [[wrapped[i] for i in page] for page in _paginate(heights, room)]
-    used = sum(LINE_IN * (max(len(c) for c in row) + 0.4) for row in pages[-1])
-    if footer and used + LINE_IN * (len(footer) + 1) > room:
-        pages.append([])
+    tail = LINE_IN * (len(footer) + 1) if footer else 0.0
+    pages = [[wrapped[i] for i in page] for page in _paginate(heights, room, tail)]
     figures = []
     for number, chunk in enumerate(pages):
         fig = plt.figure(figsize=PAGE_IN)

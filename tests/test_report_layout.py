@@ -84,3 +84,9 @@ def test_fig4_ticks_at_the_densities_and_the_smoke_profile_says_its_numbers_mean
     fig = figure_density(_results(densities=(15.0, 20.0, 25.0)))
     assert [t.get_text() for t in fig.axes[0].get_xticklabels()] == ["15", "20", "25"]
     plt.close(fig)
+
+
+def test_the_legend_under_a_table_goes_on_with_rows_never_alone():
+    # 4 rows fill the page; a tail of 1.5 rows' height does not fit after them: 2 rows go on with it
+    assert _paginate([1.0] * 4, room=4.0, tail=1.5) == [[0, 1], [2, 3]]
+    assert _paginate([1.0] * 2, room=4.0, tail=1.5) == [[0, 1]]
