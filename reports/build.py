@@ -23,6 +23,13 @@ from apdt.results import ResultsDB  # noqa: E402
 from apdt.wording import count  # noqa: E402
 from reports.claims import COLUMNS, MIN_SEEDS, Claim, claims  # noqa: E402
 from reports.data import ReportError, Results, attention, load  # noqa: E402
+from reports.frontier import figure_frontier  # noqa: E402
+from reports.learning import (  # noqa: E402
+    ONLINE_EFFECT_HEADER,
+    false_positives,
+    figure_online_effect,
+    online_effect_rows,
+)
 from reports.stats import bootstrap_ci, iqm, mean_band, paired_bootstrap  # noqa: E402
 from reports.style import (  # noqa: E402
     SMOKE_NOTE,
@@ -421,6 +428,11 @@ SENSITIVITY_WIDTHS = [28, 10, 24, 12, 9, 13, 6]
 HEURISTIC_EXPERTS = ("hover-oldest", "fly-oldest", "paced-oldest", "random")
 
 
+FIGURES = ("fig3", "learning", "energy", "frontier", "fig4", "attention")
+"""The figure pages also written as PNG (and published)."""
+ONLINE_EFFECT_WIDTHS = [5, 14, 6, 10, 10, 26, 18]
+
+
 def build_report(root: Path, experiment: str, log: Callable[[str], None] = print,
                  rows: Sequence[str] | None = None, results: Results | None = None) -> Path:
     """Write <root>/reports/<experiment>/{report.pdf, *.png, claims.csv, claims.md, per_density.*}, of
@@ -455,8 +467,13 @@ def build_report(root: Path, experiment: str, log: Callable[[str], None] = print
     pages = [("summary", table_pages(title, SUMMARY_HEADER, summary, SUMMARY_WIDTHS,
                                      intro=([SMOKE_NOTE] if smoke else []) + provenance(results, shown_uri)
                                      + why))]
-    pages += [("fig3", [figure_fig3(results, d3)]),
-              ("energy", [figure_energy(results, d3, results.budget_kj())]),
+    learning = figure_online_effect(results, d3, lambda a: style(a, results)["color"])
+    frontier = figure_frontier(results, d3, results.budget_kj(), lambda a: style(a, results)["color"])
+    pages += [("fig3", [figure_fig3(results, d3)])]
+    pages += [("learning", [learning])] if learning is not None else []
+    pages += [("energy", [figure_energy(results, d3, results.budget_kj())])]
+    pages += [("frontier", [frontier])] if frontier is not None else []
+    pages += [
               ("fig4", [figure_density(results)]),
               ("claims", table_pages("Claims of the paper, 95 % paired bootstrap CIs over seeds",
                                      CLAIM_HEADER, rows, CLAIM_WIDTHS, footer=_claims_footer())),
@@ -466,6 +483,19 @@ def build_report(root: Path, experiment: str, log: Callable[[str], None] = print
                   [c[2] for c in DENSITY_COLUMNS],
                   legend=["Columns: " + "; ".join(f"{short}: {what}" for short, what, _ in DENSITY_COLUMNS
                                                   if short != what)]))]
+    effects = online_effect_rows(results)
+    if effects:
+        _csv(out / "online_effect.csv", ONLINE_EFFECT_HEADER, effects)
+        (out / "online_effect.md").write_text(_markdown(ONLINE_EFFECT_HEADER, effects))
+        floor = false_positives(results)
+        pages.append(("online_effect", table_pages(
+            "Learning online: each method against its frozen control, per density (paired over seeds)",
+            ONLINE_EFFECT_HEADER, effects, ONLINE_EFFECT_WIDTHS, intro=[
+                "online effect = 1 - final AoI learning / final AoI frozen (> 0: learning online lowered "
+                "AoI). A run improves when its first 10 % of episodes are worse than its last 10 % beyond "
+                "its own noise (docs/protocol.md §5.3).",
+                "Stationary rows (heuristics, random, frozen controls) that read as improving: "
+                + ("; ".join(floor) if floor else "none, at every density")])))
     if ablations:
         pages.append(("ablation", table_pages(
             f"Ablations and variants at rho = {d3:g}: each row against the row it modifies", ABLATION_HEADER,
@@ -498,13 +528,16 @@ def build_report(root: Path, experiment: str, log: Callable[[str], None] = print
     pages.append(("runs", table_pages("Appendix: the runs", run_header, run_rows(results),
                                       [32, 26, 5, 5, 16, 16], footer=superseded)))
     pdf = out / "report.pdf"
-    for name in ("fig3", "energy", "fig4", "attention"):  # a figure this rebuild lacks must not linger
+    for name in FIGURES:  # a figure this rebuild lacks must not linger
         (out / f"{name}.png").unlink(missing_ok=True)
+    if not effects:
+        for stale in ("online_effect.csv", "online_effect.md"):
+            (out / stale).unlink(missing_ok=True)
     with PdfPages(pdf, metadata=PDF_METADATA) as document:
         for name, figures in pages:
             for fig in figures:
                 document.savefig(fig)
-                if name in ("fig3", "energy", "fig4", "attention"):
+                if name in FIGURES:
                     fig.savefig(out / f"{name}.png", dpi=110, metadata=PNG_METADATA)
                 plt.close(fig)
     for claim in table:

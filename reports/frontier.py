@@ -92,5 +92,11 @@ def figure_frontier(results: Results, density: float, budget_kj: float, color_of
                                      "row, several cost targets")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, frameon=False, loc="best")
-    fig.tight_layout()
+    from reports.style import caption, is_smoke
+
+    caption(fig, ["Read: a row whose cost token steers spreads to the right as its target C(1) (the labels, "
+                  "x budget) grows, and meets the budget (red) when asked to; its control",
+                  "without the token (apdt-no-cost) should stay in one place. C9 reads the rank correlation "
+                  "of target and final energy per seed."], is_smoke(results))
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
     return fig

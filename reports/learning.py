@@ -104,7 +104,13 @@ def figure_online_effect(results: Results, density: float, color_of=lambda algor
         ax.set_xlabel("online episode")
     for ax in axes[:, 0]:
         ax.set_ylabel("AoI / oldest-first reference")
-    fig.suptitle(f"Learning online against the frozen control at rho = {density:g} (same pre-trained model, "
-                 "same users)", fontsize=11)
-    fig.tight_layout()
+    fig.suptitle(f"Fig. 3, learning panel: each method learning online against its frozen control at rho = "
+                 f"{density:g} (same pre-trained model, same users)", fontsize=11)
+    from reports.style import caption, is_smoke
+
+    caption(fig, ["Read: where a method's solid line (learning online) falls below its dashed one (the same "
+                  "model with learning off), learning online paid; where they run together, the online",
+                  "phase changed nothing; above, learning made it worse. C0 reads the final 10 % of "
+                  "episodes, paired over seeds. Bands: 95 % bootstrap over seeds."], is_smoke(results))
+    fig.tight_layout(rect=(0, 0.1, 1, 1))
     return fig

@@ -16,7 +16,8 @@ from apdt.results import PROTOCOL, ResultsDB, stage_times
 from reports.build import build_report, left_out_line
 from reports.data import ReportError, load
 
-PUBLISHED = ("claims.md", "per_density.md", "fig3.png", "energy.png", "fig4.png", "attention.png")
+PUBLISHED = ("claims.md", "per_density.md", "online_effect.md", "fig3.png", "learning.png", "energy.png",
+             "frontier.png", "fig4.png", "attention.png")
 
 
 def cpu_model() -> str:
