@@ -46,8 +46,12 @@ class ModelSpec:
 
     @property
     def key(self) -> str:
-        """The target density is not part of it: one model serves every density."""
-        return config_hash({"algorithm": self.algorithm, "config": self.full_config(), "seed": self.seed,
+        """The target density is not part of it: one model serves every density; nor are the config
+        fields that act only online (`online_only`: the frozen switch, APDT's cost target), so adding one
+        never retrains a model."""
+        online = registry.online_only(self.algorithm)
+        config = {k: v for k, v in self.full_config().items() if k not in online}
+        return config_hash({"algorithm": self.algorithm, "config": config, "seed": self.seed,
                             "training": [s.config_hash() for s in self.training],
                             "datasets": self.datasets, "builds_on": self.builds_on})
 
