@@ -133,9 +133,10 @@ def _policy(name: str, scenario, args: argparse.Namespace, model: dict | None, s
             raise UsageError(f"--policy {name}: needs a pre-trained model; give --model PATH (a "
                              f"<results>/models/{name}-*.npz written by `apdt sweep`)")
         algo = registry.make(name, scenario=scenario, seed=args.seed)
+        algo.begin_online()  # a frozen control (`<method>-frozen`) stays as it starts
         if algo.learning:
-            said.append(f"{name}: starts untrained and learns during these episodes (--model PATH deploys a "
-                        "pre-trained one)")
+            said.append(f"{name}: starts untrained and " + ("never learns (a frozen control)" if algo.frozen
+                        else "learns during these episodes") + " (--model PATH deploys a pre-trained one)")
         return algo
     if model.get("algorithm") != cls.name:
         raise UsageError(f"--model={args.model}: the checkpoint is a {model.get('algorithm')} model, and "
