@@ -193,8 +193,12 @@ _VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
 }
 LEARNED = ("td3-lag", "sac-lag", "ipo", "dt", "apdt")
 """The paper's learned methods (each has a frozen control)."""
+DRL = ("td3-lag", "sac-lag", "ipo")
 FROZEN_SUFFIX = "-frozen"
-for _name in (*LEARNED, "apdt-pointer", "dt-pointer"):
+SCRATCH_SUFFIX = "-scratch"
+for _name in DRL:  # untrained DRL rows: the paper's "retrained from scratch" premise
+    _VARIANTS[_name + SCRATCH_SUFFIX] = (_name, {"from_scratch": True})
+for _name in (*LEARNED, "apdt-pointer", "dt-pointer", *(d + SCRATCH_SUFFIX for d in DRL)):
     _VARIANTS[_name + FROZEN_SUFFIX] = (_name, {"online_learning": False})
 
 

@@ -3,10 +3,11 @@ paired bootstrap CI over seeds, a direction and a verdict.
 
 "APDT" is the paper's `apdt` (scalar user head); where `apdt-pointer` ran, its reading of the same
 claim is in the note. "Best DRL" is the one of sac-lag, td3-lag, ipo with the lowest mean final AoI at
-the Fig. 3 density. A claim's statistic reads each method's mean over the seeds every method it needs
-has; the CI resamples seed indices, the same for every method of a statistic (seed s of every method
-meets the same users). Direction: the CI against the no-effect value (1 for a ratio, 0 for
-a reduction or a slope): "APDT better", "APDT worse" or "no difference".
+the Fig. 3 density (their `-scratch` rows, untrained, in an experiment where only those ran). A claim's
+statistic reads each method's mean over the seeds every method it needs has; the CI resamples seed
+indices, the same for every method of a statistic (seed s of every method meets the same users).
+Direction: the CI against the no-effect value (1 for a ratio, 0 for a reduction or a slope): "APDT
+better", "APDT worse" or "no difference".
 
 Verdicts [decided], each a named rule that a claim's note names first (docs/protocol.md §5.2 states
 them all):
@@ -41,6 +42,9 @@ from reports.frontier import final_energy, points, rank_correlations
 from reports.stats import paired_bootstrap, slope
 
 DRL = ("sac-lag", "td3-lag", "ipo")
+SCRATCH = "-scratch"
+"""An experiment whose DRL rows start untrained (`<method>-scratch`, docs/protocol.md §5.3) reads them as
+the DRL methods where the pre-trained rows did not run."""
 SETTLE_TAIL = 0.10
 MIN_SEEDS = 5
 """Seeds below which every verdict reads `preliminary`."""
@@ -53,7 +57,8 @@ ABLATIONS = {"C7": "flat", "C8": "no-prompt"}
 for apdt-pointer); sweep files declare them in [variants]."""
 COLUMNS = ("id", "claim", "measured_as", "claimed", "value", "low", "high", "direction", "verdict",
            "seeds", "note")
-LEARNED = ("td3-lag", "sac-lag", "ipo", "dt", "apdt", POINTER, "dt-pointer")
+LEARNED = ("td3-lag", "sac-lag", "ipo", "dt", "apdt", POINTER, "dt-pointer",
+           *(d + SCRATCH for d in ("td3-lag", "sac-lag", "ipo")))
 """The rows C0 reads, each against `<row>-frozen` where both ran."""
 FROZEN = "-frozen"
 NOT_TESTABLE = "not testable"
@@ -129,6 +134,8 @@ class _Reader:
     def __init__(self, results: Results, density: float) -> None:
         self.results, self.d = results, density
         self.have = set(results.algorithms())
+        self.drl = tuple(a if a in self.have else a + SCRATCH for a in DRL
+                         if a in self.have or a + SCRATCH in self.have)
         self._reductions: dict[tuple[str, str, float], Reading] = {}
 
     def strata(self, key: str, algorithms: list[str], densities: list[float] | None = None) -> dict:
@@ -138,7 +145,7 @@ class _Reader:
     def best_drl(self) -> str | None:
         """The DRL method with the lowest mean final AoI over seeds at the Fig. 3 density."""
         scores = {a: float(np.mean(self.results.summary("final_aoi", a, self.d)))
-                  for a in DRL if self.results.select(a, self.d)}
+                  for a in self.drl if self.results.select(a, self.d)}
         return min(scores, key=scores.get) if scores else None
 
     def reduction(self, apdt: str, other: str, density: float | None = None) -> Reading:
@@ -331,7 +338,7 @@ def claims(results: Results, fig3_density: float) -> list[Claim]:
                           "band"))
 
     text, measured, claimed = TEXTS["C5a"]
-    methods = [a for a in ("apdt", *DRL) if a in r.have]
+    methods = [a for a in ("apdt", *r.drl) if a in r.have]
     if "apdt" not in r.have:
         out.append(_missing("C5a", text, measured, claimed, "apdt"))
     else:

@@ -228,3 +228,20 @@ def test_c9_reads_the_rank_correlation_of_target_and_final_energy_by_hand():
     assert "apdt-no-cost (control: no cost token): 0.000 [0.000, 0.000], 5 seeds" in c9.note
     flat = _frontier_results(lambda row, t, s: 41.0 + 0.1 * ((s + int(10 * t)) % 3))  # no order in t
     assert {c.id: c for c in claims(flat, 20.0)}["C9"].verdict == "does not hold"
+
+
+def test_a_scratch_row_starts_untrained_and_the_claims_read_it_as_the_drl_method():
+    """`td3-lag-scratch` pre-trains nothing (its weights stay the initial ones, the same as an untouched
+    td3-lag's of that seed); in an experiment with only scratch DRL rows, best DRL is one of them:
+    C2 = 1 - 9 / 10.5 against sac-lag-scratch (FINAL's sac-lag)."""
+    from reports.claims import claims
+    from tests.test_harness import FINAL, SETTLE, _synthetic
+
+    scratch = registry.make("td3-lag-scratch", OFF_POLICY_TINY, scenario=SMALL, seed=0)
+    untouched = _weights(registry.make("td3-lag", OFF_POLICY_TINY, scenario=SMALL, seed=0))
+    assert scratch.pretrain(PretrainSetup((SMALL,), seed=0, log=quiet)) == {"pretrain_episodes": 0.0}
+    assert all(np.array_equal(untouched[k], v) for k, v in _weights(scratch).items())
+    renamed = {(f"{k}-scratch" if k not in ("apdt", "dt") else k): v for k, v in FINAL.items()}
+    settle = {(f"{k}-scratch" if k not in ("apdt", "dt") else k): v for k, v in SETTLE.items()}
+    c2 = {c.id: c for c in claims(_synthetic(renamed, settle), 20.0)}["C2"]
+    assert c2.measured_as.endswith("(sac-lag-scratch)") and c2.value == pytest.approx(1 - 9 / 10.5)

@@ -52,6 +52,9 @@ class LearnerConfig:
     online_learning: bool = True
     """False: the frozen control online (`<method>-frozen`): it explores as the learning row does, but
     stores nothing, takes no gradient step and never updates its multiplier."""
+    from_scratch: bool = False
+    """True: no pre-training at all (`<method>-scratch`, the paper's premise that DRL is retrained from
+    scratch in a new scenario): it starts online from its initial weights."""
     online_only: ClassVar[tuple[str, ...]] = ("online_learning",)
 
 
@@ -131,6 +134,8 @@ class OnlineLearner(Algorithm):
 
     # ------------------------------------------------------------------ pre-training
     def pretrain(self, setup: PretrainSetup) -> dict[str, float]:
+        if self.config.from_scratch:
+            return {"pretrain_episodes": 0.0}
         return pretrain_in_scenarios(self, setup)
 
     # ------------------------------------------------------------------ persistence
