@@ -36,13 +36,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from apdt import registry
 from apdt.metrics import VIOLATION_RATE_OK
 from reports.data import Results
 from reports.frontier import final_energy, points, rank_correlations
 from reports.stats import paired_bootstrap, slope
 
-DRL = ("sac-lag", "td3-lag", "ipo")
-SCRATCH = "-scratch"
+DRL = registry.DRL
+SCRATCH = registry.SCRATCH_SUFFIX
 """An experiment whose DRL rows start untrained (`<method>-scratch`, docs/protocol.md §5.3) reads them as
 the DRL methods where the pre-trained rows did not run."""
 SETTLE_TAIL = 0.10
@@ -57,10 +58,9 @@ ABLATIONS = {"C7": "flat", "C8": "no-prompt"}
 for apdt-pointer); sweep files declare them in [variants]."""
 COLUMNS = ("id", "claim", "measured_as", "claimed", "value", "low", "high", "direction", "verdict",
            "seeds", "note")
-LEARNED = ("td3-lag", "sac-lag", "ipo", "dt", "apdt", POINTER, "dt-pointer",
-           *(d + SCRATCH for d in ("td3-lag", "sac-lag", "ipo")))
+LEARNED = (*registry.LEARNED, POINTER, "dt-pointer", *(d + SCRATCH for d in DRL))
 """The rows C0 reads, each against `<row>-frozen` where both ran."""
-FROZEN = "-frozen"
+FROZEN = registry.FROZEN_SUFFIX
 NOT_TESTABLE = "not testable"
 
 
