@@ -38,6 +38,7 @@ import numpy as np
 
 from apdt import registry
 from apdt.metrics import VIOLATION_RATE_OK
+from apdt.wording import count
 from reports.data import Results
 from reports.frontier import final_energy, points, rank_correlations
 from reports.stats import paired_bootstrap, slope
@@ -125,7 +126,7 @@ def direction(r: Reading, no_effect: float | None, subject: str = "APDT") -> str
 
 
 def _fmt(r: Reading) -> str:
-    return f"{r.value:.3f} [{r.low:.3f}, {r.high:.3f}], {r.seeds} seed{'s' if r.seeds != 1 else ''}"
+    return f"{r.value:.3f} [{r.low:.3f}, {r.high:.3f}], {count(r.seeds, 'seed')}"
 
 
 class _Reader:
@@ -237,8 +238,7 @@ def _claim(cid: str, text: str, measured: str, claimed: str, reading: Reading, v
     if not (np.isfinite(reading.low) and np.isfinite(reading.high)):
         verdict, rule = "inconclusive", "no CI"
     elif reading.seeds < MIN_SEEDS:
-        seeds = f"{reading.seeds} seed" + ("s" if reading.seeds != 1 else "")
-        notes.insert(0, f"{seeds} (< {MIN_SEEDS}): would read '{verdict}'")
+        notes.insert(0, f"{count(reading.seeds, 'seed')} (< {MIN_SEEDS}): would read '{verdict}'")
         verdict, rule = "preliminary", f"{rule}, then preliminary"
     return Claim(cid, text, measured, claimed, reading.value, reading.low, reading.high,
                  direction(reading, no_effect, subject), verdict, reading.seeds, rule,
@@ -342,7 +342,7 @@ def claims(results: Results, fig3_density: float) -> list[Claim]:
     if "apdt" not in r.have:
         out.append(_missing("C5a", text, measured, claimed, "apdt"))
     else:
-        note = f"{', '.join(methods)} over {len(results.densities())} densities"
+        note = f"{', '.join(methods)} over {count(len(results.densities()), 'density')}"
         if r.at_floor():
             note += ("; the budget cannot discriminate here: hover-oldest meets it at the AoI floor, so "
                      "meeting it needs no trade-off")
