@@ -28,19 +28,28 @@ def targets_of(results: Results, row: str, density: float) -> dict[float, str]:
     return dict(sorted(found.items()))
 
 
+STEER_SHARE = 0.10
+"""A seed's final energy must spread over at least this share of the targets' energy range for its rank
+correlation to count; below it the target steers nothing (0): a monotone drift of a few joules is not a
+cost token meeting budgets."""
+
+
 def rank_correlations(results: Results, row: str, density: float) -> dict[int, float]:
-    """seed -> Spearman correlation between target and final energy over the row's targets (0 where the
-    energy does not change at all: the target then steers nothing)."""
+    """seed -> Spearman correlation between target and final energy over the row's targets, 0 where the
+    final energy spreads over less than STEER_SHARE of the targets' range (the target steers nothing)."""
     targets = targets_of(results, row, density)
     per_seed: dict[int, dict[float, float]] = {}
     for target, name in targets.items():
         for run in results.select(name, density):
             per_seed.setdefault(run.seed, {})[target] = final_energy(run)
     out = {}
+    budget = results.budget_kj()
+    wanted = STEER_SHARE * (max(targets, default=0.0) - min(targets, default=0.0)) * budget
     for seed, energy in per_seed.items():
         if len(energy) == len(targets) >= 2:
             values = [energy[t] for t in targets]
-            out[seed] = 0.0 if np.ptp(values) == 0 else float(spearmanr(list(targets), values)[0])
+            out[seed] = (0.0 if np.ptp(values) < max(wanted, 1e-12)
+                         else float(spearmanr(list(targets), values)[0]))
     return out
 
 

@@ -214,7 +214,8 @@ def _frontier_results(energy_of):
 
 
 def test_c9_reads_the_rank_correlation_of_target_and_final_energy_by_hand():
-    """apdt spends 40 + 5 t + 0.1 seed kJ: rank correlation 1 at every seed, CI [1, 1] above 0.8: holds.
+    """apdt spends 40 + 5 t + 0.1 seed kJ (a spread of 1.5 kJ over targets 0.8-1.1, at least 10 % of
+    their 0.3 x 46.75 = 14.0 kJ range): rank correlation 1 at every seed, CI [1, 1] above 0.8: holds.
     Targets at or above hovering's 40 kJ: 0.9, 1.0 and 1.1 of 46.75 (0.8 x 46.75 = 37.4 is below it).
     Means over seeds 44.7, 45.2 and 45.7 kJ against 1.05 x (42.08, 46.75, 51.43) = 44.18, 49.09, 54.0:
     the first is missed, 2 of 3 met. The control without the cost token spends 41 kJ whatever the
@@ -228,6 +229,10 @@ def test_c9_reads_the_rank_correlation_of_target_and_final_energy_by_hand():
     assert "apdt-no-cost (control: no cost token): 0.000 [0.000, 0.000], 5 seeds" in c9.note
     flat = _frontier_results(lambda row, t, s: 41.0 + 0.1 * ((s + int(10 * t)) % 3))  # no order in t
     assert {c.id: c for c in claims(flat, 20.0)}["C9"].verdict == "does not hold"
+    # a monotone drift of 10 J per 0.1 of the budget, under 10 % of the targets' 14.0 kJ range: no steering
+    drift = _frontier_results(lambda row, t, s: 43.0 + 0.1 * t)
+    c9 = {c.id: c for c in claims(drift, 20.0)}["C9"]
+    assert (c9.value, c9.verdict) == (0.0, "does not hold")
 
 
 def test_a_scratch_row_starts_untrained_and_the_claims_read_it_as_the_drl_method():
