@@ -82,7 +82,7 @@ def figure_frontier(results: Results, density: float, budget_kj: float, color_of
     rows = frontier_rows(results, density)
     if not rows:
         return None
-    fig, ax = plt.subplots(figsize=(9, 5.6))
+    fig, ax = plt.subplots(figsize=(11, 6))
     for row in rows:
         pts = points(results, row, density)
         (line,) = ax.plot([p[1] for p in pts], [p[2] for p in pts], marker="o", color=color_of(row),
@@ -103,9 +103,9 @@ def figure_frontier(results: Results, density: float, budget_kj: float, color_of
     ax.legend(fontsize=7, frameon=False, loc="best")
     from reports.style import caption, is_smoke
 
-    caption(fig, ["Read: a row whose cost token steers spreads to the right as its target C(1) (the labels, "
-                  "x budget) grows, and meets the budget (red) when asked to; its control",
-                  "without the token (apdt-no-cost) should stay in one place. C9 reads the rank correlation "
-                  "of target and final energy per seed."], is_smoke(results))
+    caption(fig, ["Read: a row whose cost token steers moves right as its target C(1) (labels, x budget) "
+                  "grows, and stays left of the budget (red) when asked to;",
+                  "apdt-no-cost, without the token, should not move. C9: the rank correlation of target and "
+                  "final energy per seed."], is_smoke(results))
     fig.tight_layout(rect=(0, 0.08, 1, 1))
     return fig
