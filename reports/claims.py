@@ -231,6 +231,22 @@ class _Reader:
         bound = self.results.final_mean("oldest_first_aoi", "hover-oldest", self.d)
         return worst <= VIOLATION_RATE_OK and aoi <= (1.0 + FLOOR_TOLERANCE) * bound
 
+    def budget_note(self) -> str:
+        """Whether the budget discriminates at the Fig. 3 density: it cannot when hovering meets it at the
+        AoI floor; it does when a feasible flyer (`paced-oldest`, within the budget) beats hovering."""
+        if self.at_floor():
+            return ("the budget cannot discriminate here: hover-oldest meets it at the AoI floor, so meeting "
+                    "it needs no trade-off")
+        if not {"paced-oldest", "hover-oldest"} <= self.have:
+            return ""
+        paced, hover = (float(np.mean(self.results.summary("final_aoi", a, self.d)))
+                        for a in ("paced-oldest", "hover-oldest"))
+        paced_ok = float(np.max(self.results.summary("final_violation_rate", "paced-oldest", self.d)))
+        if paced_ok <= VIOLATION_RATE_OK and paced < (1.0 - FLOOR_TOLERANCE) * hover:
+            return (f"the budget discriminates here: paced-oldest flies within it to a final AoI of "
+                    f"{paced:.2f} against hovering's {hover:.2f}, so lower AoI costs energy")
+        return ""
+
 
 def _claim(cid: str, text: str, measured: str, claimed: str, reading: Reading, verdict: str, no_effect,
            note: str = "", rule: str = "threshold", subject: str = "APDT") -> Claim:
@@ -342,10 +358,8 @@ def claims(results: Results, fig3_density: float) -> list[Claim]:
     if "apdt" not in r.have:
         out.append(_missing("C5a", text, measured, claimed, "apdt"))
     else:
-        note = f"{', '.join(methods)} over {count(len(results.densities()), 'density')}"
-        if r.at_floor():
-            note += ("; the budget cannot discriminate here: hover-oldest meets it at the AoI floor, so "
-                     "meeting it needs no trade-off")
+        over = f"{', '.join(methods)} over {count(len(results.densities()), 'density')}"
+        note = "; ".join(x for x in (over, r.budget_note()) if x)
         reading = r.worst_violation(methods)
         out.append(_claim("C5a", text, measured, claimed, reading, at_most(VIOLATION_RATE_OK)(reading), None,
                           note, "budget"))
@@ -355,9 +369,8 @@ def claims(results: Results, fig3_density: float) -> list[Claim]:
     else:
         reading = r.worst_violation(["dt"])
         out.append(_claim("C5b", text, measured, claimed, reading,
-                          one_sided(VIOLATION_RATE_OK, strict=True)(reading), None,
-                          "the budget cannot discriminate here: hover-oldest meets it at the AoI floor, so "
-                          "an unconstrained method need not exceed it" if r.at_floor() else "", "budget"))
+                          one_sided(VIOLATION_RATE_OK, strict=True)(reading), None, r.budget_note(),
+                          "budget"))
 
     text, measured, claimed = TEXTS["C6"]
     if drl is None or len(r.densities_of(["apdt", drl, "dt"])) < 2:

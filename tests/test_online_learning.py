@@ -250,3 +250,29 @@ def test_a_scratch_row_starts_untrained_and_the_claims_read_it_as_the_drl_method
     settle = {(f"{k}-scratch" if k not in ("apdt", "dt") else k): v for k, v in SETTLE.items()}
     c2 = {c.id: c for c in claims(_synthetic(renamed, settle), 20.0)}["C2"]
     assert c2.measured_as.endswith("(sac-lag-scratch)") and c2.value == pytest.approx(1 - 9 / 10.5)
+
+
+def test_c5_says_when_the_budget_discriminates():
+    """hover-oldest at 50 (reference 10: far from the floor), paced-oldest at 38 within the budget: lower
+    AoI costs energy, and C5a and C5b say so; with hovering at the reference they say it cannot."""
+    from reports.claims import claims
+    from reports.data import Results, Run
+
+    def results(hover_aoi: float) -> Results:
+        runs = []
+        for name, final in (("apdt", 45.0), ("dt", 46.0), ("td3-lag", 44.0), ("hover-oldest", hover_aoi),
+                            ("paced-oldest", 38.0)):
+            for seed in range(5):
+                curves = {"aoi": np.full(10, final), "energy_kj": np.full(10, 42.0),
+                          "oldest_first_aoi": np.full(10, 10.0), "violation": np.zeros(10)}
+                runs.append(Run(f"{name}{seed}", name, 20.0, seed, "h", "sha",
+                                {"final_aoi": final, "final_violation_rate": 0.0}, curves,
+                                {"energy_budget_kj": 46.75}, {}))
+        return Results("c5", runs)
+
+    table = {c.id: c for c in claims(results(50.0), 20.0)}
+    for cid in ("C5a", "C5b"):
+        assert "the budget discriminates here: paced-oldest flies within it to a final AoI of 38.00 " \
+               "against hovering's 50.00" in table[cid].note, cid
+    table = {c.id: c for c in claims(results(10.0), 20.0)}
+    assert "the budget cannot discriminate here" in table["C5b"].note
