@@ -34,7 +34,8 @@ def dataset_path(root: Path, preset: str, spec: ModelSpec, num_users: int, *, st
                  noise: float = 0.05, mixture: Mixture | None = None) -> Path:
     """Named by what makes it differ (the expert model's key, the budgets, the noise, the mixture), so
     data from another profile or expert is never taken for this one's."""
-    tag = config_hash({"expert_model": spec.key, "noise": noise, **({"mixture": mixture} if mixture else {})})
+    order = [[name, config] for name, config in (mixture or {}).items()]  # the order decides the contents
+    tag = config_hash({"expert_model": spec.key, "noise": noise, **({"mixture": order} if mixture else {})})
     return Path(root) / "datasets" / f"{preset}-u{num_users}-s{spec.seed}-{steps}-{tag}.npz"
 
 

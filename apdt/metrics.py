@@ -76,7 +76,7 @@ around a constant settles within the first 10 % of a 200-episode run in 298 of 3
 IMPROVE_LEVEL = 1e-4
 """One-sided level of `improved`: the early-minus-final gap must exceed the Student-t quantile of this
 tail (the noise is estimated from the run, with about 2 (N - 1) / 3 degrees of freedom over N
-episodes), so that the ~700 stationary runs of two paper sweeps give no false positive in all
+episodes), so that the 630 stationary runs of two paper sweeps give no false positive in all
 likelihood (docs/protocol.md §5.3)."""
 MIN_IMPROVEMENT = 0.02
 """... and be at least this fraction of the final level (a gap too small to matter, or a run whose

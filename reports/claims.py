@@ -18,13 +18,17 @@ them all):
 - `budget` (C5a, C5b): C5a holds when the largest final violation rate of APDT and every DRL method over
   all densities is at most 10 %, C5b when DT's is above 10 %. The note says when the budget cannot
   discriminate (hover-oldest meets it at the AoI floor).
-- `not learning` (C1, C4): a speed claim compares methods that learn online; when C0 does not hold for
-  a compared method (its online phase does not lower final AoI against its frozen control, or the control
-  did not run), the verdict is "not testable" and the note says which methods learn and by how much.
+- `not learning` (C1, C4): a speed claim compares methods that learn online: C0 holds for each and at
+  least half of each one's runs improve; otherwise (or without a frozen control) the verdict is "not
+  testable" and the note says which methods learn and by how much. The ratio reads the seeds where both
+  runs improve.
+- `met by hovering` (C5a): "not testable" where it would hold but no compared method ends clearly below
+  hovering's final AoI: the budget is met by hovering, which tests no constraint mechanism.
 - `never settles` (C1, C4): inconclusive when either method's median run settles only in the last 10 %.
 - `no advantage` (C6): does not hold when APDT is clearly worse than best DRL or DT at every density;
   `not ahead` (C6): inconclusive when the gap grows but APDT is not clearly ahead of both at the top one.
-- `threshold` also decides C9 (bar 0.8 on the mean rank correlation of target and final energy).
+- `threshold` also decides C9 (bar 0.8 on the mean rank correlation of target and final energy; a seed
+  whose final energy spreads over less than half of the targets' energy range counts 0).
 - `preliminary`: fewer than 5 common seeds; the note says what the verdict would read.
 - `no runs` / `no CI`: a claim whose rows did not run, or whose CI is not finite, is inconclusive.
 """
@@ -158,8 +162,12 @@ class _Reader:
         return self._reductions[(apdt, other, d)]
 
     def speedup(self, apdt: str, other: str) -> Reading:
+        """(convergence_episode + 1) of `other` over `apdt`'s, on the seeds where both runs improve: a run
+        that does not improve has no settling time (its 0 is "nothing to converge from", not "at once")."""
         d = self.d
-        strata = {k: {s: v + 1.0 for s, v in per_seed.items()}
+        improved = {a: self.results.by_seed("improved", a, d) for a in (apdt, other)}
+        strata = {k: {s: (v + 1.0 if improved[k[0]].get(s, 0.0) == 1.0 else float("nan"))
+                      for s, v in per_seed.items()}
                   for k, per_seed in self.strata("convergence_episode", [apdt, other]).items()}
         return Reading.of(lambda s: s[(other, d)] / s[(apdt, d)], strata)
 
@@ -172,10 +180,13 @@ class _Reader:
         return self.reduction(method, frozen)
 
     def learns(self, method: str) -> bool:
-        """C0 holds for it (before the `preliminary` rule): its online phase lowers final AoI against
-        its frozen control."""
+        """It learns online: C0 holds for it (before the `preliminary` rule: its online phase lowers final
+        AoI against its frozen control) and at least half of its runs improve (a speed of learning is read
+        on runs that learn)."""
         effect = self.online_effect(method)
-        return effect is not None and one_sided(0.0, True)(effect) == "holds"
+        share = self.improving_share(method)
+        return (effect is not None and one_sided(0.0, True)(effect) == "holds"
+                and np.isfinite(share) and share >= 0.5)
 
     def improving_share(self, method: str) -> float:
         """The share of its runs at the Fig. 3 density whose own episodes improve (`improved`)."""
@@ -231,6 +242,21 @@ class _Reader:
         bound = self.results.final_mean("oldest_first_aoi", "hover-oldest", self.d)
         return worst <= VIOLATION_RATE_OK and aoi <= (1.0 + FLOOR_TOLERANCE) * bound
 
+    def hovering_methods(self, methods: list[str]) -> str | None:
+        """A sentence when none of `methods` ends clearly below hovering's final AoI at the Fig. 3 density
+        (by FLOOR_TOLERANCE): they meet the budget by hovering, which says nothing about a constraint
+        mechanism; None otherwise or without a hover-oldest row."""
+        if "hover-oldest" not in self.have:
+            return None
+        hover = float(np.mean(self.results.summary("final_aoi", "hover-oldest", self.d)))
+        finals = {m: float(np.mean(self.results.summary("final_aoi", m, self.d))) for m in methods
+                  if self.results.select(m, self.d)}
+        if not finals or any(v < (1.0 - FLOOR_TOLERANCE) * hover for v in finals.values()):
+            return None
+        return (f"no compared method ends clearly below hovering's final AoI ({hover:.2f}; they end at "
+                f"{min(finals.values()):.2f}-{max(finals.values()):.2f}): the budget is met by hovering, not "
+                "by trading AoI for energy")
+
     def budget_note(self) -> str:
         """Whether the budget discriminates at the Fig. 3 density: it cannot when hovering meets it at the
         AoI floor; it does when a feasible flyer (`paced-oldest`, within the budget) beats hovering."""
@@ -252,7 +278,8 @@ def _claim(cid: str, text: str, measured: str, claimed: str, reading: Reading, v
            note: str = "", rule: str = "threshold", subject: str = "APDT") -> Claim:
     notes = [note] if note else []
     if not (np.isfinite(reading.low) and np.isfinite(reading.high)):
-        verdict, rule = "inconclusive", "no CI"
+        if verdict != NOT_TESTABLE:  # a claim that cannot be tested stays so, CI or none
+            verdict, rule = "inconclusive", "no CI"
     elif reading.seeds < MIN_SEEDS:
         notes.insert(0, f"{count(reading.seeds, 'seed')} (< {MIN_SEEDS}): would read '{verdict}'")
         verdict, rule = "preliminary", f"{rule}, then preliminary"
@@ -361,8 +388,12 @@ def claims(results: Results, fig3_density: float) -> list[Claim]:
         over = f"{', '.join(methods)} over {count(len(results.densities()), 'density')}"
         note = "; ".join(x for x in (over, r.budget_note()) if x)
         reading = r.worst_violation(methods)
-        out.append(_claim("C5a", text, measured, claimed, reading, at_most(VIOLATION_RATE_OK)(reading), None,
-                          note, "budget"))
+        verdict, rule = at_most(VIOLATION_RATE_OK)(reading), "budget"
+        hovering = r.hovering_methods(methods)
+        if verdict == "holds" and hovering is not None:  # nothing traded energy for AoI
+            verdict, rule = NOT_TESTABLE, "met by hovering"
+            note = f"{hovering}; {note}"
+        out.append(_claim("C5a", text, measured, claimed, reading, verdict, None, note, rule))
     text, measured, claimed = TEXTS["C5b"]
     if "dt" not in r.have:
         out.append(_missing("C5b", text, measured, claimed, "dt"))

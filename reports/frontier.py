@@ -28,7 +28,7 @@ def targets_of(results: Results, row: str, density: float) -> dict[float, str]:
     return dict(sorted(found.items()))
 
 
-STEER_SHARE = 0.10
+STEER_SHARE = 0.5
 """A seed's final energy must spread over at least this share of the targets' energy range for its rank
 correlation to count; below it the target steers nothing (0): a monotone drift of a few joules is not a
 cost token meeting budgets."""

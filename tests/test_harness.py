@@ -436,7 +436,7 @@ def test_two_copies_of_a_results_folder_rebuild_the_same_report_with_every_page(
 
 def _synthetic(final: dict[str, tuple[float, ...]], convergence: dict[str, float], episodes: int = 50):
     """Results with a run per seed of every (algorithm, density in {15, 20}): final_aoi per seed as
-    given at rho 20, one less at rho 15."""
+    given at rho 20, one less at rho 15; a run improves when its convergence episode is above 0."""
     from reports.data import Results, Run
 
     runs = []
@@ -444,7 +444,8 @@ def _synthetic(final: dict[str, tuple[float, ...]], convergence: dict[str, float
         for density, shift in ((15.0, -1.0), (20.0, 0.0)):
             for seed, value in enumerate(values):
                 summary = {"final_aoi": value + shift, "final_violation_rate": 0.0,
-                           "convergence_episode": convergence[algorithm]}
+                           "convergence_episode": convergence[algorithm],
+                           "improved": float(convergence[algorithm] > 0)}  # a run that settles later learnt
                 curves = {k: np.zeros(episodes)
                           for k in ("aoi", "energy_kj", "oldest_first_aoi", "violation")}
                 runs.append(Run(f"{algorithm}{density}{seed}", algorithm, density, seed, "h", "sha", summary,
@@ -497,7 +498,7 @@ def test_claims_end_to_end_on_a_real_db(tmp_path):
         run = db.start_run("e2e", f"{algorithm}-{density}-{seed}", tags, {"config_full": json.dumps(config)})
         db.log_rows(run, [(j, {"aoi": final, "energy_kj": 40.0, "oldest_first_aoi": 5.0,
                                "lower_bound_aoi": 4.0, "violation": 0.0}) for j in range(50)])
-        db.log_summary(run, {"final_aoi": final, "final_violation_rate": 0.0,
+        db.log_summary(run, {"final_aoi": final, "final_violation_rate": 0.0, "improved": 1.0,
                              "convergence_episode": SETTLE[algorithm], "eval_aoi": final})
         db.finish(run)
 

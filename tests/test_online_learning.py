@@ -1,4 +1,4 @@
-"""Protocol v3 (docs/protocol.md §5.3): whether a run learns online, read from the run itself, and the
+"""Protocol 4 (docs/protocol.md §5.3): whether a run learns online, read from the run itself, and the
 frozen controls that say what learning online is worth."""
 
 import numpy as np
@@ -214,25 +214,39 @@ def _frontier_results(energy_of):
 
 
 def test_c9_reads_the_rank_correlation_of_target_and_final_energy_by_hand():
-    """apdt spends 40 + 5 t + 0.1 seed kJ (a spread of 1.5 kJ over targets 0.8-1.1, at least 10 % of
+    """apdt spends 20 + 25 t + 0.1 seed kJ (a spread of 7.5 kJ over targets 0.8-1.1, at least half of
     their 0.3 x 46.75 = 14.0 kJ range): rank correlation 1 at every seed, CI [1, 1] above 0.8: holds.
     Targets at or above hovering's 40 kJ: 0.9, 1.0 and 1.1 of 46.75 (0.8 x 46.75 = 37.4 is below it).
-    Means over seeds 44.7, 45.2 and 45.7 kJ against 1.05 x (42.08, 46.75, 51.43) = 44.18, 49.09, 54.0:
-    the first is missed, 2 of 3 met. The control without the cost token spends 41 kJ whatever the
-    target: correlation 0."""
+    Means over seeds 42.7, 45.2 and 47.7 kJ against 1.05 x (42.08, 46.75, 51.43) = 44.18, 49.09, 54.0:
+    3 of 3 met. The control without the cost token spends 41 kJ whatever the target: correlation 0."""
     from reports.claims import claims
 
-    results = _frontier_results(lambda row, t, s: 41.0 if row == "apdt-no-cost" else 40.0 + 5 * t + 0.1 * s)
+    results = _frontier_results(lambda row, t, s: 41.0 if row == "apdt-no-cost" else 20.0 + 25 * t + 0.1 * s)
     c9 = {c.id: c for c in claims(results, 20.0)}["C9"]
     assert (c9.value, c9.low, c9.high, c9.verdict) == (1.0, 1.0, 1.0, "holds")
-    assert "met within 5%: 2 of 3" in c9.note
+    assert "met within 5%: 3 of 3" in c9.note
     assert "apdt-no-cost (control: no cost token): 0.000 [0.000, 0.000], 5 seeds" in c9.note
     flat = _frontier_results(lambda row, t, s: 41.0 + 0.1 * ((s + int(10 * t)) % 3))  # no order in t
     assert {c.id: c for c in claims(flat, 20.0)}["C9"].verdict == "does not hold"
-    # a monotone drift of 10 J per 0.1 of the budget, under 10 % of the targets' 14.0 kJ range: no steering
-    drift = _frontier_results(lambda row, t, s: 43.0 + 0.1 * t)
+    # a monotone response of 5 kJ per unit of target (1.5 kJ over the 14.0 kJ range): no steering
+    drift = _frontier_results(lambda row, t, s: 40.0 + 5 * t)
     c9 = {c.id: c for c in claims(drift, 20.0)}["C9"]
     assert (c9.value, c9.verdict) == (0.0, "does not hold")
+
+
+def test_a_method_that_beats_its_control_but_whose_runs_do_not_improve_has_no_speed():
+    """APDT beats its frozen control by 2 at every seed, but none of its runs improves (convergence 0,
+    `improved` 0): its 0 is not "settled at once", so C1 and C4 are not testable (the ratio would read
+    (24 + 1) / (0 + 1) = 25 and hold)."""
+    from reports.claims import claims
+    from tests.test_harness import FINAL, LEARNING, SETTLE, _five, _synthetic, _with_frozen
+
+    final, settle = _with_frozen(_five(FINAL), {**SETTLE, "apdt": 0.0}, LEARNING)
+    table = {c.id: c for c in claims(_synthetic(final, settle), 20.0)}
+    assert table["C0-apdt"].verdict == "holds"
+    for cid in ("C1", "C4"):
+        assert table[cid].verdict == "not testable", cid
+        assert "apdt does not learn online" in table[cid].note and "0% of its runs improve" in table[cid].note
 
 
 def test_a_scratch_row_starts_untrained_and_the_claims_read_it_as_the_drl_method():
@@ -274,5 +288,25 @@ def test_c5_says_when_the_budget_discriminates():
     for cid in ("C5a", "C5b"):
         assert "the budget discriminates here: paced-oldest flies within it to a final AoI of 38.00 " \
                "against hovering's 50.00" in table[cid].note, cid
+    assert table["C5a"].verdict == "holds"  # APDT 45 and TD3-Lag 44, below hovering's 50 by more than 5 %
     table = {c.id: c for c in claims(results(10.0), 20.0)}
     assert "the budget cannot discriminate here" in table["C5b"].note
+    # every compared method at or above hovering's AoI: they meet the budget by hovering
+    table = {c.id: c for c in claims(results(46.0), 20.0)}
+    assert table["C5a"].verdict == "not testable" and "rule: met by hovering" in table["C5a"].note
+    assert "they end at 44.00-45.00" in table["C5a"].note
+
+
+def test_a_frozen_scratch_row_leaves_its_warm_up_where_its_learning_row_does():
+    """Off-policy rows act uniformly at random for `warmup_steps` slots (40 here); a frozen row stores
+    nothing but counts its slots, so after 3 episodes of 20 slots both rows have seen 60 and act from
+    their networks (the frozen one from its untrained network, with exploration noise)."""
+    rows = {}
+    for name in ("td3-lag-scratch", "td3-lag-scratch-frozen"):
+        algo = registry.make(name, OFF_POLICY_TINY, scenario=SMALL, seed=0)
+        algo.pretrain(PretrainSetup((SMALL,), seed=0, log=quiet))
+        algo.begin_online()
+        run_episodes(SMALL, algo, 3, seed=0)
+        rows[name] = algo
+    assert rows["td3-lag-scratch"].seen == rows["td3-lag-scratch-frozen"].seen == 60
+    assert rows["td3-lag-scratch-frozen"].buffer.size == 0 < rows["td3-lag-scratch"].buffer.size

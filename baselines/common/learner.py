@@ -56,6 +56,9 @@ class LearnerConfig:
     """True: no pre-training at all (`<method>-scratch`, the paper's premise that DRL is retrained from
     scratch in a new scenario): it starts online from its initial weights."""
     online_only: ClassVar[tuple[str, ...]] = ("online_learning",)
+    keyed_when_set: ClassVar[tuple[str, ...]] = ("from_scratch",)
+    """Fields a model's key names only when they differ from the default (added later: the models
+    trained before them keep their keys)."""
 
 
 class OnlineLearner(Algorithm):
@@ -92,6 +95,10 @@ class OnlineLearner(Algorithm):
     def finish_episode(self) -> None:
         """Called at the end of a learning episode, after the multiplier's update."""
 
+    def count_frozen(self, slots: int) -> None:
+        """A frozen control's slot, stored nowhere: a learner whose acting depends on how many slots it
+        has seen (an off-policy warm-up) counts it, so it acts as its learning row does."""
+
     def module_parts(self) -> dict[str, torch.nn.Module | torch.optim.Optimizer]:
         raise NotImplementedError
 
@@ -123,6 +130,8 @@ class OnlineLearner(Algorithm):
             self.store(flatten(transition.obs, self.scenario), np.asarray(transition.action, np.float32),
                        reward_units(transition.reward), cost, flatten(transition.next_obs, self.scenario),
                        transition.truncated)
+        elif self.learning:
+            self.count_frozen(len(cost))
 
     def end_episode(self) -> dict[str, float]:
         """`lambda` every episode; the latest losses when this episode learned."""

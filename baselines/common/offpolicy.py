@@ -141,6 +141,9 @@ class OffPolicyLearner(OnlineLearner):
         super().begin_online()
         self.buffer.mark()
 
+    def count_frozen(self, slots: int) -> None:
+        self.seen += slots  # the warm-up ends where the learning row's does
+
     def extra_state(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         return self.buffer.state(), {"seen": self.seen, "update_debt": self.update_debt,
                                      "updates": self.updates}
