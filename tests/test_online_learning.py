@@ -310,3 +310,16 @@ def test_a_frozen_scratch_row_leaves_its_warm_up_where_its_learning_row_does():
         rows[name] = algo
     assert rows["td3-lag-scratch"].seen == rows["td3-lag-scratch-frozen"].seen == 60
     assert rows["td3-lag-scratch-frozen"].buffer.size == 0 < rows["td3-lag-scratch"].buffer.size
+
+
+def test_a_speed_claim_can_fail_when_both_methods_learn():
+    """Both learn (frozen controls 2 and 1 above, every run improving); APDT settles at episode 30 and
+    sac-lag (best DRL) at 4: C1 = (4 + 1) / (30 + 1) = 0.161 at every seed, wholly below 4.5: does not
+    hold by the threshold rule, not by a rule about levels."""
+    from reports.claims import claims
+    from tests.test_harness import FINAL, LEARNING, SETTLE, _five, _synthetic, _with_frozen
+
+    final, settle = _with_frozen(_five(FINAL), {**SETTLE, "apdt": 30.0, "sac-lag": 4.0}, LEARNING)
+    c1 = {c.id: c for c in claims(_synthetic(final, settle), 20.0)}["C1"]
+    assert c1.value == pytest.approx(5 / 31) and c1.verdict == "does not hold"
+    assert c1.note.startswith("rule: threshold")
