@@ -45,6 +45,7 @@ from apdt.metrics import VIOLATION_RATE_OK
 from apdt.wording import count
 from reports.data import Results
 from reports.frontier import final_energy, points, rank_correlations
+from reports.learning import improving_share
 from reports.stats import paired_bootstrap, slope
 
 DRL = registry.DRL
@@ -190,8 +191,7 @@ class _Reader:
 
     def improving_share(self, method: str) -> float:
         """The share of its runs at the Fig. 3 density whose own episodes improve (`improved`)."""
-        flags = self.results.summary("improved", method, self.d)
-        return float(np.mean(flags)) if len(flags) and np.all(np.isfinite(flags)) else float("nan")
+        return improving_share(self.results, method, self.d)
 
     def learning_note(self, methods: list[str]) -> str:
         """For each method: its online effect against the frozen control and the share of improving runs."""

@@ -101,11 +101,11 @@ def figure_frontier(results: Results, density: float, budget_kj: float, color_of
                                      "row, several cost targets")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, frameon=False, loc="best")
-    from reports.style import caption, is_smoke
+    from reports.style import captioned
 
-    caption(fig, ["Read: a row whose cost token steers moves right as its target C(1) (labels, x budget) "
-                  "grows, and stays left of the budget (red) when asked to;",
-                  "apdt-no-cost, without the token, should not move. C9: the rank correlation of target and "
-                  "final energy per seed."], is_smoke(results))
-    fig.tight_layout(rect=(0, 0.08, 1, 1))
+    captioned(fig, results, [
+        "Read: a row whose cost token steers moves right as its target C(1) (labels, x budget) "
+        "grows, and stays left of the budget (red) when asked to;",
+        "apdt-no-cost, without the token, should not move. C9: the rank correlation of target and "
+        "final energy per seed."], 0.08)
     return fig

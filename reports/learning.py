@@ -23,6 +23,7 @@ def stationary(results: Results, algorithm: str) -> bool:
 
 
 def improving_share(results: Results, algorithm: str, density: float) -> float:
+    """The share of a row's runs at `density` whose own episodes improve (`improved`); NaN without it."""
     flags = results.summary("improved", algorithm, density)
     return float(np.mean(flags)) if len(flags) and np.all(np.isfinite(flags)) else float("nan")
 
@@ -106,11 +107,11 @@ def figure_online_effect(results: Results, density: float, color_of=lambda algor
         ax.set_ylabel("AoI / oldest-first reference")
     fig.suptitle(f"Fig. 3, learning panel: each method learning online against its frozen control at rho = "
                  f"{density:g} (same pre-trained model, same users)", fontsize=11)
-    from reports.style import caption, is_smoke
+    from reports.style import captioned
 
-    caption(fig, ["Read: where a method's solid line (learning online) falls below its dashed one (the same "
-                  "model with learning off), learning online paid; where they run together, the online",
-                  "phase changed nothing; above, learning made it worse. C0 reads the final 10 % of "
-                  "episodes, paired over seeds. Bands: 95 % bootstrap over seeds."], is_smoke(results))
-    fig.tight_layout(rect=(0, 0.1, 1, 1))
+    captioned(fig, results, [
+        "Read: where a method's solid line (learning online) falls below its dashed one (the same "
+        "model with learning off), learning online paid; where they run together, the online",
+        "phase changed nothing; above, learning made it worse. C0 reads the final 10 % of "
+        "episodes, paired over seeds. Bands: 95 % bootstrap over seeds."], 0.1)
     return fig

@@ -100,5 +100,11 @@ def caption(fig: plt.Figure, lines: Sequence[str], smoke: bool = False) -> None:
              color="black", linespacing=1.4)
 
 
+def captioned(fig: plt.Figure, results: Results, lines: Sequence[str], bottom: float) -> None:
+    """`caption` (smoke-marked as the results are) and the layout above the caption's `bottom` share."""
+    caption(fig, lines, is_smoke(results))
+    fig.tight_layout(rect=(0, bottom, 1, 1))
+
+
 def is_smoke(results: Results) -> bool:
     return bool(results.runs) and results.runs[0].tags.get("profile") == "smoke"
