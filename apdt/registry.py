@@ -127,6 +127,13 @@ class Algorithm(abc.ABC):
         override this call it first."""
         self.frozen = not getattr(self.config, "online_learning", True)
 
+    @property
+    def episodes_independent(self) -> bool:
+        """Whether no episode changes what the method does in the next (learning off, or the frozen
+        control): the harness may then play its episodes side by side in one batch, where each meets the
+        users it would meet alone, from the same model."""
+        return self.frozen or not self.learning
+
     def online_clocks(self) -> dict[str, float]:
         """Seconds this process has spent so far in named parts of the online phase (DT and APDT's
         fine-tuning variant: 'finetune'). The harness logs each part's seconds per episode (`<part>_s`)

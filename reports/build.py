@@ -30,7 +30,7 @@ from reports.learning import (  # noqa: E402
     figure_online_effect,
     online_effect_rows,
 )
-from reports.stats import bootstrap_ci, iqm, mean_band, paired_bootstrap  # noqa: E402
+from reports.stats import bootstrap_ci, iqm, mean_band, paired_ci  # noqa: E402
 from reports.style import (  # noqa: E402
     SMOKE_NOTE,
     caption,
@@ -324,7 +324,7 @@ def ablation_rows(results: Results, density: float) -> list[list[str]]:
             continue
         for key in ("final_aoi", "eval_aoi"):
             strata = {(a, density): results.by_seed(key, a, density) for a in (reference, name)}
-            value, low, high, seeds = paired_bootstrap(
+            value, low, high, seeds = paired_ci(
                 lambda s, r=reference, n=name: 1.0 - s[(r, density)] / s[(n, density)], strata)
             rows.append([name, reference, key, _fmt(value), f"[{_fmt(low)}, {_fmt(high)}]", str(seeds)])
     return rows

@@ -46,7 +46,7 @@ from apdt.wording import count
 from reports.data import Results
 from reports.frontier import final_energy, points, rank_correlations
 from reports.learning import improving_share
-from reports.stats import paired_bootstrap, slope
+from reports.stats import paired_ci, slope
 
 DRL = registry.DRL
 SCRATCH = registry.SCRATCH_SUFFIX
@@ -97,7 +97,7 @@ class Reading:
 
     @classmethod
     def of(cls, statistic: Callable, strata: dict) -> Reading:
-        return cls(*paired_bootstrap(statistic, strata))
+        return cls(*paired_ci(statistic, strata))
 
 
 def one_sided(bar: float, strict: bool = False) -> Callable[[Reading], str]:

@@ -8,7 +8,7 @@ import numpy as np
 
 from apdt.registry import FROZEN_SUFFIX
 from reports.data import Results
-from reports.stats import paired_bootstrap
+from reports.stats import paired_ci
 
 STATIONARY = ("hover-oldest", "fly-oldest", "paced-oldest", "random")
 """Rows whose policy does not change with what it meets online (besides every `-frozen` row)."""
@@ -54,7 +54,7 @@ def online_effect_rows(results: Results) -> list[list[str]]:
             if not (results.select(algorithm, d) and results.select(frozen, d)):
                 continue
             strata = {(a, d): results.by_seed("final_aoi", a, d) for a in (algorithm, frozen)}
-            value, low, high, seeds = paired_bootstrap(
+            value, low, high, seeds = paired_ci(
                 lambda s, a=algorithm, f=frozen, x=d: 1.0 - s[(a, x)] / s[(f, x)], strata)
             share, control = improving_share(results, algorithm, d), improving_share(results, frozen, d)
             rows.append([f"{d:g}", algorithm, str(seeds),

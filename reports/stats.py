@@ -9,6 +9,7 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping
 
 import numpy as np
+from scipy.stats import t as student_t
 from scipy.stats import trim_mean
 
 BOOTSTRAP_REPS = 2000
@@ -55,13 +56,17 @@ def _percentile_ci(statistic: Callable[[Mapping[tuple[str, float], float]], floa
     return float(low), float(high)
 
 
-def paired_bootstrap(statistic: Callable[[Mapping[tuple[str, float], float]], float],
-                     strata: Mapping[tuple[str, float], Mapping[int, float]], reps: int = BOOTSTRAP_REPS,
-                     seed: int = 0) -> tuple[float, float, float, int]:
+def paired_ci(statistic: Callable[[Mapping[tuple[str, float], float]], float],
+              strata: Mapping[tuple[str, float], Mapping[int, float]]) -> tuple[float, float, float, int]:
     """(value, low, high, seeds) of `statistic` of the per-stratum means, over the seeds every stratum
-    has, resampling seed indices once per draw for all strata together: seed s of every method meets the
-    same users, so the pairing is kept. The mean, not the IQM: trimming each stratum's resample on its own
-    would compare different seeds. NaN with no common seed."""
+    has (seed s of every method meets the same users, so the seeds pair across strata). The interval is
+    the jackknife's Student-t interval: leave each seed out in turn, and take value +- t(n - 1) * se,
+    where se is the jackknife's standard error (the pseudo-values' sd / sqrt(n)). For a
+    difference of means that is exactly the paired t interval; for a ratio of means the jackknife
+    linearises it. With 5 seeds a percentile bootstrap is too narrow (it resamples 5 values, whose
+    spread understates the population's by sqrt(4 / 5) and whose t tail it lacks); this one keeps its
+    level under normal noise. The mean, not the IQM: trimming would compare different seeds. NaN with
+    no common seed; a NaN interval with one (one seed says nothing about the spread)."""
     common = sorted(set.intersection(*(set(v) for v in strata.values()))) if strata else []
     common = [s for s in common if all(np.isfinite(v[s]) for v in strata.values())]  # a seed with a gap
     nan = float("nan")
@@ -69,12 +74,17 @@ def paired_bootstrap(statistic: Callable[[Mapping[tuple[str, float], float]], fl
         return nan, nan, nan, 0
     keys = sorted(strata)
     table = {k: np.array([strata[k][s] for s in common], float) for k in keys}
+    n = len(common)
     value = float(statistic({k: float(v.mean()) for k, v in table.items()}))
-    if not np.isfinite(value):
-        return value, nan, nan, len(common)
-    picks = np.random.default_rng(seed).integers(0, len(common), size=(reps, len(common)))
-    draws = {k: v[picks].mean(axis=1) for k, v in table.items()}
-    return (value, *_percentile_ci(statistic, draws, keys, reps), len(common))
+    if not np.isfinite(value) or n < 2:
+        return value, nan, nan, n
+    left_out = np.array([statistic({k: float(np.delete(v, i).mean()) for k, v in table.items()})
+                         for i in range(n)], float)
+    if not np.all(np.isfinite(left_out)):
+        return value, nan, nan, n
+    pseudo = n * value - (n - 1) * left_out
+    half = student_t.ppf(0.5 + CI_LEVEL / 2.0, n - 1) * pseudo.std(ddof=1) / np.sqrt(n)
+    return value, value - float(half), value + float(half), n
 
 
 def mean_band(curves: np.ndarray, reps: int = BOOTSTRAP_REPS, seed: int = 0

@@ -35,7 +35,7 @@ from apdt.pretrained import pretrained_model as cached_model
 from apdt.rollout import run_episodes
 from apdt.scenario import Scenario
 from apdt.seeding import seed_everything
-from reports.stats import paired_bootstrap
+from reports.stats import paired_ci
 from sweeps import pipeline
 from sweeps.spec import load
 
@@ -115,7 +115,7 @@ def main() -> None:
                     for frozen in (False, True) for s in args.seeds}
             strata = {(name, 0.0): {s: rows[(frozen, s)]["final_aoi"] for s in args.seeds}
                       for name, frozen in (("learn", False), ("frozen", True))}
-            value, low, high, n = paired_bootstrap(lambda x: 1.0 - x[("learn", 0.0)] / x[("frozen", 0.0)],
+            value, low, high, n = paired_ci(lambda x: 1.0 - x[("learn", 0.0)] / x[("frozen", 0.0)],
                                                    strata)
             share = [np.mean([rows[(f, s)]["improved"] for s in args.seeds]) for f in (False, True)]
             mean = [np.mean([rows[(f, s)]["final_aoi"] for s in args.seeds]) for f in (False, True)]

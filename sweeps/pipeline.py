@@ -251,8 +251,10 @@ def online_run(sweep: Sweep, cell: Cell, root: Path, db: ResultsDB, *,
         algo.use_recordings(recordings(sweep, cell, root, log))
         keep = not progress.rows and recorded_for_others(sweep, cell)  # a whole run, from episode 0
         player = recorder(algo, scenario, cell.seed) if keep else algo
+        # a frozen control's episodes are independent: a checkpoint's worth of them play as one batch
+        side_by_side = sweep.checkpoint_every if algo.episodes_independent and not keep else 1
         run_episodes(scenario, player, sweep.online_episodes, seed=cell.seed, on_episode=on_episode,
-                     first_episode=len(progress.rows))
+                     first_episode=len(progress.rows), num_envs=side_by_side)
         if keep:
             Dataset.concat(recorded(player)).save(recording_path(sweep, cell, root))
         summary = _finish(db, run_id, sweep, cell, progress.rows, pre_summary, algo, root)
@@ -300,7 +302,7 @@ def evaluate(sweep: Sweep, cell: Cell, algo: Algorithm) -> dict[str, float]:
         return {}
     algo.learning = False
     rows = run_episodes(sweep.scenario(cell.density), algo, sweep.eval_episodes, seed=cell.seed,
-                        role="env:eval")
+                        role="env:eval", num_envs=sweep.eval_episodes)  # independent: one batch
     return evaluation_summary(rows)
 
 

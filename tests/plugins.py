@@ -27,6 +27,7 @@ class _Faulty(RandomPolicy):
     def __init__(self, config: FaultConfig, scenario, seed: int) -> None:
         super().__init__(config, scenario, seed)
         self.episodes = 0
+        self.learning = True  # stands in for a learner, whose episodes the harness plays one at a time
 
     def end_episode(self) -> dict[str, float]:
         self.episodes += 1
@@ -59,10 +60,11 @@ class NanLoss(_Faulty):
 
 
 class Slow(RandomPolicy):
-    """`random` that takes `sleep_s` per episode."""
+    """`random` that takes `sleep_s` per episode (played one at a time, as a learner's)."""
 
     name = "slow"
     config_cls = FaultConfig
+    learning = True
 
     def end_episode(self) -> dict[str, float]:
         time.sleep(self.config.sleep_s)

@@ -19,7 +19,7 @@ from reports.build import build_report
 from reports.claims import Reading, at_most, one_sided, within
 from reports.data import ReportError
 from reports.data import load as load_results
-from reports.stats import bootstrap_ci, iqm, paired_bootstrap, slope
+from reports.stats import bootstrap_ci, iqm, paired_ci, slope
 from sweeps import pipeline
 from sweeps.spec import SweepError, load, parse
 
@@ -200,17 +200,17 @@ def test_verdict_rules():
     assert about(r(0.10, 0.20)) == "inconclusive"
 
 
-def test_paired_bootstrap_keeps_the_seeds_together():
+def test_paired_ci_keeps_the_seeds_together():
     """Seed s of both methods meets the same users: with b = a + 1 per seed, every paired resample has
     IQM(b) - IQM(a) = 1 exactly, so the CI has no width, although each method alone varies a lot."""
     a = {s: float(v) for s, v in enumerate([10.0, 20.0, 30.0, 40.0, 50.0])}
     strata = {("a", 1.0): a, ("b", 1.0): {s: v + 1.0 for s, v in a.items()}}
-    value, low, high, seeds = paired_bootstrap(lambda s: s[("b", 1.0)] - s[("a", 1.0)], strata)
+    value, low, high, seeds = paired_ci(lambda s: s[("b", 1.0)] - s[("a", 1.0)], strata)
     assert (value, low, high, seeds) == (pytest.approx(1.0), pytest.approx(1.0), pytest.approx(1.0), 5)
     unpaired = bootstrap_ci(lambda s: s[("b", 1.0)] - s[("a", 1.0)],
                             {k: np.array(list(v.values())) for k, v in strata.items()})
     assert unpaired[1] - unpaired[0] > 10  # resampled apart, the same data say almost nothing
-    only_common = paired_bootstrap(lambda s: s[("a", 1.0)], {("a", 1.0): {0: 1.0, 1: 3.0},
+    only_common = paired_ci(lambda s: s[("a", 1.0)], {("a", 1.0): {0: 1.0, 1: 3.0},
                                                              ("b", 1.0): {1: 5.0}})
     assert only_common[0] == 3.0 and only_common[3] == 1  # seeds that not every stratum has are left out
 
@@ -235,10 +235,11 @@ def test_online_run_logs_one_run_with_tags_params_metrics_and_is_never_redone(tm
     artifacts = {a.path for a in db.client.list_artifacts(run.info.run_id)}
     assert {"config.json", "episodes.csv", "checkpoint.npz"} <= artifacts
     assert run.data.tags["base_algorithm"] == "random"
-    # the evaluation episodes: after the 6 online ones, on their own users (role env:eval), 10 by default
+    # the evaluation episodes: after the 6 online ones, on their own users (role env:eval), 10 by default;
+    # a policy whose episodes are independent plays a checkpoint's worth of them, and the 10, side by side
     twin = registry.make("random", scenario=sweep.scenario(4.0), seed=0)
-    run_episodes(sweep.scenario(4.0), twin, 6, seed=0)
-    evaluation = run_episodes(sweep.scenario(4.0), twin, 10, seed=0, role="env:eval")
+    run_episodes(sweep.scenario(4.0), twin, 6, seed=0, num_envs=sweep.checkpoint_every)
+    evaluation = run_episodes(sweep.scenario(4.0), twin, 10, seed=0, role="env:eval", num_envs=10)
     assert run.data.metrics["eval_aoi"] == pytest.approx(np.mean([r["aoi"] for r in evaluation]))
     assert run.data.metrics["eval_aoi"] != pytest.approx(run.data.metrics["final_aoi"])
     again = pipeline.online_run(sweep, cell, root, db, log=quiet)
@@ -595,7 +596,7 @@ def test_a_missing_cell_or_a_gap_does_not_void_a_claim():
     one density leaves C5a and C6 to the densities where the methods they compare all ran."""
     from reports.claims import claims
 
-    value, low, high, seeds = paired_bootstrap(lambda s: s[("a", 1.0)] - s[("b", 1.0)],
+    value, low, high, seeds = paired_ci(lambda s: s[("a", 1.0)] - s[("b", 1.0)],
                                                {("a", 1.0): {0: 3.0, 1: float("nan"), 2: 5.0},
                                                 ("b", 1.0): {0: 1.0, 1: 1.0, 2: 1.0}})
     assert (value, seeds) == (pytest.approx(3.0), 2) and low <= 3.0 <= high

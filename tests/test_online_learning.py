@@ -179,6 +179,25 @@ def test_frozen_apdt_keeps_its_pre_training_prompts_and_frozen_dt_does_not_fine_
     assert all(torch.equal(weights[k], v) for k, v in dt.model.state_dict().items())
 
 
+@pytest.mark.parametrize("name", ["apdt-frozen", "dt-frozen"])
+def test_a_frozen_control_played_side_by_side_meets_each_episode_as_alone(name, datasets):  # noqa: F811
+    """The harness plays a frozen control's episodes in batches (`episodes_independent`): episode j
+    meets env seed base + j either way, and a deterministic model's metrics are those of one by one."""
+    alone, _ = trained(name, datasets)
+    alone.begin_online()
+    assert alone.episodes_independent
+    one_by_one = run_episodes(TARGET, alone, 4, seed=3)
+    batched, _ = trained(name, datasets)
+    batched.begin_online()
+    side_by_side = run_episodes(TARGET, batched, 4, seed=3, num_envs=4)
+    assert [r["env_seed"] for r in side_by_side] == [r["env_seed"] for r in one_by_one]
+    for key in ("aoi", "energy_kj", "oldest_first_aoi"):
+        np.testing.assert_allclose([r[key] for r in side_by_side], [r[key] for r in one_by_one], rtol=1e-5)
+    learning, _ = trained(name.removesuffix("-frozen"), datasets)
+    learning.begin_online()
+    assert not learning.episodes_independent  # its episodes change it: one at a time
+
+
 def test_apdts_initial_cost_to_go_is_a_setting_and_keeps_the_pre_trained_model(datasets):  # noqa: F811
     """C(1): by the rule (the datasets' quantile, at most the budget), `target_cost_kj` (50 kJ: 50 000 J,
     above TARGET's budget too) or `target_cost` (1.1 of the budget); a variant that only sets it deploys
