@@ -147,6 +147,9 @@ def run_identity(sweep: Sweep, cell: Cell, root: Path, known: dict[str, str] | N
     config = {"experiment": sweep.experiment, "profile": sweep.profile, "preset": sweep.preset,
               "algorithm": cell.algorithm, "density": cell.density, "seed": cell.seed,
               "online_episodes": sweep.online_episodes, "eval_episodes": sweep.eval_episodes,
+              # a row whose episodes are independent plays a checkpoint's worth of them side by side,
+              # which orders an exploring or random policy's noise: part of its numbers, as the protocol is
+              "checkpoint_every": sweep.checkpoint_every, "protocol": PROTOCOL,
               "pretrain_key": pre_key,
               "energy_budget_kj": sweep.scenario(cell.density).energy_budget_j / 1e3,
               "fig3_density": sweep.fig3_density,

@@ -200,6 +200,26 @@ def test_verdict_rules():
     assert about(r(0.10, 0.20)) == "inconclusive"
 
 
+def test_paired_ci_is_the_jackknife_t_interval_by_hand():
+    """1 - mean(a) / mean(b) with a = (8, 9, 10), b = (10, 11, 12): value 1 - 9 / 11 = 0.181818. Leaving
+    seed 0, 1, 2 out gives 1 - 9.5 / 11.5, 1 - 9 / 11, 1 - 8.5 / 10.5; the pseudo-values 3 * value - 2 *
+    those are 0.197628, 0.181818, 0.164502, sd 0.016568, se 0.016568 / sqrt(3) = 0.009566; t(2) = 4.3027:
+    [0.1407, 0.2230]. A percentile bootstrap of the same 3 seeds spans at most [1 - 10 / 12, 1 - 8 / 10]
+    = [0.167, 0.200], and in practice less: too narrow for 3 (or 5) seeds."""
+    strata = {("a", 1.0): {0: 8.0, 1: 9.0, 2: 10.0}, ("b", 1.0): {0: 10.0, 1: 11.0, 2: 12.0}}
+    value, low, high, seeds = paired_ci(lambda s: 1.0 - s[("a", 1.0)] / s[("b", 1.0)], strata)
+    assert seeds == 3 and value == pytest.approx(1 - 9 / 11)
+    assert (low, high) == (pytest.approx(0.1407, abs=1e-4), pytest.approx(0.2230, abs=1e-4))
+    # a difference of means: the paired t interval, mean(d) +- t(n - 1) sd(d) / sqrt(n)
+    d = {0: 1.0, 1: 3.0, 2: 2.0, 3: 6.0}
+    value, low, high, _ = paired_ci(lambda s: s[("b", 1.0)] - s[("a", 1.0)],
+                                    {("a", 1.0): {k: 0.0 for k in d}, ("b", 1.0): d})
+    half = 3.1824 * np.std(list(d.values()), ddof=1) / 2.0
+    assert value == 3.0
+    assert (low, high) == (pytest.approx(3.0 - half, abs=1e-3), pytest.approx(3.0 + half, abs=1e-3))
+    assert np.isnan(paired_ci(lambda s: s[("a", 1.0)], {("a", 1.0): {0: 1.0}})[1])  # one seed: no spread
+
+
 def test_paired_ci_keeps_the_seeds_together():
     """Seed s of both methods meets the same users: with b = a + 1 per seed, every paired resample has
     IQM(b) - IQM(a) = 1 exactly, so the CI has no width, although each method alone varies a lot."""
@@ -515,7 +535,7 @@ def test_claims_end_to_end_on_a_real_db(tmp_path):
         rows = {row["id"]: row for row in reader}
     assert list(rows) == ["C1", "C2", "C3", "C4", "C5a", "C5b", "C6", "C7", "C8", "C9"]
     expected = {"C1": (5.0, "not testable"), "C2": (1 - 9 / 10.5, "inconclusive"),
-                "C3": (1 - 9 / 11, "does not hold"), "C4": (2.0, "not testable"), "C5a": (0.0, "holds"),
+                "C3": (1 - 9 / 11, "inconclusive"), "C4": (2.0, "not testable"), "C5a": (0.0, "holds"),
                 "C5b": (0.0, "does not hold"), "C6": ((1 - 9 / 11 - 0.2) / 5, "does not hold")}
     for cid, (value, would) in expected.items():
         row = rows[cid]
@@ -523,8 +543,9 @@ def test_claims_end_to_end_on_a_real_db(tmp_path):
         assert row["verdict"] == "preliminary" and row["seeds"] == "3", cid
         assert f"would read '{would}'" in row["note"], (cid, row["note"])
     assert float(rows["C2"]["low"]) < 0.15 < float(rows["C2"]["high"])  # straddles its threshold
-    assert float(rows["C3"]["low"]) >= 1 - 10 / 12 - 1e-9 and float(rows["C3"]["high"]) <= 0.2 + 1e-9
-    assert "larger than claimed" in rows["C3"]["note"]
+    # the jackknife-t interval worked out in test_paired_ci_is_the_jackknife_t_interval_by_hand
+    assert (float(rows["C3"]["low"]), float(rows["C3"]["high"])) == (pytest.approx(0.141, abs=1e-3),
+                                                                     pytest.approx(0.223, abs=1e-3))
     assert rows["C1"]["direction"] == "APDT better" and rows["C6"]["direction"] == "APDT worse"
     assert rows["C7"]["verdict"] == "inconclusive" and "no runs of apdt and apdt-flat" in rows["C7"]["note"]
 
