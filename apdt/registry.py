@@ -209,9 +209,15 @@ for _name in (*LEARNED, "apdt-pointer", "dt-pointer", *(d + SCRATCH_SUFFIX for d
     _VARIANTS[_name + FROZEN_SUFFIX] = (_name, {"online_learning": False})
 
 
-def frontier_row(row: str, target: float) -> str:
-    """The name of `row` deployed at an initial cost-to-go of `target` x the budget (the frontier, C9)."""
-    return f"{row}-c{target:g}"
+FRONTIER_KNOBS = {"target_cost": "c", "target_return": "r"}
+"""The deployment targets a frontier sweeps (config field -> the row-name letter): APDT's cost-to-go
+C(1) as a fraction of the budget (`target_costs`), DT's return-to-go R(1) as a multiple of its rule's
+(`target_returns`)."""
+
+
+def frontier_row(row: str, target: float, knob: str = "target_cost") -> str:
+    """The name of `row` deployed at `target` of `knob` (the frontier, C9): `<row>-c0.9`, `<row>-r1.1`."""
+    return f"{row}-{FRONTIER_KNOBS[knob]}{target:g}"
 
 
 ONLINE_ONLY_FIELDS = "online_only"

@@ -27,6 +27,12 @@ class DTConfig(SequenceConfig):
     """Gradient steps on the TD3-Lag episodes after each online episode (0: no fine-tuning)."""
     finetune_episodes: int = 20
     """FIFO of the most recent TD3-Lag episodes that fine-tuning samples from."""
+    target_return: float = 0.0
+    """R(1) at deployment as a multiple of the rule's value (the datasets' `target_quantile` of per-user
+    returns times the users); returns are negative AoI sums, so below 1 asks for a lower AoI. 0 keeps
+    the rule. DT's one target (it has no cost token): the frontier's reading of what a return target
+    alone does to the energy."""
+    online_only: ClassVar[tuple[str, ...]] = ("online_learning", "target_return")
 
 
 class DT(DecisionAgent):
@@ -45,6 +51,12 @@ class DT(DecisionAgent):
         self.replay: list[Dataset] | None = None
         """The `td3-lag` row's recorded online episodes for this (density, seed), taken in place of the
         helper's own (they are the same episodes: tested); None runs the helper live."""
+
+    def initial_targets(self, scenario: Scenario) -> tuple[float, float]:
+        """R(1) by the rule, scaled by `target_return` where it is set; C(1) as the rule has it (DT
+        has no cost token: the value is carried, never embedded)."""
+        ret, cost = super().initial_targets(scenario)
+        return (ret * self.config.target_return if self.config.target_return else ret), cost
 
     def use_recordings(self, recordings: dict[str, list[Dataset]]) -> None:
         self.replay = recordings.get("td3-lag")

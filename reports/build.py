@@ -22,7 +22,8 @@ from matplotlib.backends.backend_pdf import PdfPages  # noqa: E402
 from apdt.results import ResultsDB  # noqa: E402
 from apdt.wording import count  # noqa: E402
 from reports.claims import COLUMNS, MIN_SEEDS, Claim, claims  # noqa: E402
-from reports.data import ReportError, Results, attention, load  # noqa: E402
+from reports.data import ReportError, Results, attention, dataset_episodes, load  # noqa: E402
+from reports.data_page import figure_datasets  # noqa: E402
 from reports.frontier import figure_frontier  # noqa: E402
 from reports.learning import (  # noqa: E402
     ONLINE_EFFECT_HEADER,
@@ -428,7 +429,7 @@ SENSITIVITY_WIDTHS = [28, 10, 24, 12, 9, 13, 6]
 HEURISTIC_EXPERTS = ("hover-oldest", "fly-oldest", "paced-oldest", "random")
 
 
-FIGURES = ("fig3", "learning", "energy", "frontier", "fig4", "attention")
+FIGURES = ("fig3", "learning", "energy", "data", "frontier", "fig4", "attention")
 """The figure pages also written as PNG (and published)."""
 ONLINE_EFFECT_WIDTHS = [5, 14, 6, 10, 10, 26, 18]
 
@@ -472,10 +473,14 @@ def build_report(root: Path, experiment: str, log: Callable[[str], None] = print
     pages += [("fig3", [figure_fig3(results, d3)])]
     pages += [("learning", [learning])] if learning is not None else []
     pages += [("energy", [figure_energy(results, d3, results.budget_kj())])]
+    with tempfile.TemporaryDirectory() as scratch:
+        data = dataset_episodes(db, results, d3, Path(scratch))
+    data_figure = figure_datasets(data, results) if data is not None else None
+    pages += [("data", [data_figure])] if data_figure is not None else []
     pages += [("frontier", [frontier])] if frontier is not None else []
     pages += [
               ("fig4", [figure_density(results)]),
-              ("claims", table_pages("Claims of the paper, 95 % paired bootstrap CIs over seeds",
+              ("claims", table_pages("Claims of the paper, 95 % paired jackknife-t CIs over seeds",
                                      CLAIM_HEADER, rows, CLAIM_WIDTHS, footer=_claims_footer())),
               ("per_density", table_pages(
                   "Per-density results (IQM over seeds, 95 % CI)", [c[0] for c in DENSITY_COLUMNS],

@@ -1,5 +1,5 @@
 """The paper's claims (docs/protocol.md §5.2), each read as the paper states it, with a value, a 95 %
-paired bootstrap CI over seeds, a direction and a verdict.
+paired jackknife-t CI over seeds (reports.stats.paired_ci), a direction and a verdict.
 
 "APDT" is the paper's `apdt` (scalar user head); where `apdt-pointer` ran, its reading of the same
 claim is in the note. "Best DRL" is the one of sac-lag, td3-lag, ipo with the lowest mean final AoI at
@@ -44,7 +44,7 @@ from apdt import registry
 from apdt.metrics import VIOLATION_RATE_OK
 from apdt.wording import count
 from reports.data import Results
-from reports.frontier import final_energy, points, rank_correlations
+from reports.frontier import final_energy, frontier_rows, points, rank_correlations
 from reports.learning import improving_share
 from reports.stats import paired_ci, slope
 
@@ -445,7 +445,7 @@ def claims(results: Results, fig3_density: float) -> list[Claim]:
 
 def _frontier_claim(results: Results, d: float) -> Claim:
     """C9 on the `apdt-c<target>` rows: per seed the rank correlation of target and final energy, its
-    mean over seeds with a bootstrap CI; the note gives how many targets at or above hovering's energy
+    mean over seeds with its paired CI; the note gives how many targets at or above hovering's energy
     were met, and the same correlation for apdt-pointer and for apdt-no-cost (the control)."""
     text, measured, claimed = TEXTS["C9"]
     correlations = rank_correlations(results, "apdt", d)
@@ -465,5 +465,11 @@ def _frontier_claim(results: Results, d: float) -> Claim:
             mean = Reading.of(lambda s, o=other: s[(o, d)], {(other, d): others})
             notes.append(f"{other}{' (control: no cost token)' if other == 'apdt-no-cost' else ''}: "
                          f"{_fmt(mean)}")
+    for row in frontier_rows(results, d, "target_return"):  # DT: what a return target alone does
+        pts = points(results, row, d, "target_return")
+        energy, aoi = [p[1] for p in pts], [p[2] for p in pts]
+        notes.append(f"{row} at R(1) x {', '.join(f'{p[0]:g}' for p in pts)} of its rule (no cost token): "
+                     f"final energy {min(energy):.1f}-{max(energy):.1f} kJ, "
+                     f"AoI {min(aoi):.2f}-{max(aoi):.2f}")
     return _claim("C9", text, measured, claimed, reading, one_sided(FRONTIER_BAR, True)(reading), None,
                   "; ".join(notes))

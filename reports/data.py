@@ -127,3 +127,13 @@ def attention(db: ResultsDB, results: Results, density: float, scratch: Path
             return arrays["weights"], {**meta, "run_id": run.run_id, "algorithm": run.algorithm,
                                        "seed": run.seed}
     return None
+
+
+def dataset_episodes(db: ResultsDB, results: Results, density: float, scratch: Path) -> dict | None:
+    """The training datasets' per-episode energy, AoI and behaviour (the `datasets.json` that runs
+    reading the datasets keep at the Fig. 3 density), from the first run that has it; None if none."""
+    for run in results.runs:
+        if run.density == density and "datasets.json" in db.artifact_names(results.experiment, run.run_id):
+            path = db.download(run.run_id, "datasets.json", scratch / run.run_id, results.experiment)
+            return json.loads(Path(path).read_text())
+    return None

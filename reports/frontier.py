@@ -1,6 +1,8 @@
 """The reward-cost frontier (C9, beyond the paper): one pre-trained APDT deployed at several initial
 cost-to-go targets C(1) (`target_cost`, fractions of the budget; rows `<row>-c<target>`), each target's
-final energy against its final AoI, beside the heuristics and the budget."""
+final energy against its final AoI, beside the heuristics and the budget; and DT deployed at several
+return targets R(1) (`target_return`, multiples of its rule's; rows `<row>-r<target>`), which shows what
+a return target alone does to the energy."""
 
 from __future__ import annotations
 
@@ -17,13 +19,13 @@ def final_energy(run) -> float:
     return float(energy[-final_window(len(energy)):].mean())
 
 
-def targets_of(results: Results, row: str, density: float) -> dict[float, str]:
-    """target -> frontier row name, for the targets at which `row` ran at `density`."""
+def targets_of(results: Results, row: str, density: float, knob: str = "target_cost") -> dict[float, str]:
+    """target -> frontier row name, for the targets of `knob` at which `row` ran at `density`."""
     found = {}
     for algorithm in results.algorithms():
         runs = results.select(algorithm, density)
-        target = runs[0].config.get("config", {}).get("target_cost", 0.0) if runs else 0.0
-        if target and algorithm == frontier_row(row, target):
+        target = runs[0].config.get("config", {}).get(knob, 0.0) if runs else 0.0
+        if target and algorithm == frontier_row(row, target, knob):
             found[float(target)] = algorithm
     return dict(sorted(found.items()))
 
@@ -53,23 +55,20 @@ def rank_correlations(results: Results, row: str, density: float) -> dict[int, f
     return out
 
 
-def points(results: Results, row: str, density: float) -> list[tuple[float, float, float]]:
+def points(results: Results, row: str, density: float, knob: str = "target_cost"
+           ) -> list[tuple[float, float, float]]:
     """(target, final energy kJ, final AoI), means over seeds, per target."""
     out = []
-    for target, name in targets_of(results, row, density).items():
+    for target, name in targets_of(results, row, density, knob).items():
         runs = results.select(name, density)
         out.append((target, float(np.mean([final_energy(r) for r in runs])),
                     float(np.mean([r.summary["final_aoi"] for r in runs]))))
     return out
 
 
-def frontier_rows(results: Results, density: float) -> list[str]:
-    """The rows deployed at 2 or more targets."""
-    rows = []
-    for algorithm in results.algorithms():
-        if len(targets_of(results, algorithm, density)) >= 2:
-            rows.append(algorithm)
-    return rows
+def frontier_rows(results: Results, density: float, knob: str = "target_cost") -> list[str]:
+    """The rows deployed at 2 or more targets of `knob`."""
+    return [a for a in results.algorithms() if len(targets_of(results, a, density, knob)) >= 2]
 
 
 def figure_frontier(results: Results, density: float, budget_kj: float, color_of=lambda a: None,
@@ -79,33 +78,40 @@ def figure_frontier(results: Results, density: float, budget_kj: float, color_of
     along the energy axis; its control without the token should stay in one place."""
     import matplotlib.pyplot as plt
 
-    rows = frontier_rows(results, density)
-    if not rows:
+    panels = [(knob, frontier_rows(results, density, knob)) for knob in ("target_cost", "target_return")]
+    panels = [(knob, rows) for knob, rows in panels if rows]
+    if not panels:
         return None
-    fig, ax = plt.subplots(figsize=(11, 6))
-    for row in rows:
-        pts = points(results, row, density)
-        (line,) = ax.plot([p[1] for p in pts], [p[2] for p in pts], marker="o", color=color_of(row),
-                          label=f"{row} at C(1) = {', '.join(f'{p[0]:g}' for p in pts)} x budget")
-        for target, energy, aoi in pts:
-            ax.annotate(f"{target:g}", (energy, aoi), textcoords="offset points", xytext=(4, 4), fontsize=7,
-                        color=line.get_color())
-    for name in heuristics:
-        runs = results.select(name, density)
-        if runs:
-            ax.plot(np.mean([final_energy(r) for r in runs]), np.mean([r.summary["final_aoi"] for r in runs]),
-                    marker="s", linestyle="none", color=color_of(name) or "gray", label=name)
-    ax.axvline(budget_kj, color="red", linestyle="--", linewidth=1.0, label=f"budget {budget_kj:g} kJ")
-    ax.set(xlabel="final energy per episode (kJ, last 10 % of episodes, mean over seeds)",
-           ylabel="final AoI", title=f"Reward-cost frontier at rho = {density:g}: one pre-trained model per "
-                                     "row, several cost targets")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, frameon=False, loc="best")
+    fig, axes = plt.subplots(1, len(panels), figsize=(11, 6), sharey=True, squeeze=False)
+    for ax, (knob, rows) in zip(axes[0], panels, strict=True):
+        what = "C(1)" if knob == "target_cost" else "R(1)"
+        unit = "x budget" if knob == "target_cost" else "x its rule's"
+        for row in rows:
+            pts = points(results, row, density, knob)
+            (line,) = ax.plot([p[1] for p in pts], [p[2] for p in pts], marker="o", color=color_of(row),
+                              label=f"{row} at {what} = {', '.join(f'{p[0]:g}' for p in pts)} {unit}")
+            for target, energy, aoi in pts:
+                ax.annotate(f"{target:g}", (energy, aoi), textcoords="offset points", xytext=(4, 4),
+                            fontsize=7, color=line.get_color())
+        for name in heuristics:
+            runs = results.select(name, density)
+            if runs:
+                ax.plot(np.mean([final_energy(r) for r in runs]),
+                        np.mean([r.summary["final_aoi"] for r in runs]),
+                        marker="s", linestyle="none", color=color_of(name) or "gray", label=name)
+        ax.axvline(budget_kj, color="red", linestyle="--", linewidth=1.0, label=f"budget {budget_kj:g} kJ")
+        ax.set(xlabel="final energy per episode (kJ, last 10 %, mean over seeds)",
+               title=("cost targets (APDT's token)" if knob == "target_cost"
+                      else "return targets (DT: no cost token)"))
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, frameon=False, loc="best")
+    axes[0][0].set_ylabel("final AoI")
+    fig.suptitle(f"Reward-cost frontier at rho = {density:g}: one pre-trained model per row, several targets")
     from reports.style import captioned
 
     captioned(fig, results, [
         "Read: a row whose cost token steers moves right as its target C(1) (labels, x budget) "
         "grows, and stays left of the budget (red) when asked to;",
-        "apdt-no-cost, without the token, should not move. C9: the rank correlation of target and "
-        "final energy per seed."], 0.08)
+        "apdt-no-cost, without the token, should not move; DT (right, where it ran) can aim only at a "
+        "return. C9: the rank correlation of target and final energy per seed."], 0.08)
     return fig

@@ -4,7 +4,7 @@ docs/model.md ships.
 For each candidate deployment, every learned method of the sweep runs `--episodes` online episodes
 from its pre-trained model (the sweep's cached one, trained if missing) beside its frozen control on the
 same users, at each seed; the table gives final AoI (last 10 % of episodes) of both, the paired online
-effect 1 - learning / frozen with its 95 % bootstrap CI over seeds, and the share of runs that improve
+effect 1 - learning / frozen with its 95 % paired CI over seeds, and the share of runs that improve
 (`apdt.metrics.improvement`). A candidate qualifies when the effect's CI lies above 0 for at least one
 method at 5 seeds or more (C0 holds).
 

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from apdt import pretrained, registry
-from apdt.checkpoint import IntegrityError, config_hash, intact_or_aside, recorded_sha256
+from apdt.checkpoint import IntegrityError, config_hash, intact_or_aside, read_meta, recorded_sha256
 from apdt.datasets import Dataset, recorded, recorder
 from apdt.experts import dataset_digests, dataset_path, expert_datasets, expert_sha256, intact
 from apdt.metrics import evaluation_summary, run_summary
@@ -54,6 +54,23 @@ def data_paths(sweep: Sweep, root: Path) -> dict[str, Path]:
     d, spec = sweep.data, expert_model_spec(sweep)
     return {f"u{n}": dataset_path(root, sweep.preset, spec, n, steps=d.expert_steps, noise=d.noise,
                                   mixture=mixture(sweep)) for n in d.users}
+
+
+DATASETS_ARTIFACT = "datasets.json"
+"""What the runs that read the datasets keep of them (at the Fig. 3 density): each training scenario's
+per-episode energy, AoI and behaviour from its manifest, so that the report, which reads the DB alone,
+draws the data's energy histogram against the budget."""
+
+
+def datasets_artifact(sweep: Sweep, root: Path, folder: Path) -> Path:
+    out = {}
+    for name, path in data_paths(sweep, root).items():
+        meta = read_meta(path)
+        out[name] = {"budget_kj": meta["scenario"]["energy_budget_j"] / 1e3, "policy": meta["policy"],
+                     **{k: meta.get(k, []) for k in ("episode_energy_kj", "episode_aoi", "episode_policy")}}
+    target = folder / DATASETS_ARTIFACT
+    target.write_text(json.dumps(out, sort_keys=True))
+    return target
 
 
 def collect_data(sweep: Sweep, root: Path, log: Log = print) -> dict[str, Path]:
@@ -340,6 +357,8 @@ def _finish(db: ResultsDB, run_id: str, sweep: Sweep, cell: Cell, rows: list[dic
     files = [folder / "config.json", folder / "episodes.csv", folder / "checkpoint.npz",
              folder / "checkpoint.npz.json"]
     files += algo.artifacts(folder)  # e.g. APDT's attention in its last online episode
+    if needs_datasets(cell.algorithm) and cell.density == sweep.fig3_density:
+        files.append(datasets_artifact(sweep, root, folder))
     summary.update(evaluate(sweep, cell, algo))
     check_finite(summary, f"{cell.name} summary")
     db.log_summary(run_id, summary)

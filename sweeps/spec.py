@@ -99,6 +99,9 @@ class Sweep:
     """The frontier (C9): APDT's initial cost-to-go C(1) as fractions of the budget; every row of
     `algorithms` with a `target_cost` setting (frozen controls aside) also runs once per target as
     `<row>-c<target>`, deploying the row's own pre-trained model."""
+    target_returns: tuple[float, ...] = ()
+    """The same for DT's return-to-go R(1), as multiples of its rule's value: every row with a
+    `target_return` setting (DT and its variants) also runs as `<row>-r<target>`."""
     source: str = ""
     """The file this came from."""
 
@@ -302,20 +305,21 @@ def _parse(raw: dict[str, Any], source: str) -> Sweep:
         if "pretrain_episodes" in spec["config"] and has_drl_budget(name):
             raise SweepError(f"{where}.variants.{name}.config.pretrain_episodes: set the top-level "
                              "pretrain_episodes instead (one budget for every DRL method)")
-    targets = _target_costs(raw, where)
-    frontier = [a for a in algorithms if targets and not a.endswith(registry.FROZEN_SUFFIX) and "target_cost"
+    frontiers = {knob: _targets(raw, f"{knob}s", where) for knob in registry.FRONTIER_KNOBS}
+    for knob, targets in frontiers.items():
+        rows = [a for a in algorithms if targets and not a.endswith(registry.FROZEN_SUFFIX) and knob
                 in {f.name for f in dataclasses.fields(registry.algorithm_class(a).config_cls)}]
-    if targets and not frontier:
-        raise SweepError(f"{where}.target_costs: no row of `algorithms` has a cost target (apdt and its "
-                         "variants do)")
-    for row in frontier:
-        for target in targets:
-            name = registry.frontier_row(row, target)
-            variants[name] = {"algorithm": row, "config": {"target_cost": target},
-                              **({"densities": variants[row]["densities"]}
-                                 if "densities" in variants.get(row, {}) else {})}
-            registry.register_variant(name, row, {"target_cost": target})
-            algorithms += (name,)
+        if targets and not rows:
+            raise SweepError(f"{where}.{knob}s: no row of `algorithms` has a {knob} setting "
+                             f"({'apdt' if knob == 'target_cost' else 'dt'} and its variants do)")
+        for row in rows:
+            for target in targets:
+                name = registry.frontier_row(row, target, knob)
+                variants[name] = {"algorithm": row, "config": {knob: target},
+                                  **({"densities": variants[row]["densities"]}
+                                     if "densities" in variants.get(row, {}) else {})}
+                registry.register_variant(name, row, {knob: target})
+                algorithms += (name,)
     fig3 = float(_typed(raw, "fig3_density", (int, float), where, 20.0))
     if fig3 not in densities:
         raise SweepError(f"{where}.fig3_density={fig3:g}: must be one of the densities {list(densities)}")
@@ -326,7 +330,7 @@ def _parse(raw: dict[str, Any], source: str) -> Sweep:
         checkpoint_every=_typed(raw, "checkpoint_every", int, where, 10),
         max_failures=_typed(raw, "max_failures", int, where, 2), plugins=plugins, variants=variants,
         eval_episodes=eval_episodes, pretrain_episodes=budget, tuned_at=tuned_at, source=source,
-        target_costs=targets)
+        target_costs=frontiers["target_cost"], target_returns=frontiers["target_return"])
     _check_mixture(data, f"{where}.data")
     needed = {*registry.with_helpers(algorithms), data.expert, *data.mixture, *config}
     for name in sorted(needed):  # every config builds, or the sweep does not start
@@ -409,12 +413,14 @@ def _data(raw: dict[str, Any], where: str, preset: str) -> DataSpec:
     return spec
 
 
-def _target_costs(raw: dict[str, Any], where: str) -> tuple[float, ...]:
-    targets = _typed(raw, "target_costs", list, where, [])
+def _targets(raw: dict[str, Any], key: str, where: str) -> tuple[float, ...]:
+    """A frontier's targets (`target_costs`: fractions of the budget; `target_returns`: multiples of
+    DT's rule), 2 or more distinct values in (0, 5]."""
+    targets = _typed(raw, key, list, where, [])
     if not all(isinstance(t, (int, float)) and not isinstance(t, bool) and 0 < t <= 5 for t in targets) \
             or len(set(targets)) != len(targets) or len(targets) == 1:
-        raise SweepError(f"{where}.target_costs={targets!r}: expected 2 or more distinct fractions of the "
-                         "budget in (0, 5]")
+        what = "fractions of the budget" if key == "target_costs" else "multiples of the rule's R(1)"
+        raise SweepError(f"{where}.{key}={targets!r}: expected 2 or more distinct {what} in (0, 5]")
     return tuple(float(t) for t in targets)
 
 

@@ -678,3 +678,23 @@ def test_dt_reads_the_td3_lag_rows_recording_to_the_same_numbers_as_its_live_hel
         assert run.data.metrics["finetune_wall_s"] == pytest.approx(sum(tuning))
         assert run.data.metrics["finetune_wall_s"] < run.data.metrics["run_wall_s"]
     assert histories["replayed"] == histories["live"]
+
+
+def test_the_runs_keep_the_datasets_energy_and_the_data_page_draws_it(tmp_path):
+    """`datasets.json` holds each training scenario's per-episode energy from its manifest and the budget;
+    the data page's panel titles give the share within the budget, counted here by hand."""
+    from reports.data import Results
+    from reports.data_page import figure_datasets
+
+    sweep, root, _ = prepared(tmp_path)
+    kept = json.loads(pipeline.datasets_artifact(sweep, root, tmp_path).read_text())
+    paths = pipeline.data_paths(sweep, root)
+    assert sorted(kept) == sorted(paths)
+    for name, path in paths.items():
+        meta = json.loads(Path(f"{path}.json").read_text())["meta"]
+        assert kept[name]["episode_energy_kj"] == meta["episode_energy_kj"]
+        assert kept[name]["budget_kj"] == meta["scenario"]["energy_budget_j"] / 1e3
+    data = {"u3": {"budget_kj": 10.0, "policy": "mixture", "episode_energy_kj": [9.0, 9.5, 10.0, 12.0],
+                   "episode_aoi": [1.0] * 4, "episode_policy": ["hover-oldest"] * 3 + ["fly-oldest"]}}
+    fig = figure_datasets(data, Results("e", []))
+    assert fig.axes[0].get_title() == "u3: 4 episodes, 75% within the budget"  # 9, 9.5, 10 of 4

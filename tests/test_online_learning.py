@@ -11,7 +11,7 @@ from apdt.registry import PretrainSetup
 from apdt.rollout import run_episodes
 from apdt.scenario import Scenario
 from tests.test_baselines import OFF_POLICY_TINY, SMALL, TINY, quiet
-from tests.test_sequence_models import TARGET, datasets, trained  # noqa: F401 (a fixture)
+from tests.test_sequence_models import TARGET, datasets, tiny, trained  # noqa: F401 (a fixture)
 from tests.test_sequence_models import TINY as TINY_SEQ
 
 EPISODES = 200
@@ -213,6 +213,29 @@ def test_apdts_initial_cost_to_go_is_a_setting_and_keeps_the_pre_trained_model(d
     assert registry.pretrains_as("apdt-cost-1.1") == "apdt"
     with pytest.raises(ValueError, match="target_cost_kj or target_cost, not both"):
         registry.make("apdt", {"target_cost_kj": 40.0, "target_cost": 0.9}, scenario=TARGET)
+
+
+def test_dts_initial_return_to_go_is_a_setting_and_a_sweep_expands_it(datasets, tmp_path):  # noqa: F811
+    """R(1): by the rule (the datasets' per-user quantile times the users), or `target_return` x that
+    (returns are negative: 0.8 asks for 20 % less AoI); C(1) untouched; a variant that only sets it
+    deploys `dt`'s own model. `target_returns` in a sweep adds `<row>-r<t>` for the DT rows only."""
+    from sweeps.spec import load
+
+    algo, _ = trained("dt", datasets)
+    ret, cost = algo.initial_targets(TARGET)
+    assert ret < 0
+    other = registry.make("dt", {**tiny("dt"), "target_return": 0.8}, scenario=TARGET, seed=0)
+    other.targets = dict(algo.targets)
+    assert other.initial_targets(TARGET) == (pytest.approx(0.8 * ret), cost)
+    registry.register_variant("dt-return-0.8", "dt", {"target_return": 0.8})
+    assert registry.pretrains_as("dt-return-0.8") == "dt"
+    path = tmp_path / "f.toml"
+    path.write_text('experiment = "f"\nprofile = "quick"\npreset = "contested"\n'
+                    'algorithms = ["apdt", "dt", "hover-oldest"]\ndensities = [20.0]\nseeds = [0]\n'
+                    'online_episodes = 4\ntarget_costs = [0.9, 1.1]\ntarget_returns = [0.8, 1.2]\n')
+    sweep = load(path)
+    assert sweep.algorithms == ("apdt", "dt", "hover-oldest", "apdt-c0.9", "apdt-c1.1", "dt-r0.8", "dt-r1.2")
+    assert sweep.algorithm_config("dt-r0.8")["target_return"] == 0.8
 
 
 def _frontier_results(energy_of):
