@@ -42,6 +42,7 @@ from reports.style import (  # noqa: E402
     split_rows,
     style,
 )
+from reports.summary import verdict_summary  # noqa: E402
 from reports.tables import keep_together, table_pages  # noqa: E402
 
 __all__ = ["ReportError", "build_report"]
@@ -466,8 +467,8 @@ def build_report(root: Path, experiment: str, log: Callable[[str], None] = print
     title = f"apdt-bench report: {experiment}" + (" (a pipeline check: its numbers mean nothing)" if smoke
                                                    else "")
     pages = [("summary", table_pages(title, SUMMARY_HEADER, summary, SUMMARY_WIDTHS,
-                                     intro=([SMOKE_NOTE] if smoke else []) + provenance(results, shown_uri)
-                                     + why))]
+                                     intro=([SMOKE_NOTE] if smoke else []) + verdict_summary(results, table),
+                                     footer=provenance(results, shown_uri) + why))]
     learning = figure_online_effect(results, d3, lambda a: style(a, results)["color"])
     frontier = figure_frontier(results, d3, results.budget_kj(), lambda a: style(a, results)["color"])
     pages += [("fig3", [figure_fig3(results, d3)])]

@@ -90,3 +90,28 @@ def test_the_legend_under_a_table_goes_on_with_rows_never_alone():
     # 4 rows fill the page; a tail of 1.5 rows' height does not fit after them: 2 rows go on with it
     assert _paginate([1.0] * 4, room=4.0, tail=1.5) == [[0, 1], [2, 3]]
     assert _paginate([1.0] * 2, room=4.0, tail=1.5) == [[0, 1]]
+
+
+def test_the_first_page_says_in_ten_lines_what_holds_what_does_not_and_why_not_testable():
+    from reports.claims import Claim
+    from reports.data import Results, Run
+    from reports.summary import MAX_LINES, verdict_summary
+
+    def claim(cid, verdict, note):
+        return Claim(cid, "c", "m", "x", 0.0, 0.0, 0.0, "n/a", verdict, 5, note=note)
+
+    table = [claim("C0-apdt", "does not hold", "rule: threshold; final AoI ..."),
+             claim("C1", "not testable", "rule: not learning; apdt does not learn online"),
+             claim("C2", "preliminary", "rule: threshold, then preliminary; 2 seeds: would read 'holds'"),
+             claim("C5a", "not testable", "rule: met by hovering; ..."),
+             claim("C7", "inconclusive", "rule: threshold")]
+    runs = [Run(f"r{s}", "apdt", 20.0, s, "k", "sha", {}, {}, {}, {"preset": "contested", "profile": "quick"})
+            for s in range(2)]
+    lines = verdict_summary(Results("e", runs), table)
+    assert len(lines) <= MAX_LINES
+    assert lines[0] == "What ran: 2 runs of 1 row under `contested` (profile quick), rho 20, 2 seeds."
+    assert "Holds: C2." in lines and "Does not hold: C0-apdt." in lines
+    assert any(line.startswith("Not testable: C1 (a compared method does not learn online")
+               and "C5a (the budget is met by hovering" in line for line in lines)
+    assert "Inconclusive: C7 (the CI straddles the bar)." in lines
+    assert any("`preliminary`" in line for line in lines)
