@@ -17,7 +17,25 @@ from reports.build import build_report, left_out_line
 from reports.data import ReportError, load
 
 PUBLISHED = ("claims.md", "per_density.md", "online_effect.md", "fig3.png", "learning.png", "energy.png",
-             "frontier.png", "fig4.png", "attention.png")
+             "data.png", "frontier.png", "fig4.png", "attention.png")
+RUNS_FILE = "runs.csv"
+"""Every published run, a line each: what `scripts/rerun_cell.py` re-runs one cell against."""
+RUN_COLUMNS = ("algorithm", "density", "seed", "git_sha", "config_hash", "sweep_file", "final_aoi",
+               "eval_aoi", "run_id")
+
+
+def write_runs(results, dest: Path) -> None:
+    """runs.csv: each run's cell, the code it ran from, and its final and evaluation AoI (repr: exact)."""
+    import csv
+
+    with open(dest / RUNS_FILE, "w", newline="") as handle:
+        writer = csv.writer(handle, lineterminator="\n")
+        writer.writerow(RUN_COLUMNS)
+        for run in results.runs:
+            writer.writerow([run.algorithm, f"{run.density:g}", run.seed, run.git_sha,
+                             run.config_hash, run.tags.get("sweep_file", ""),
+                             repr(float(run.summary["final_aoi"])),
+                             repr(float(run.summary.get("eval_aoi", float("nan")))), run.run_id])
 
 
 def cpu_model() -> str:
@@ -69,6 +87,7 @@ def publish(root: Path, experiment: str, dest: Path, log: Callable[[str], None] 
         (dest / name).unlink(missing_ok=True)
         if (source / name).is_file():
             shutil.copy2(source / name, dest / name)
+    write_runs(results, dest)
     tags = results.runs[0].tags
     times = stage_times(root).get(experiment, {})
     lines = [f"# Provenance of `{experiment}`", "",
@@ -87,7 +106,7 @@ def publish(root: Path, experiment: str, dest: Path, log: Callable[[str], None] 
                                                     for stage, seconds in times.items())
                                           + f"; in all {sum(times.values()) / 3600:.2f} h"
                                           if times else "not recorded"),
-             "", "Files: " + ", ".join(n for n in PUBLISHED if (dest / n).exists()) + "."]
+             "", "Files: " + ", ".join(n for n in (*PUBLISHED, RUNS_FILE) if (dest / n).exists()) + "."]
     (dest / "provenance.md").write_text("\n".join(lines) + "\n")
     log(f"published {experiment} to {dest}; its claims for the README:\n{readme_table(dest)}")
     return dest

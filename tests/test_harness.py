@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import hashlib
 import json
 import time
@@ -413,6 +414,11 @@ def test_a_report_shows_the_rows_of_its_sweep_file_and_names_the_runs_it_leaves_
     text = (dest / "provenance.md").read_text()
     assert "runs: 1 FINISHED" in text and "random (1 runs)" in text
     assert "random" not in (dest / "per_density.md").read_text()
+    with open(dest / "runs.csv", newline="") as handle:  # what scripts/rerun_cell.py compares against
+        (published,) = list(csv.DictReader(handle))
+    assert (published["algorithm"], published["density"], published["seed"]) == ("hover-oldest", "4", "0")
+    assert float(published["final_aoi"]) == results.runs[0].summary["final_aoi"]
+    assert published["git_sha"] == results.runs[0].git_sha and published["sweep_file"] == "tiny.toml"
     with pytest.raises(ReportError, match="no FINISHED runs of its sweep file's rows"):
         load_results(db, "tiny", rows=("dt",))
     assert _sweep_rows("paper") == load("paper").algorithms and _sweep_rows("tiny") is None

@@ -227,3 +227,25 @@ def test_a_finished_sweep_run_again_says_nothing_to_do_before_ray_starts(tmp_pat
     out = capsys.readouterr().out
     assert out == (f"sweep {tmp_path / 'tiny.toml'}: all 2 runs of experiment 'tiny' are FINISHED in {root}; "
                    "nothing to do\n")
+
+
+@pytest.mark.parametrize("name", ["paper", "paper-contested", "paper-scratch", "ablation",
+                                  "ablation-contested", "frontier", "quick", "quick-contested"])
+def test_rerun_cell_cuts_a_published_sweep_to_one_cell_with_the_same_settings(name, tmp_path):
+    """scripts/rerun_cell.py writes the sweep file back as TOML (tomllib reads it as the original) and
+    cuts it to one cell: same budgets, data, tuned values, variants; one algorithm, density, seed."""
+    import tomllib
+
+    from scripts.rerun_cell import one_cell_sweep, to_toml
+
+    sweeps = REPO / "sweeps"
+    raw = tomllib.loads((sweeps / f"{name}.toml").read_text())
+    assert tomllib.loads(to_toml(raw)) == raw
+    experiment = one_cell_sweep(REPO, f"{name}.toml", "hover-oldest", 20.0, 3, tmp_path / "c.toml")
+    cell = load(tmp_path / "c.toml")
+    original = load(sweeps / f"{name}.toml")
+    assert experiment == f"{original.experiment}-rerun" and cell.cells() == [("hover-oldest", 20.0, 3)]
+    assert (cell.online_episodes, cell.data, cell.checkpoint_every, cell.eval_episodes) == (
+        original.online_episodes, original.data, original.checkpoint_every, original.eval_episodes)
+    assert cell.algorithm_config("hover-oldest") == original.algorithm_config("hover-oldest")
+    assert cell.config == original.config and cell.tuned_at == original.tuned_at
