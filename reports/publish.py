@@ -56,18 +56,55 @@ def memory_gib() -> str:
         return "unknown"
 
 
+def claim_rows(dest: Path) -> list[dict[str, str]]:
+    """The rows of a published folder's claims.md, by column name."""
+    lines = (Path(dest) / "claims.md").read_text().splitlines()
+    header = next(line for line in lines if line.startswith("| id "))
+    names = [cell.strip() for cell in header.strip().strip("|").split(" | ")]
+    return [dict(zip(names, (cell.strip() for cell in line.strip().strip("|").split(" | ")), strict=True))
+            for line in lines if line.startswith("| C")]
+
+
 def readme_table(dest: Path) -> str:
     """The claims of a published folder as the README shows them (id, claim, claimed, value, CI,
     verdict), from its claims.md; a test holds the README to it."""
-    lines = (Path(dest) / "claims.md").read_text().splitlines()
-    rows = [line.strip().strip("|").split(" | ") for line in lines if line.startswith("| C")]
-    header = next(line for line in lines if line.startswith("| id "))
-    names = [cell.strip() for cell in header.strip().strip("|").split(" | ")]
     out = ["| id | claim | claimed | value | 95 % CI | verdict |", "|---|---|---|---|---|---|"]
-    for cells in rows:
-        row = dict(zip(names, (cell.strip() for cell in cells), strict=True))
+    for row in claim_rows(dest):
         out.append(f"| {row['id']} | {row['claim']} | {row['claimed']} | {row['value']} | "
                    f"[{row['low']}, {row['high']}] | {row['verdict']} |")
+    return "\n".join(out) + "\n"
+
+
+CLAIM_SOURCES = {"C0": ("paper", "paper-contested", "paper-scratch"), "C1": ("paper", "paper-scratch"),
+                 "C2": ("paper", "paper-contested"), "C3": ("paper", "paper-contested"),
+                 "C4": ("paper", "paper-scratch"), "C5a": ("frontier",), "C5b": ("frontier",),
+                 "C6": ("paper", "paper-contested"), "C7": ("ablation", "ablation-contested"),
+                 "C8": ("ablation", "ablation-contested"), "C9": ("frontier",)}
+"""Which published experiments read each claim (docs/results/<experiment>), first the one that
+decides it: the paper's setting (`binding`, the paper's methods) for C1-C4 and C6; the calibrated
+deployment where learning online pays (`paper-scratch`) as the second reading of C0, C1 and C4; C5 and
+C9 where the budget can discriminate (`frontier`: `contested` on the behaviour mixture); the ablations
+under both presets for C7 and C8."""
+
+
+def claims_overview(results_dir: Path) -> str:
+    """The README's table of every claim at paper scale: one row per claim and experiment that reads
+    it (C0: one per method), from the published claims.md files; an experiment not yet published says
+    so. A test holds the README to it."""
+    out = ["| id | from | claim | value | 95 % CI | verdict |", "|---|---|---|---|---|---|"]
+    for cid, experiments in CLAIM_SOURCES.items():
+        for experiment in experiments:
+            folder = Path(results_dir) / experiment
+            rows = [r for r in claim_rows(folder) if r["id"] == cid or r["id"].startswith(f"{cid}-")] \
+                if (folder / "claims.md").is_file() else []
+            if not rows:
+                why = "its claims.md predates this claim" if (folder / "claims.md").is_file() \
+                    else "not published yet"
+                out.append(f"| {cid} | {experiment} | {why} | | | |")
+            for row in rows:
+                out.append(f"| {row['id']} | [{experiment}](docs/results/{experiment}/claims.md) | "
+                           f"{row['claim']} | {row['value']} | [{row['low']}, {row['high']}] | "
+                           f"{row['verdict']} |")
     return "\n".join(out) + "\n"
 
 
@@ -110,3 +147,7 @@ def publish(root: Path, experiment: str, dest: Path, log: Callable[[str], None] 
     (dest / "provenance.md").write_text("\n".join(lines) + "\n")
     log(f"published {experiment} to {dest}; its claims for the README:\n{readme_table(dest)}")
     return dest
+
+
+if __name__ == "__main__":  # python -m reports.publish: the README's table of every claim, to paste
+    print(claims_overview(Path(__file__).resolve().parents[1] / "docs" / "results"), end="")
