@@ -180,11 +180,23 @@ def figure_fig3(results: Results, density: float):
 
 
 def figure_energy(results: Results, density: float, budget: float):
+    """Energy per episode against the budget, a panel per group of rows, and a panel of the Lagrange
+    multipliers per episode of the rows that have one (the DRL methods: what their constraint does)."""
     panels = _panel_rows(results, density)
-    columns, lines = min(2, len(panels)), -(-len(panels) // 2)
+    multipliers = [a for a in results.algorithms()
+                   if any(len(r.curves.get("lambda", ())) for r in results.select(a, density))]
+    total = len(panels) + bool(multipliers)
+    columns, lines = min(2, total), -(-total // 2)
     fig, axes = plt.subplots(lines, columns, figsize=(7.5 * columns, 0.8 + 5.0 * lines), squeeze=False)
-    for ax in axes.flat[len(panels):]:
+    for ax in axes.flat[total:]:
         ax.set_visible(False)
+    if multipliers:
+        ax = axes.flat[len(panels)]
+        bands = _bands(results, density, multipliers, lambda r: r.curves["lambda"])
+        _draw_bands(ax, results, bands, _grouped(bands))
+        ax.set(xlabel="online episode", ylabel="Lagrange multiplier (mean over seeds, 95 % band)",
+               title=f"The DRL rows' multipliers, rho = {density:g} ({_seeds(bands)})")
+        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=2, fontsize=8, frameon=False)
     for (title, rows), ax in zip(panels, axes.flat, strict=False):
         bands = _bands(results, density, rows, lambda r: r.curves["energy_kj"])
         _draw_bands(ax, results, bands, _grouped(bands))
@@ -193,7 +205,7 @@ def figure_energy(results: Results, density: float, budget: float):
                title=f"Energy per episode, rho = {density:g}, {title} ({_seeds(bands)})")
         ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=2, fontsize=8, frameon=False)
     caption(fig, ["Read: each method's energy per episode against the budget (red): a line above it breaks "
-                  "the budget in that episode.",
+                  "the budget in that episode; a multiplier above 0 is the constraint pushing back.",
                   "Under `binding` hovering meets the budget at the AoI floor, so meeting it costs no AoI; "
                   "bands: 95 % bootstrap over seeds."], is_smoke(results))
     fig.tight_layout(rect=(0, 0.08 / lines, 1, 1))

@@ -14,7 +14,8 @@ import numpy as np
 from apdt.results import ResultsDB
 
 CURVES = ("aoi", "energy_kj", "oldest_first_aoi", "lower_bound_aoi", "violation", "oldest_choice_fraction",
-          "repeat_choice_fraction")
+          "repeat_choice_fraction", "lambda")
+"""Per-episode metrics the report reads (`lambda`: the DRL rows' Lagrange multiplier; empty elsewhere)."""
 ORDER = ("apdt", "apdt-pointer", "dt", "dt-pointer", "sac-lag", "td3-lag", "ipo", "hover-oldest",
          "fly-oldest", "paced-oldest", "random")
 SUMMARIES = ("final_aoi", "final_violation_rate", "improved", "improvement", "improvement_low",

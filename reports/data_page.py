@@ -40,8 +40,8 @@ def figure_datasets(data: dict, results: Results):
         budget = float(part["budget_kj"])
         ax.axvline(budget, color="red", linestyle="--", linewidth=1.0, label=f"budget {budget:g} kJ")
         within = float(np.mean(spent <= budget)) if len(spent) else float("nan")
-        ax.set(title=f"{name}: {len(spent)} episodes, {within:.0%} within the budget",
-               xlabel="episode energy (kJ)")
+        ax.set_title(f"{name}: {len(spent)} episodes, {within:.0%} in budget", fontsize=10)
+        ax.set_xlabel("episode energy (kJ)")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, frameon=False, loc="best")
     axes[0][0].set_ylabel("episodes")

@@ -110,8 +110,8 @@ def figure_frontier(results: Results, density: float, budget_kj: float, color_of
     from reports.style import captioned
 
     captioned(fig, results, [
-        "Read: a row whose cost token steers moves right as its target C(1) (labels, x budget) "
-        "grows, and stays left of the budget (red) when asked to;",
-        "apdt-no-cost, without the token, should not move; DT (right, where it ran) can aim only at a "
-        "return. C9: the rank correlation of target and final energy per seed."], 0.08)
+        "Read: a row whose cost token steers moves right as its target C(1) (labels, x budget) grows, "
+        "and stays left of the budget (red) when asked to;",
+        "apdt-no-cost (no token) should not move; DT (right panel) aims only at a return. C9: the rank "
+        "correlation of target and final energy."], 0.08)
     return fig

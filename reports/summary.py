@@ -66,5 +66,6 @@ WHY = {"not learning": "a compared method does not learn online: no speed of lea
        "threshold": "the CI straddles the bar",
        "band": "the CI straddles a bound of the band",
        "budget": "the CI straddles the 10 % bar",
-       "no advantage": "no advantage to grow"}
+       "no advantage": "no advantage to grow",
+       "no CI": "no finite CI: one seed, or too few runs"}
 """Why a claim reads `not testable` or `inconclusive`, by the rule that decided it, in words."""

@@ -703,4 +703,4 @@ def test_the_runs_keep_the_datasets_energy_and_the_data_page_draws_it(tmp_path):
     data = {"u3": {"budget_kj": 10.0, "policy": "mixture", "episode_energy_kj": [9.0, 9.5, 10.0, 12.0],
                    "episode_aoi": [1.0] * 4, "episode_policy": ["hover-oldest"] * 3 + ["fly-oldest"]}}
     fig = figure_datasets(data, Results("e", []))
-    assert fig.axes[0].get_title() == "u3: 4 episodes, 75% within the budget"  # 9, 9.5, 10 of 4
+    assert fig.axes[0].get_title() == "u3: 4 episodes, 75% in budget"  # 9, 9.5, 10 of 4
