@@ -352,6 +352,10 @@ def test_a_frozen_scratch_row_leaves_its_warm_up_where_its_learning_row_does():
         rows[name] = algo
     assert rows["td3-lag-scratch"].seen == rows["td3-lag-scratch-frozen"].seen == 60
     assert rows["td3-lag-scratch-frozen"].buffer.size == 0 < rows["td3-lag-scratch"].buffer.size
+    # in its warm-up a frozen row's episodes depend on the slots seen: the harness plays them one at a time
+    fresh = registry.make("td3-lag-scratch-frozen", OFF_POLICY_TINY, scenario=SMALL, seed=0)
+    fresh.begin_online()
+    assert not fresh.episodes_independent and rows["td3-lag-scratch-frozen"].episodes_independent
 
 
 def test_a_speed_claim_can_fail_when_both_methods_learn():

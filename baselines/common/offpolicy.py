@@ -144,6 +144,12 @@ class OffPolicyLearner(OnlineLearner):
     def count_frozen(self, slots: int) -> None:
         self.seen += slots  # the warm-up ends where the learning row's does
 
+    @property
+    def episodes_independent(self) -> bool:
+        """Not while its random warm-up runs (a frozen scratch row's first episodes): when it ends
+        depends on the slots seen, so its episodes play one at a time, as its learning row's do."""
+        return super().episodes_independent and (not self.learning or self.seen >= self.config.warmup_steps)
+
     def extra_state(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         return self.buffer.state(), {"seen": self.seen, "update_debt": self.update_debt,
                                      "updates": self.updates}
