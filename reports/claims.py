@@ -46,7 +46,7 @@ from apdt.wording import count
 from reports.data import Results
 from reports.frontier import final_energy, frontier_rows, points, rank_correlations
 from reports.learning import improving_share
-from reports.stats import paired_ci, slope
+from reports.stats import extreme_ci, paired_ci, slope
 
 DRL = registry.DRL
 SCRATCH = registry.SCRATCH_SUFFIX
@@ -84,6 +84,8 @@ class Claim:
     seeds: int
     rule: str = "threshold"
     note: str = ""
+    would_read: str = ""
+    """For a `preliminary` claim (too few seeds): the verdict its rule gave."""
 
 
 @dataclass(frozen=True)
@@ -98,6 +100,11 @@ class Reading:
     @classmethod
     def of(cls, statistic: Callable, strata: dict) -> Reading:
         return cls(*paired_ci(statistic, strata))
+
+    @classmethod
+    def extreme(cls, parts: list[tuple[Callable, dict]], largest: bool) -> Reading:
+        """The largest (or smallest) of several statistics, with the interval of `stats.extreme_ci`."""
+        return cls(*extreme_ci(parts, largest))
 
 
 def one_sided(bar: float, strict: bool = False) -> Callable[[Reading], str]:
@@ -214,15 +221,16 @@ class _Reader:
             nan = float("nan")
             return Reading(nan, nan, nan, 0)
 
-        def statistic(s):
-            return min(slope(densities, [1.0 - s[(apdt, x)] / s[(o, x)] for x in densities]) for o in others)
-        return Reading.of(statistic, self.strata("final_aoi", [apdt, *others], densities))
+        def gap_slope(other: str) -> Callable:
+            return lambda s: slope(densities, [1.0 - s[(apdt, x)] / s[(other, x)] for x in densities])
+        parts = [(gap_slope(o), self.strata("final_aoi", [apdt, o], densities)) for o in others]
+        return Reading.extreme(parts, largest=False)
 
     def worst_violation(self, methods: list[str]) -> Reading:
         """The largest final violation rate over `methods` and the densities at which each of them ran."""
-        strata = {(a, x): self.results.by_seed("final_violation_rate", a, x) for a in methods
-                  for x in self.results.densities() if self.results.select(a, x)}
-        return Reading.of(lambda s: max(s.values()), strata)
+        keys = [(a, x) for a in methods for x in self.results.densities() if self.results.select(a, x)]
+        return Reading.extreme([(lambda s, k=k: s[k], {k: self.results.by_seed("final_violation_rate", *k)})
+                                for k in keys], largest=True)
 
     def never_settles(self, algorithm: str) -> bool:
         """Its median run's convergence episode falls in the run's last SETTLE_TAIL (it never settled)."""
@@ -277,15 +285,16 @@ class _Reader:
 def _claim(cid: str, text: str, measured: str, claimed: str, reading: Reading, verdict: str, no_effect,
            note: str = "", rule: str = "threshold", subject: str = "APDT") -> Claim:
     notes = [note] if note else []
-    if not (np.isfinite(reading.low) and np.isfinite(reading.high)):
-        if verdict != NOT_TESTABLE:  # a claim that cannot be tested stays so, CI or none
-            verdict, rule = "inconclusive", "no CI"
-    elif reading.seeds < MIN_SEEDS:
+    finite = bool(np.isfinite(reading.low) and np.isfinite(reading.high))
+    if not finite and verdict != NOT_TESTABLE:  # a claim that cannot be tested stays so, CI or none
+        verdict, rule = "inconclusive", "no CI"
+    would = ""
+    if finite and reading.seeds < MIN_SEEDS:
         notes.insert(0, f"{count(reading.seeds, 'seed')} (< {MIN_SEEDS}): would read '{verdict}'")
-        verdict, rule = "preliminary", f"{rule}, then preliminary"
+        would, verdict, rule = verdict, "preliminary", f"{rule}, then preliminary"
     return Claim(cid, text, measured, claimed, reading.value, reading.low, reading.high,
                  direction(reading, no_effect, subject), verdict, reading.seeds, rule,
-                 "; ".join([f"rule: {rule}", *notes]))
+                 "; ".join([f"rule: {rule}", *notes]), would)
 
 
 def _missing(cid: str, text: str, measured: str, claimed: str, what: str) -> Claim:

@@ -57,7 +57,8 @@ def _percentile_ci(statistic: Callable[[Mapping[tuple[str, float], float]], floa
 
 
 def paired_ci(statistic: Callable[[Mapping[tuple[str, float], float]], float],
-              strata: Mapping[tuple[str, float], Mapping[int, float]]) -> tuple[float, float, float, int]:
+              strata: Mapping[tuple[str, float], Mapping[int, float]], level: float = CI_LEVEL
+              ) -> tuple[float, float, float, int]:
     """(value, low, high, seeds) of `statistic` of the per-stratum means, over the seeds every stratum
     has (seed s of every method meets the same users, so the seeds pair across strata). The interval is
     the jackknife's Student-t interval: leave each seed out in turn, and take value +- t(n - 1) * se,
@@ -83,8 +84,28 @@ def paired_ci(statistic: Callable[[Mapping[tuple[str, float], float]], float],
     if not np.all(np.isfinite(left_out)):
         return value, nan, nan, n
     pseudo = n * value - (n - 1) * left_out
-    half = student_t.ppf(0.5 + CI_LEVEL / 2.0, n - 1) * pseudo.std(ddof=1) / np.sqrt(n)
+    half = student_t.ppf(0.5 + level / 2.0, n - 1) * pseudo.std(ddof=1) / np.sqrt(n)
     return value, value - float(half), value + float(half), n
+
+
+def extreme_ci(parts: list[tuple[Callable, Mapping]], largest: bool) -> tuple[float, float, float, int]:
+    """(value, low, high, seeds) of the largest (or smallest) of several paired statistics, each given
+    as (statistic, strata). A max or a min is not smooth, so the jackknife does not cover it whole;
+    instead each side of the interval keeps its level for the verdicts read from it. Where every part
+    must be past a bar (max <= bar, min > bar) the bound is the extreme of each part's own CI_LEVEL
+    bound (an intersection-union test); where one part suffices (max > bar, min < bar) it is the
+    extreme of the parts' bounds at level 1 - (1 - CI_LEVEL) / k (Bonferroni over the k parts)."""
+    k = len(parts)
+    plain = [paired_ci(f, s) for f, s in parts]
+    strict = [paired_ci(f, s, level=1.0 - (1.0 - CI_LEVEL) / k) for f, s in parts]
+    if not parts:
+        nan = float("nan")
+        return nan, nan, nan, 0
+    pick = np.max if largest else np.min
+    value = float(pick([p[0] for p in plain]))
+    low = float(pick([p[1] for p in (strict if largest else plain)]))
+    high = float(pick([p[2] for p in (plain if largest else strict)]))
+    return value, low, high, min(p[3] for p in plain)
 
 
 def mean_band(curves: np.ndarray, reps: int = BOOTSTRAP_REPS, seed: int = 0

@@ -70,6 +70,15 @@ def one_cell_sweep(code: Path, sweep_file: str, algorithm: str, density: float, 
     if algorithm not in raw["algorithms"]:
         fail(f"{algorithm}: not a row of {sweep_file}'s algorithms (frontier rows `<row>-c<t>` are re-run "
              "through their row and its targets: not supported here)")
+    if density not in raw["densities"]:
+        fail(f"rho = {density:g}: not a density of {sweep_file} ({raw['densities']})")
+    for name, variant in raw.get("variants", {}).items():  # a variant restricted to other densities
+        if "densities" in variant:
+            if name == algorithm and density not in variant["densities"]:
+                fail(f"{algorithm} runs only at rho in {variant['densities']} in {sweep_file}")
+            variant["densities"] = [density]  # it runs only here now (a row of the cell or of nothing)
+    # the cell's density is the cut sweep's only one, so it is its Fig. 3 density too: a pre-trained
+    # model does not depend on it (its key leaves the target density out), the run's numbers neither
     raw.update(experiment=f"{raw['experiment']}-rerun", algorithms=[algorithm], densities=[density],
                seeds=[seed], fig3_density=density)
     for key in ("target_costs", "target_returns"):

@@ -271,10 +271,15 @@ def online_run(sweep: Sweep, cell: Cell, root: Path, db: ResultsDB, *,
         algo.use_recordings(recordings(sweep, cell, root, log))
         keep = not progress.rows and recorded_for_others(sweep, cell)  # a whole run, from episode 0
         player = recorder(algo, scenario, cell.seed) if keep else algo
-        # a frozen control's episodes are independent: a checkpoint's worth of them play as one batch
-        side_by_side = sweep.checkpoint_every if algo.episodes_independent and not keep else 1
-        run_episodes(scenario, player, sweep.online_episodes, seed=cell.seed, on_episode=on_episode,
-                     first_episode=len(progress.rows), num_envs=side_by_side)
+        # chunk by chunk, from checkpoint to checkpoint: a chunk whose episodes are independent (asked at
+        # its start: a frozen scratch row becomes so once its warm-up is over) plays side by side, so a
+        # resumed run, which starts at a checkpoint, plays the chunks a whole run plays
+        while len(progress.rows) < sweep.online_episodes:
+            first = len(progress.rows)
+            last = min(first + sweep.checkpoint_every, sweep.online_episodes)
+            side_by_side = last - first if algo.episodes_independent and not keep else 1
+            run_episodes(scenario, player, last, seed=cell.seed, on_episode=on_episode, first_episode=first,
+                         num_envs=side_by_side)
         if keep:
             Dataset.concat(recorded(player)).save(recording_path(sweep, cell, root))
         summary = _finish(db, run_id, sweep, cell, progress.rows, pre_summary, algo, root)

@@ -221,6 +221,21 @@ def test_paired_ci_is_the_jackknife_t_interval_by_hand():
     assert np.isnan(paired_ci(lambda s: s[("a", 1.0)], {("a", 1.0): {0: 1.0}})[1])  # one seed: no spread
 
 
+def test_the_largest_of_several_keeps_each_side_of_its_interval_at_its_level():
+    """max of two strata, a = (0, 0, 0) and b = (0.1, 0.2, 0.3): value 0.2. Its high is the largest
+    95 % upper bound (every part must be below a bar for `max <= bar`): b's 0.2 + 4.3027 x 0.1 / sqrt 3
+    = 0.4484. Its low is the largest lower bound at 97.5 % (one part above a bar suffices, Bonferroni
+    over 2): a's 0 against b's 0.2 - 6.2053 x 0.0577 = -0.1583, so 0."""
+    from reports.stats import extreme_ci
+
+    parts = [(lambda s: s[("a", 1.0)], {("a", 1.0): {0: 0.0, 1: 0.0, 2: 0.0}}),
+             (lambda s: s[("b", 1.0)], {("b", 1.0): {0: 0.1, 1: 0.2, 2: 0.3}})]
+    value, low, high, seeds = extreme_ci(parts, largest=True)
+    assert (value, low, high, seeds) == (pytest.approx(0.2), 0.0, pytest.approx(0.4484, abs=1e-4), 3)
+    value, low, high, _ = extreme_ci(parts, largest=False)  # the smallest: the other way round, low
+    assert (value, low, high) == (0.0, pytest.approx(0.2 - 0.2484, abs=1e-4), 0.0)  # b's 95 % low
+
+
 def test_paired_ci_keeps_the_seeds_together():
     """Seed s of both methods meets the same users: with b = a + 1 per seed, every paired resample has
     IQM(b) - IQM(a) = 1 exactly, so the CI has no width, although each method alone varies a lot."""

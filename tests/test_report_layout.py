@@ -97,21 +97,25 @@ def test_the_first_page_says_in_ten_lines_what_holds_what_does_not_and_why_not_t
     from reports.data import Results, Run
     from reports.summary import MAX_LINES, verdict_summary
 
-    def claim(cid, verdict, note):
-        return Claim(cid, "c", "m", "x", 0.0, 0.0, 0.0, "n/a", verdict, 5, note=note)
+    def claim(cid, verdict, rule, would="", seeds=5):
+        return Claim(cid, "c", "m", "x", 0.0, 0.0, 0.0, "n/a", verdict, seeds, rule, f"rule: {rule}", would)
 
-    table = [claim("C0-apdt", "does not hold", "rule: threshold; final AoI ..."),
-             claim("C1", "not testable", "rule: not learning; apdt does not learn online"),
-             claim("C2", "preliminary", "rule: threshold, then preliminary; 2 seeds: would read 'holds'"),
-             claim("C5a", "not testable", "rule: met by hovering; ..."),
-             claim("C7", "inconclusive", "rule: threshold")]
+    table = [claim("C0-apdt", "does not hold", "threshold"),
+             claim("C1", "not testable", "not learning"),
+             claim("C2", "preliminary", "threshold, then preliminary", "holds", 2),
+             claim("C4", "preliminary", "not learning, then preliminary", "not testable", 3),
+             claim("C5a", "not testable", "met by hovering"),
+             claim("C7", "inconclusive", "threshold")]
     runs = [Run(f"r{s}", "apdt", 20.0, s, "k", "sha", {}, {}, {}, {"preset": "contested", "profile": "quick"})
             for s in range(2)]
     lines = verdict_summary(Results("e", runs), table)
     assert len(lines) <= MAX_LINES
     assert lines[0] == "What ran: 2 runs of 1 row under `contested` (profile quick), rho 20, 2 seeds."
-    assert "Holds: C2." in lines and "Does not hold: C0-apdt." in lines
+    assert "Does not hold: C0-apdt." in lines and not any(line.startswith("Holds") for line in lines)
     assert any(line.startswith("Not testable: C1 (a compared method does not learn online")
                and "C5a (the budget is met by hovering" in line for line in lines)
     assert "Inconclusive: C7 (the CI straddles the bar)." in lines
-    assert any("`preliminary`" in line for line in lines)
+    # a preliminary claim is never listed as holding: it has a line of its own, with what it would read
+    early = ("Preliminary (2 claims on fewer than 5 seeds, down to 2), what the rules would read: holds: C2; "
+             "not testable: C4 (a compared method")
+    assert any(line.startswith(early) for line in lines)

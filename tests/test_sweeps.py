@@ -241,10 +241,11 @@ def test_rerun_cell_cuts_a_published_sweep_to_one_cell_with_the_same_settings(na
     sweeps = REPO / "sweeps"
     raw = tomllib.loads((sweeps / f"{name}.toml").read_text())
     assert tomllib.loads(to_toml(raw)) == raw
-    experiment = one_cell_sweep(REPO, f"{name}.toml", "hover-oldest", 20.0, 3, tmp_path / "c.toml")
-    cell = load(tmp_path / "c.toml")
     original = load(sweeps / f"{name}.toml")
-    assert experiment == f"{original.experiment}-rerun" and cell.cells() == [("hover-oldest", 20.0, 3)]
+    density = min(original.densities)  # rho = 15 in `quick`, where its variants at rho = 20 do not run
+    experiment = one_cell_sweep(REPO, f"{name}.toml", "hover-oldest", density, 3, tmp_path / "c.toml")
+    cell = load(tmp_path / "c.toml")
+    assert experiment == f"{original.experiment}-rerun" and cell.cells() == [("hover-oldest", density, 3)]
     assert (cell.online_episodes, cell.data, cell.checkpoint_every, cell.eval_episodes) == (
         original.online_episodes, original.data, original.checkpoint_every, original.eval_episodes)
     assert cell.algorithm_config("hover-oldest") == original.algorithm_config("hover-oldest")
