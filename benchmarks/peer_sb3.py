@@ -9,10 +9,10 @@ scenarios of the sweep file (round robin, 8 episodes side by side, the users of 
 the suite's learners meet), the pre-training budget, then the online phase at rho = 20 on the users of
 `env:target` (learning on, one episode at a time) and 10 deterministic evaluation episodes on
 `env:eval`. Under `binding` the budget cannot bind (docs/model.md), so unconstrained SAC and TD3 are a
-fair peer of the Lagrangian ones. Sizes as the suite's defaults and tuned values where SB3 has the
-setting (two hidden layers of `hidden` units, gamma, tau, batch, buffer, warm-up, updates per transition,
-TD3's noises and delay); what cannot match is listed in docs/baselines.md (one learning rate in SB3,
-the suite's separate critic and actor rates). With `--results` it reads the `td3-lag` and `sac-lag`
+fair peer of the Lagrangian ones. Sizes as the suite's defaults and tuned values (two hidden layers of
+`hidden` units, gamma, tau, batch, buffer, warm-up, updates per transition, TD3's noises and delay, SAC's
+initial temperature, the actor's, critics' and temperature's learning rates); what differs is listed in
+docs/baselines.md. With `--results` it reads the `td3-lag` and `sac-lag`
 runs of that DB at rho = 20 and prints them beside, paired by seed (the same users). Same seed, same
 numbers on one machine (SB3's own seeding: `seed=derive_seed(seed, "sb3:<method>")`).
 """
@@ -90,7 +90,11 @@ def update_pace(per_transition: float, envs: int) -> tuple[int, int]:
     """(train every this many VecEnv steps, gradient steps each time) for `per_transition` updates per
     transition with `envs` envs side by side: 0.25 x 8 envs = 2 steps every step; 0.25 x 1 = 1 every 4."""
     per_step = per_transition * envs
-    return (1, max(1, round(per_step))) if per_step >= 1 else (max(1, round(1 / per_step)), 1)
+    pace = (1, round(per_step)) if per_step >= 1 else (round(1 / per_step), 1)
+    if min(pace) < 1 or abs(pace[1] / pace[0] - per_step) > 1e-9:
+        raise SystemExit(f"peer_sb3: updates_per_transition {per_transition} x {envs} envs is not a whole "
+                         "number of steps per update (or updates per step), which SB3's schedule needs")
+    return pace
 
 
 def td3_noise(config: dict):
@@ -99,8 +103,25 @@ def td3_noise(config: dict):
     return NormalActionNoise(np.zeros(3), config["exploration_noise"] * np.ones(3))
 
 
+def with_rates(cls, config: dict):
+    """SB3's class with the suite's learning rates per network (SB3 sets one rate for every optimizer
+    from one schedule before each update; this sets the actor's, the critics' and SAC's temperature's
+    to the suite's `actor_lr`, `critic_lr`, `alpha_lr`): its update math untouched."""
+    class Rated(cls):
+        def _update_learning_rate(self, optimizers) -> None:
+            rates = {id(self.actor.optimizer): config["actor_lr"],
+                     id(self.critic.optimizer): config["critic_lr"]}
+            if getattr(self, "ent_coef_optimizer", None) is not None:
+                rates[id(self.ent_coef_optimizer)] = config["alpha_lr"]
+            for optimizer in optimizers if isinstance(optimizers, list) else [optimizers]:
+                for group in optimizer.param_groups:
+                    group["lr"] = rates[id(optimizer)]
+    Rated.__name__ = cls.__name__
+    return Rated
+
+
 def make_model(kind: str, env, config: dict, seed: int):
-    """SB3's TD3 or SAC with the suite learner's sizes (what SB3 lets one set)."""
+    """SB3's TD3 or SAC with the suite learner's sizes and rates (docs/baselines.md: what is equal)."""
     from stable_baselines3 import SAC, TD3
 
     every, steps = update_pace(config["updates_per_transition"], env.num_envs)
@@ -110,10 +131,11 @@ def make_model(kind: str, env, config: dict, seed: int):
                   policy_kwargs={"net_arch": [config["hidden"]] * 2},
                   seed=derive_seed(seed, f"sb3:{kind}"), device="cpu", verbose=0)
     if kind == "td3":
-        return TD3("MlpPolicy", env, action_noise=td3_noise(config), policy_delay=config["policy_delay"],
-                   target_policy_noise=config["policy_noise"], target_noise_clip=config["noise_clip"],
-                   **common)
-    return SAC("MlpPolicy", env, **common)
+        return with_rates(TD3, config)("MlpPolicy", env, action_noise=td3_noise(config),
+                                       policy_delay=config["policy_delay"],
+                                       target_policy_noise=config["policy_noise"],
+                                       target_noise_clip=config["noise_clip"], **common)
+    return with_rates(SAC, config)("MlpPolicy", env, ent_coef=f"auto_{config['alpha_init']}", **common)
 
 
 def one_env_buffer(model, env) -> None:
