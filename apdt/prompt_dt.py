@@ -51,7 +51,7 @@ class APDTConfig(SequenceConfig):
     `target_quantile` of episode energy, never above the budget)."""
     target_cost: float = 0.0
     """C(1) as a fraction of the target's energy budget (0: not set; at most one of the two is set)."""
-    online_only: ClassVar[tuple[str, ...]] = ("online_learning", "target_cost_kj", "target_cost")
+    online_only: ClassVar[tuple[str, ...]] = (*SequenceConfig.online_only, "target_cost_kj", "target_cost")
 
 
 @dataclass

@@ -172,6 +172,19 @@ def git_sha() -> str:
         return "unknown"
 
 
+def git_dirty() -> str:
+    """'1' when tracked files differ from that commit (the run's code is not the sha's alone), '0' when
+    not, 'unknown' outside a git checkout: the tag `git_dirty`, which provenance reports."""
+    import subprocess
+
+    try:
+        out = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
+                             text=True, timeout=10, cwd=Path(__file__).resolve().parent)
+        return "unknown" if out.returncode else ("1" if out.stdout.strip() else "0")
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
 def package_versions() -> dict[str, str]:
     from importlib.metadata import PackageNotFoundError, version
 

@@ -32,7 +32,7 @@ class DTConfig(SequenceConfig):
     returns times the users); returns are negative AoI sums, so below 1 asks for a lower AoI. 0 keeps
     the rule. DT's one target (it has no cost token): the frontier's reading of what a return target
     alone does to the energy."""
-    online_only: ClassVar[tuple[str, ...]] = ("online_learning", "target_return")
+    online_only: ClassVar[tuple[str, ...]] = (*SequenceConfig.online_only, "target_return")
 
 
 class DT(DecisionAgent):

@@ -108,6 +108,17 @@ def claims_overview(results_dir: Path) -> str:
     return "\n".join(out) + "\n"
 
 
+def dirty_line(results) -> str:
+    """Whether any run came from a tree with uncommitted changes (its `git_dirty` tag)."""
+    flags = [r.tags.get("git_dirty") for r in results.runs]
+    dirty = sum(flag == "1" for flag in flags)
+    if dirty:
+        return f"{dirty} of {len(flags)} runs were made from a tree with uncommitted changes"
+    if any(flag is None or flag == "unknown" for flag in flags):
+        return "not recorded for every run (runs made before the tag existed)"
+    return "none"
+
+
 def publish(root: Path, experiment: str, dest: Path, log: Callable[[str], None] = print,
             rows: Sequence[str] | None = None) -> Path:
     """Build the report (of `rows`, as `build_report`), then copy its publishable files and write
@@ -132,7 +143,8 @@ def publish(root: Path, experiment: str, dest: Path, log: Callable[[str], None] 
              f"{tags.get('preset')}, sweep file {tags.get('sweep_file')}, protocol {PROTOCOL}), "
              f"{len(results.algorithms())} rows x {len(results.densities())} densities x "
              f"{len({r.seed for r in results.runs})} seeds",
-             f"- code: git {', '.join(sorted({r.git_sha for r in results.runs}))}",
+             f"- code: git {', '.join(sorted({r.git_sha for r in results.runs}))}; uncommitted changes: "
+             + dirty_line(results),
              *(f"- {line}" for line in left_out_line(results)),
              f"- machine: {platform.node() or 'unknown'}, {platform.system()} {platform.machine()}, CPU "
              f"{cpu_model()}, {os.cpu_count()} cores, {memory_gib()}",

@@ -401,10 +401,12 @@ def test_publish_copies_the_tables_and_figures_with_provenance_and_refuses_anoth
     add_stage_time(root, "tiny", "online", 1800.0)  # a resumed call adds to it
     dest = publish(root, "tiny", tmp_path / "published", log=quiet)
     assert {p.name for p in dest.iterdir()} == {"claims.md", "per_density.md", "fig3.png", "energy.png",
-                                               "fig4.png", "provenance.md"}
+                                               "fig4.png", "provenance.md", "runs.csv"}
     text = (dest / "provenance.md").read_text()
     assert "runs: 2 FINISHED" in text and f"protocol {PROTOCOL}" in text and "online 1.00 h" in text
     assert "CPU " in text and "git " in text
+    flags = {r.data.tags["git_dirty"] for r in db.runs("tiny")}  # the test's own checkout, clean or not
+    assert flags <= {"0", "1"} and ("uncommitted changes: none" in text) == (flags == {"0"})
     table = readme_table(dest).splitlines()
     assert table[0] == "| id | claim | claimed | value | 95 % CI | verdict |" and len(table) == 2 + 10
     assert table[2].startswith("| C1 | APDT converges 4.5x faster than conventional DRL | ")
