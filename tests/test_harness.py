@@ -152,7 +152,8 @@ def test_the_profiles_sweep_files_parse():
     quick = load("quick")
     flat = {c for c in quick.cells() if c[0] == "apdt-flat"}
     assert flat == {("apdt-flat", 20.0, 0), ("apdt-flat", 20.0, 1)}
-    assert len({c for c in quick.cells() if c[0] == "apdt-pointer"}) == 6  # every density and seed
+    pointer = {c for c in quick.cells() if c[0] == "apdt-pointer"}
+    assert pointer == {("apdt-pointer", 20.0, 0), ("apdt-pointer", 20.0, 1)}  # rho = 20 only: the time
     ablation, sensitivity = load("ablation"), load("sensitivity")
     assert len(ablation.seeds) == len(sensitivity.seeds) == 5 and ablation.densities == (20.0,)
     assert sensitivity.data.expert == "hover-oldest"
