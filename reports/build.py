@@ -21,7 +21,7 @@ from matplotlib.backends.backend_pdf import PdfPages  # noqa: E402
 
 from apdt.results import ResultsDB  # noqa: E402
 from apdt.wording import count  # noqa: E402
-from reports.claims import COLUMNS, MIN_SEEDS, Claim, claims  # noqa: E402
+from reports.claims import COLUMNS, Claim, claims  # noqa: E402
 from reports.data import ReportError, Results, attention, dataset_episodes, load  # noqa: E402
 from reports.data_page import figure_datasets  # noqa: E402
 from reports.frontier import figure_frontier  # noqa: E402
@@ -471,16 +471,12 @@ def build_report(root: Path, experiment: str, log: Callable[[str], None] = print
     (out / "per_density.md").write_text(_markdown(DENSITY_HEADER, per_density))
     summary = [[c.id, c.claim, _fmt(c.value), _fmt(c.low), _fmt(c.high), c.direction, c.verdict,
                 str(c.seeds)] for c in table]
-    preliminary = any(c.verdict == "preliminary" for c in table)
-    why = ([f"'preliminary': fewer than {MIN_SEEDS} seeds; the value and CI are shown, the note of the "
-            "claims page says what the verdict would read. The paper-scale profile runs 5 seeds."]
-           if preliminary else [])
     smoke = is_smoke(results)
     title = f"apdt-bench report: {experiment}" + (" (a pipeline check: its numbers mean nothing)" if smoke
                                                    else "")
     pages = [("summary", table_pages(title, SUMMARY_HEADER, summary, SUMMARY_WIDTHS,
                                      intro=([SMOKE_NOTE] if smoke else []) + verdict_summary(results, table),
-                                     footer=provenance(results, shown_uri) + why))]
+                                     footer=provenance(results, shown_uri)))]
     learning = figure_online_effect(results, d3, lambda a: style(a, results)["color"])
     frontier = figure_frontier(results, d3, results.budget_kj(), lambda a: style(a, results)["color"])
     pages += [("fig3", [figure_fig3(results, d3)])]
