@@ -58,12 +58,13 @@ class SACLag(OffPolicyLearner):
             next_act, next_logp = self.actor.sample(batch["next_obs"], self.torch_rng)
         critic_loss = self.critic_step(batch, next_act, -alpha * next_logp)
 
-        pi, logp = self.actor.sample(obs, self.torch_rng)
-        q_r = torch.min(*self.q_reward(obs, pi))
-        q_c = self.cost_value(self.q_cost, obs, pi)
-        actor_loss = (alpha * logp).mean() + self.lagrangian_actor_loss(q_r, q_c)
-        self.actor_opt.zero_grad()
-        actor_loss.backward()
+        with self.critics_held():
+            pi, logp = self.actor.sample(obs, self.torch_rng)
+            q_r = torch.min(*self.q_reward(obs, pi))
+            q_c = self.cost_value(self.q_cost, obs, pi)
+            actor_loss = (alpha * logp).mean() + self.lagrangian_actor_loss(q_r, q_c)
+            self.actor_opt.zero_grad()
+            actor_loss.backward()
         self.actor_opt.step()
 
         alpha_loss = -(self.log_alpha * (logp.detach() + self.target_entropy)).mean()

@@ -63,12 +63,13 @@ class TD3Lag(OffPolicyLearner):
         critic_loss = self.critic_step(batch, next_act)
         losses = {"loss": critic_loss.item(), "loss_actor": self.losses.get("loss_actor", 0.0)}
         if self.updates % c.policy_delay == 0:
-            pi = self.actor(obs)
-            q_r = self.q_reward(obs, pi)[0]
-            q_c = self.cost_value(self.q_cost, obs, pi)
-            actor_loss = self.lagrangian_actor_loss(q_r, q_c)
-            self.actor_opt.zero_grad()
-            actor_loss.backward()
+            with self.critics_held():
+                pi = self.actor(obs)
+                q_r = self.q_reward(obs, pi)[0]
+                q_c = self.cost_value(self.q_cost, obs, pi)
+                actor_loss = self.lagrangian_actor_loss(q_r, q_c)
+                self.actor_opt.zero_grad()
+                actor_loss.backward()
             self.actor_opt.step()
             losses["loss_actor"] = actor_loss.item()
             for target, source in ((self.actor_target, self.actor), (self.q_reward_target, self.q_reward),

@@ -196,3 +196,32 @@ def test_a_checkpoint_without_replay_deploys_the_same_policy_and_refuses_to_lear
     deployed.learning = True
     with pytest.raises(RuntimeError, match="replay buffer is empty"):
         run_episodes(SMALL, deployed, 1, seed=5)
+
+
+@pytest.mark.parametrize("name", ["td3-lag", "sac-lag"])
+def test_holding_the_critics_out_of_the_actors_backward_changes_no_number(name, monkeypatch):
+    """`critics_held` skips the critics' weight gradients in the actor's step; the same updates on the
+    same batches without it (a no-op context) give every parameter bit for bit."""
+    import contextlib
+
+    from baselines.common.offpolicy import OffPolicyLearner
+
+    def trained(hold: bool):
+        if not hold:
+            monkeypatch.setattr(OffPolicyLearner, "critics_held", lambda self: contextlib.nullcontext())
+        algo = registry.make(name, OFF_POLICY_TINY, scenario=SMALL, seed=3)
+        rng = np.random.default_rng(0)
+        for _ in range(6):
+            batch = {"obs": rng.standard_normal((16, algo.obs_dim)).astype(np.float32),
+                     "action": rng.uniform(-1, 1, (16, 3)).astype(np.float32),
+                     "reward": rng.standard_normal(16).astype(np.float32),
+                     "cost": rng.standard_normal(16).astype(np.float32),
+                     "next_obs": rng.standard_normal((16, algo.obs_dim)).astype(np.float32),
+                     "done": np.zeros(16, np.float32)}
+            algo.learn({k: torch.from_numpy(v) for k, v in batch.items()})
+        monkeypatch.undo()
+        return {f"{part}.{k}": v.detach().clone() for part, module in algo.module_parts().items()
+                if isinstance(module, torch.nn.Module) for k, v in module.state_dict().items()}
+
+    held, plain = trained(True), trained(False)
+    assert held.keys() == plain.keys() and all(torch.equal(held[k], plain[k]) for k in held)

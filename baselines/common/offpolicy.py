@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import copy
 from dataclasses import dataclass
 from typing import Any, ClassVar
@@ -70,6 +71,21 @@ class OffPolicyLearner(OnlineLearner):
     def critic_parts(self) -> dict[str, torch.nn.Module | torch.optim.Optimizer]:
         return {"q_reward": self.q_reward, "q_cost": self.q_cost, "q_reward_target": self.q_reward_target,
                 "q_cost_target": self.q_cost_target, "critic_opt": self.critic_opt}
+
+    @contextlib.contextmanager
+    def critics_held(self):
+        """The critics' weights out of autograd while the actor's loss goes back through them: the actor
+        gets the same gradients (the critics' input gradients are the same products), and the weight
+        gradients of the critics, which `critic_step` discards anyway (it zeroes them first), are never
+        computed. A saving with the same numbers (tested bit for bit)."""
+        weights = [p for m in (self.q_reward, self.q_cost) for p in m.parameters()]
+        for p in weights:
+            p.requires_grad_(False)
+        try:
+            yield
+        finally:
+            for p in weights:
+                p.requires_grad_(True)
 
     @staticmethod
     def cost_value(q_cost: torch.nn.Module, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
