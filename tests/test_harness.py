@@ -145,13 +145,13 @@ def test_the_profiles_sweep_files_parse():
                   "random"}
     for name in ("smoke", "quick", "paper", "paper-contested"):
         assert set(load(name).algorithms) >= paper_rows
-    for name in ("smoke", "quick", "ablation"):  # the pointer extension: not in the paper profile
+    for name in ("smoke", "ablation"):  # the pointer extension: not in the paper profile
         assert {"apdt-pointer", "dt-pointer"} <= set(load(name).algorithms)
+    assert "apdt-pointer" in load("quick").algorithms
     for name in ("paper", "paper-contested"):
         assert not {"apdt-pointer", "dt-pointer"} & set(load(name).algorithms)
     quick = load("quick")
-    flat = {c for c in quick.cells() if c[0] == "apdt-flat"}
-    assert flat == {("apdt-flat", 20.0, 0), ("apdt-flat", 20.0, 1)}
+    assert not {"apdt-flat", "apdt-no-prompt", "dt-pointer"} & set(quick.algorithms)  # in `ablation`
     pointer = {c for c in quick.cells() if c[0] == "apdt-pointer"}
     assert pointer == {("apdt-pointer", 20.0, 0), ("apdt-pointer", 20.0, 1)}  # rho = 20 only: the time
     ablation, sensitivity = load("ablation"), load("sensitivity")
