@@ -369,3 +369,63 @@ def test_a_speed_claim_can_fail_when_both_methods_learn():
     c1 = {c.id: c for c in claims(_synthetic(final, settle), 20.0)}["C1"]
     assert c1.value == pytest.approx(5 / 31) and c1.verdict == "does not hold"
     assert c1.note.startswith("rule: threshold")
+
+
+def _played(policy: str, stream: int, seeds=range(5), episodes: int = 20) -> list:
+    """Runs of a stationary policy on real episodes of SMALL (20 slots, 8.5 kJ budget): seed s meets the
+    users of seed s whatever the row; `stream` seeds the policy's own noise (random's draws)."""
+    from reports.data import Run
+
+    runs = []
+    for seed in seeds:
+        rows = run_episodes(SMALL, registry.make(policy, scenario=SMALL, seed=100 * stream + seed), episodes,
+                            seed=seed)
+        curves = {k: np.array([r[k] for r in rows])
+                  for k in ("aoi", "energy_kj", "oldest_first_aoi", "violation")}
+        summary = run_summary(curves["aoi"], curves["violation"], curves["oldest_first_aoi"])
+        runs.append(Run(f"{policy}{stream}-{seed}", policy, 20.0, seed, "h", "sha", summary, curves,
+                        {"energy_budget_kj": SMALL.energy_budget_j / 1e3}, {}))
+    return runs
+
+
+def test_the_rules_on_rows_that_cannot_learn_and_on_rows_built_to_fail():
+    """Every row here plays a stationary policy on real episodes, 5 seeds; the claims read them as the
+    learned methods and their frozen controls. A control against its own twin (random against random,
+    other noise; hovering against hovering) must not read `holds`; a row built to fail (random against
+    a hovering control; `random`, over SMALL's budget in every episode, as DT or as a DRL row) must read
+    `does not hold` or trip the budget; no stationary row reads as improving, so C1 and C4 stay `not
+    testable`."""
+    import dataclasses
+
+    from reports.claims import claims
+    from reports.data import Results
+    from reports.learning import false_positives
+
+    rows = {"td3-lag": ("random", 1), "td3-lag-frozen": ("random", 2),  # twins: no effect to find
+            "sac-lag": ("random", 1), "sac-lag-frozen": ("hover-oldest", 1),  # built to fail C0
+            "ipo": ("hover-oldest", 1), "ipo-frozen": ("random", 2),  # beats its control, learns nothing
+            "apdt": ("hover-oldest", 1), "apdt-frozen": ("hover-oldest", 2),  # the same policy exactly
+            "dt": ("random", 1), "dt-frozen": ("random", 2),  # over the budget in every episode
+            "hover-oldest": ("hover-oldest", 1), "random": ("random", 3)}
+    played = {key: _played(*key) for key in set(rows.values())}
+
+    def results(**changed) -> Results:
+        chosen = {**rows, **changed}
+        return Results("controls", [dataclasses.replace(run, algorithm=name, run_id=f"{name}-{run.seed}")
+                                    for name, key in chosen.items() for run in played[key]])
+
+    table = {c.id: c for c in claims(results(), 20.0)}
+    runs = results().runs
+    assert false_positives(results()) == [] and all(r.summary["improved"] == 0.0 for r in runs)
+    assert table["C0-td3-lag"].verdict == "inconclusive"  # random against random: the CI straddles 0
+    assert table["C0-apdt"].verdict == "does not hold"    # identical runs: no effect, no spread
+    assert table["C0-sac-lag"].verdict == "does not hold" and table["C0-sac-lag"].high < 0
+    assert table["C0-ipo"].verdict == "holds"             # hovering beats random ...
+    assert table["C1"].verdict == table["C4"].verdict == "not testable"  # ... yet nothing learns online
+    assert table["C0-dt"].verdict == "inconclusive"
+    assert table["C5b"].verdict == "holds" and table["C5b"].low > 0.10  # DT (random) over the budget
+    assert table["C5a"].verdict == "does not hold"  # two DRL rows (random) break it too
+    hovering = {c.id: c for c in claims(results(dt=("hover-oldest", 1), **{"td3-lag": ("hover-oldest", 1),
+                                                 "sac-lag": ("hover-oldest", 1)}), 20.0)}
+    assert hovering["C5b"].verdict == "does not hold"  # DT within the budget: the claim fails
+    assert hovering["C5a"].verdict == "not testable"  # met, but by hovering: nothing to credit
