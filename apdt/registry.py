@@ -23,7 +23,7 @@ import typing
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 
@@ -209,15 +209,35 @@ for _name in (*LEARNED, "apdt-pointer", "dt-pointer", *(d + SCRATCH_SUFFIX for d
     _VARIANTS[_name + FROZEN_SUFFIX] = (_name, {"online_learning": False})
 
 
-FRONTIER_KNOBS = {"target_cost": "c", "target_return": "r"}
-"""The deployment targets a frontier sweeps (config field -> the row-name letter): APDT's cost-to-go
-C(1) as a fraction of the budget (`target_costs`), DT's return-to-go R(1) as a multiple of its rule's
-(`target_returns`)."""
+class FrontierKnob(NamedTuple):
+    """A deployment target a frontier sweeps, described once for the sweep files, the rows and the report."""
+
+    letter: str
+    """Of the row name: `<row>-<letter><target>`."""
+    target: str
+    """The token it sets at slot 1."""
+    unit: str
+    """What a target value is a multiple of, as the frontier figure labels it."""
+    meaning: str
+    """What the sweep file's values are, in words."""
+    rows: str
+    """The algorithm whose config has the field (its variants have it too)."""
+    panel: str
+    """The frontier figure's panel title."""
+
+
+FRONTIER_KNOBS = {
+    "target_cost": FrontierKnob("c", "C(1)", "x budget", "fractions of the budget", "apdt",
+                                "cost targets (APDT's token)"),
+    "target_return": FrontierKnob("r", "R(1)", "x its rule's", "multiples of the rule's R(1)", "dt",
+                                  "return targets (DT: no cost token)")}
+"""The deployment targets a frontier sweeps, by config field: APDT's cost-to-go C(1) as a fraction of the
+budget (a sweep's `target_costs`), DT's return-to-go R(1) as a multiple of its rule's (`target_returns`)."""
 
 
 def frontier_row(row: str, target: float, knob: str = "target_cost") -> str:
     """The name of `row` deployed at `target` of `knob` (the frontier, C9): `<row>-c0.9`, `<row>-r1.1`."""
-    return f"{row}-{FRONTIER_KNOBS[knob]}{target:g}"
+    return f"{row}-{FRONTIER_KNOBS[knob].letter}{target:g}"
 
 
 ONLINE_ONLY_FIELDS = "online_only"

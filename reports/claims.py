@@ -69,6 +69,17 @@ LEARNED = (*registry.LEARNED, POINTER, "dt-pointer", *(d + SCRATCH for d in DRL)
 FROZEN = registry.FROZEN_SUFFIX
 NOT_TESTABLE = "not testable"
 
+RULE_WORDS = {"not learning": "a compared method does not learn online: no speed of learning to compare",
+              "met by hovering": "the budget is met by hovering, so meeting it shows no constraint mechanism",
+              "no runs": "the rows it compares did not run here",
+              "threshold": "the CI straddles the bar",
+              "band": "the CI straddles a bound of the band",
+              "budget": "the CI straddles the 10 % bar",
+              "no advantage": "no advantage to grow",
+              "no CI": "no finite CI: one seed, or too few runs"}
+"""Why a claim reads `not testable` or `inconclusive`, by the rule (above) that decided it, in words: the
+report's first lines (`reports.summary`) say it so."""
+
 
 @dataclass(frozen=True)
 class Claim:

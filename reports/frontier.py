@@ -10,7 +10,7 @@ import numpy as np
 from scipy.stats import spearmanr
 
 from apdt.metrics import final_window
-from apdt.registry import frontier_row
+from apdt.registry import FRONTIER_KNOBS, frontier_row
 from reports.data import Results
 
 
@@ -78,18 +78,18 @@ def figure_frontier(results: Results, density: float, budget_kj: float, color_of
     along the energy axis; its control without the token should stay in one place."""
     import matplotlib.pyplot as plt
 
-    panels = [(knob, frontier_rows(results, density, knob)) for knob in ("target_cost", "target_return")]
+    panels = [(knob, frontier_rows(results, density, knob)) for knob in FRONTIER_KNOBS]
     panels = [(knob, rows) for knob, rows in panels if rows]
     if not panels:
         return None
     fig, axes = plt.subplots(1, len(panels), figsize=(11, 6), sharey=True, squeeze=False)
     for ax, (knob, rows) in zip(axes[0], panels, strict=True):
-        what = "C(1)" if knob == "target_cost" else "R(1)"
-        unit = "x budget" if knob == "target_cost" else "x its rule's"
+        spec = FRONTIER_KNOBS[knob]
         for row in rows:
             pts = points(results, row, density, knob)
             (line,) = ax.plot([p[1] for p in pts], [p[2] for p in pts], marker="o", color=color_of(row),
-                              label=f"{row} at {what} = {', '.join(f'{p[0]:g}' for p in pts)} {unit}")
+                              label=f"{row} at {spec.target} = {', '.join(f'{p[0]:g}' for p in pts)} "
+                                    f"{spec.unit}")
             for target, energy, aoi in pts:
                 ax.annotate(f"{target:g}", (energy, aoi), textcoords="offset points", xytext=(4, 4),
                             fontsize=7, color=line.get_color())
@@ -100,9 +100,7 @@ def figure_frontier(results: Results, density: float, budget_kj: float, color_of
                         np.mean([r.summary["final_aoi"] for r in runs]),
                         marker="s", linestyle="none", color=color_of(name) or "gray", label=name)
         ax.axvline(budget_kj, color="red", linestyle="--", linewidth=1.0, label=f"budget {budget_kj:g} kJ")
-        ax.set(xlabel="final energy per episode (kJ, last 10 %, mean over seeds)",
-               title=("cost targets (APDT's token)" if knob == "target_cost"
-                      else "return targets (DT: no cost token)"))
+        ax.set(xlabel="final energy per episode (kJ, last 10 %, mean over seeds)", title=spec.panel)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, frameon=False, loc="best")
     axes[0][0].set_ylabel("final AoI")

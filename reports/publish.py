@@ -6,6 +6,7 @@ are published only for the protocol they were made with.
 
 from __future__ import annotations
 
+import csv
 import os
 import platform
 import shutil
@@ -26,8 +27,6 @@ RUN_COLUMNS = ("algorithm", "density", "seed", "git_sha", "config_hash", "sweep_
 
 def write_runs(results, dest: Path) -> None:
     """runs.csv: each run's cell, the code it ran from, and its final and evaluation AoI (repr: exact)."""
-    import csv
-
     with open(dest / RUNS_FILE, "w", newline="") as handle:
         writer = csv.writer(handle, lineterminator="\n")
         writer.writerow(RUN_COLUMNS)

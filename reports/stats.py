@@ -68,24 +68,36 @@ def paired_ci(statistic: Callable[[Mapping[tuple[str, float], float]], float],
     spread understates the population's by sqrt(4 / 5) and whose t tail it lacks); this one keeps its
     level under normal noise. The mean, not the IQM: trimming would compare different seeds. NaN with
     no common seed; a NaN interval with one (one seed says nothing about the spread)."""
+    value, se, n = _jackknife(statistic, strata)
+    half = _t_quantile(level, n) * se
+    return value, value - half, value + half, n
+
+
+def _jackknife(statistic: Callable[[Mapping[tuple[str, float], float]], float],
+               strata: Mapping[tuple[str, float], Mapping[int, float]]) -> tuple[float, float, int]:
+    """(value, jackknife standard error, common seeds) of `statistic` of the per-stratum means; the
+    error is NaN with fewer than 2 seeds or a non-finite value (the value NaN with no common seed)."""
     common = sorted(set.intersection(*(set(v) for v in strata.values()))) if strata else []
     common = [s for s in common if all(np.isfinite(v[s]) for v in strata.values())]  # a seed with a gap
     nan = float("nan")
     if not common:
-        return nan, nan, nan, 0
-    keys = sorted(strata)
-    table = {k: np.array([strata[k][s] for s in common], float) for k in keys}
+        return nan, nan, 0
+    table = {k: np.array([strata[k][s] for s in common], float) for k in sorted(strata)}
     n = len(common)
     value = float(statistic({k: float(v.mean()) for k, v in table.items()}))
     if not np.isfinite(value) or n < 2:
-        return value, nan, nan, n
+        return value, nan, n
     left_out = np.array([statistic({k: float(np.delete(v, i).mean()) for k, v in table.items()})
                          for i in range(n)], float)
     if not np.all(np.isfinite(left_out)):
-        return value, nan, nan, n
+        return value, nan, n
     pseudo = n * value - (n - 1) * left_out
-    half = student_t.ppf(0.5 + level / 2.0, n - 1) * pseudo.std(ddof=1) / np.sqrt(n)
-    return value, value - float(half), value + float(half), n
+    return value, float(pseudo.std(ddof=1) / np.sqrt(n)), n
+
+
+def _t_quantile(level: float, n: int) -> float:
+    """The two-sided `level` quantile of Student's t with n - 1 degrees of freedom (NaN below 2 seeds)."""
+    return float(student_t.ppf(0.5 + level / 2.0, n - 1)) if n >= 2 else float("nan")
 
 
 def extreme_ci(parts: list[tuple[Callable, Mapping]], largest: bool) -> tuple[float, float, float, int]:
@@ -95,17 +107,17 @@ def extreme_ci(parts: list[tuple[Callable, Mapping]], largest: bool) -> tuple[fl
     must be past a bar (max <= bar, min > bar) the bound is the extreme of each part's own CI_LEVEL
     bound (an intersection-union test); where one part suffices (max > bar, min < bar) it is the
     extreme of the parts' bounds at level 1 - (1 - CI_LEVEL) / k (Bonferroni over the k parts)."""
-    k = len(parts)
-    plain = [paired_ci(f, s) for f, s in parts]
-    strict = [paired_ci(f, s, level=1.0 - (1.0 - CI_LEVEL) / k) for f, s in parts]
     if not parts:
         nan = float("nan")
         return nan, nan, nan, 0
+    estimates = [_jackknife(f, s) for f, s in parts]  # (value, se, seeds), each part read once
+    plain = [_t_quantile(CI_LEVEL, n) * se for _, se, n in estimates]
+    strict = [_t_quantile(1.0 - (1.0 - CI_LEVEL) / len(parts), n) * se for _, se, n in estimates]
+    values = np.array([v for v, _, _ in estimates])
     pick = np.max if largest else np.min
-    value = float(pick([p[0] for p in plain]))
-    low = float(pick([p[1] for p in (strict if largest else plain)]))
-    high = float(pick([p[2] for p in (plain if largest else strict)]))
-    return value, low, high, min(p[3] for p in plain)
+    low = values - np.array(strict if largest else plain)
+    high = values + np.array(plain if largest else strict)
+    return float(pick(values)), float(pick(low)), float(pick(high)), min(n for _, _, n in estimates)
 
 
 def mean_band(curves: np.ndarray, reps: int = BOOTSTRAP_REPS, seed: int = 0

@@ -6,6 +6,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 from apdt.wording import count
+from reports.claims import RULE_WORDS
 from reports.data import Results
 
 ORDER = ("holds", "does not hold", "not testable", "inconclusive")
@@ -28,7 +29,8 @@ def _grouped(claims: Sequence, verdict_of) -> list[str]:
             why: dict[str, list[str]] = {}
             for claim in chosen:
                 why.setdefault(rule_of(claim), []).append(claim.id)
-            ids = "; ".join(f"{', '.join(v)} ({WHY.get(rule, 'rule: ' + rule)})" for rule, v in why.items())
+            ids = "; ".join(f"{', '.join(v)} ({RULE_WORDS.get(rule, 'rule: ' + rule)})"
+                            for rule, v in why.items())
         else:
             ids = ", ".join(c.id for c in chosen)
         parts.append(f"{verdict}: {ids}")
@@ -56,14 +58,3 @@ def verdict_summary(results: Results, table: Sequence) -> list[str]:
                      + ". A first look, not the paper-scale verdict.")
     lines.append("Each claim's value, CI and note: the claims page; the rules: docs/protocol.md §5.2.")
     return lines[:MAX_LINES]
-
-
-WHY = {"not learning": "a compared method does not learn online: no speed of learning to compare",
-       "met by hovering": "the budget is met by hovering, so meeting it shows no constraint mechanism",
-       "no runs": "the rows it compares did not run here",
-       "threshold": "the CI straddles the bar",
-       "band": "the CI straddles a bound of the band",
-       "budget": "the CI straddles the 10 % bar",
-       "no advantage": "no advantage to grow",
-       "no CI": "no finite CI: one seed, or too few runs"}
-"""Why a claim reads `not testable` or `inconclusive`, by the rule that decided it, in words."""

@@ -25,6 +25,8 @@ import sys
 import tomllib
 from pathlib import Path
 
+from apdt.registry import FRONTIER_KNOBS
+
 REPO = Path(__file__).resolve().parents[1]
 TOLERANCE = 1e-9
 
@@ -68,8 +70,8 @@ def one_cell_sweep(code: Path, sweep_file: str, algorithm: str, density: float, 
         fail(f"{source}: the published sweep file is not in that commit")
     raw = tomllib.loads(source.read_text())
     if algorithm not in raw["algorithms"]:
-        fail(f"{algorithm}: not a row of {sweep_file}'s algorithms (frontier rows `<row>-c<t>` are re-run "
-             "through their row and its targets: not supported here)")
+        fail(f"{algorithm}: not a row of {sweep_file}'s algorithms (frontier rows `<row>-c<t>`, "
+             "`<row>-r<t>` come from their row and its targets: not supported here)")
     if density not in raw["densities"]:
         fail(f"rho = {density:g}: not a density of {sweep_file} ({raw['densities']})")
     for name, variant in raw.get("variants", {}).items():  # a variant restricted to other densities
@@ -81,8 +83,8 @@ def one_cell_sweep(code: Path, sweep_file: str, algorithm: str, density: float, 
     # model does not depend on it (its key leaves the target density out), the run's numbers neither
     raw.update(experiment=f"{raw['experiment']}-rerun", algorithms=[algorithm], densities=[density],
                seeds=[seed], fig3_density=density)
-    for key in ("target_costs", "target_returns"):
-        raw.pop(key, None)
+    for knob in FRONTIER_KNOBS:  # the cell is one row: no frontier rows beside it
+        raw.pop(f"{knob}s", None)
     if raw.get("tuned"):
         raw["tuned"] = str((source.parent / raw["tuned"]).resolve())
     target.write_text(to_toml(raw))

@@ -305,13 +305,13 @@ def _parse(raw: dict[str, Any], source: str) -> Sweep:
         if "pretrain_episodes" in spec["config"] and has_drl_budget(name):
             raise SweepError(f"{where}.variants.{name}.config.pretrain_episodes: set the top-level "
                              "pretrain_episodes instead (one budget for every DRL method)")
-    frontiers = {knob: _targets(raw, f"{knob}s", where) for knob in registry.FRONTIER_KNOBS}
+    frontiers = {knob: _targets(raw, knob, where) for knob in registry.FRONTIER_KNOBS}
     for knob, targets in frontiers.items():
         rows = [a for a in algorithms if targets and not a.endswith(registry.FROZEN_SUFFIX) and knob
                 in {f.name for f in dataclasses.fields(registry.algorithm_class(a).config_cls)}]
         if targets and not rows:
             raise SweepError(f"{where}.{knob}s: no row of `algorithms` has a {knob} setting "
-                             f"({'apdt' if knob == 'target_cost' else 'dt'} and its variants do)")
+                             f"({registry.FRONTIER_KNOBS[knob].rows} and its variants do)")
         for row in rows:
             for target in targets:
                 name = registry.frontier_row(row, target, knob)
@@ -413,14 +413,15 @@ def _data(raw: dict[str, Any], where: str, preset: str) -> DataSpec:
     return spec
 
 
-def _targets(raw: dict[str, Any], key: str, where: str) -> tuple[float, ...]:
-    """A frontier's targets (`target_costs`: fractions of the budget; `target_returns`: multiples of
-    DT's rule), 2 or more distinct values in (0, 5]."""
+def _targets(raw: dict[str, Any], knob: str, where: str) -> tuple[float, ...]:
+    """A frontier's targets of `knob` (the sweep file's `<knob>s`: `registry.FRONTIER_KNOBS`), 2 or more
+    distinct values in (0, 5]."""
+    key = f"{knob}s"
     targets = _typed(raw, key, list, where, [])
     if not all(isinstance(t, (int, float)) and not isinstance(t, bool) and 0 < t <= 5 for t in targets) \
             or len(set(targets)) != len(targets) or len(targets) == 1:
-        what = "fractions of the budget" if key == "target_costs" else "multiples of the rule's R(1)"
-        raise SweepError(f"{where}.{key}={targets!r}: expected 2 or more distinct {what} in (0, 5]")
+        raise SweepError(f"{where}.{key}={targets!r}: expected 2 or more distinct "
+                         f"{registry.FRONTIER_KNOBS[knob].meaning} in (0, 5]")
     return tuple(float(t) for t in targets)
 
 

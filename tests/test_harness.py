@@ -523,11 +523,11 @@ def test_claims_end_to_end_on_a_real_db(tmp_path):
     the report built, claims.csv against values and verdicts worked out by hand (FINAL, SETTLE):
     C1 (24 + 1) / (4 + 1) = 5, every resample the same, but no frozen control ran: not testable. C2
     1 - 9 / 10.5 = 0.1429 with per-seed ratios 0.2, 0.1, 0.13: the CI straddles 0.15. C3 1 - 9 / 11 =
-    0.1818, every paired resample within [1 - 10/12, 1 - 8/10] = [0.167, 0.2], wholly above 0.16: does not
-    hold, larger than claimed. C4 10 / 5 = 2: not testable either. C5a violation 0: holds; C5b: does not
-    hold. C6 the relative gaps shrink from rho 15 to 20 (DT: 0.2 -> 0.1818): the slope (0.1818 - 0.2) / 5
-    = -0.00364, does not hold. With 3 seeds every verdict reads preliminary and the note says what it
-    would read."""
+    0.1818 with the jackknife-t CI [0.141, 0.223] (test_paired_ci_is_the_jackknife_t_interval_by_hand),
+    which straddles the band's 0.16: inconclusive. C4 10 / 5 = 2: not testable either. C5a violation 0:
+    holds; C5b: does not hold. C6 the relative gaps shrink from rho 15 to 20 (DT: 0.2 -> 0.1818): the
+    slope (0.1818 - 0.2) / 5 = -0.00364, does not hold. With 3 seeds every verdict reads preliminary and
+    the note says what it would read."""
     import csv
 
     from reports.claims import COLUMNS
