@@ -416,7 +416,7 @@ def _version() -> str:
 def build_parser() -> argparse.ArgumentParser:
     from apdt import registry
     from apdt.scenario import PRESETS
-    from sweeps.spec import PROFILES
+    from sweeps.spec import PROFILES, SWEEPS_DIR, profile_sweeps
 
     parser = OneLineParser(prog="apdt", description="apdt-bench: re-run the APDT paper's experiments.")
     parser.add_argument("--version", action="version", version=f"apdt-bench {_version()}")
@@ -479,10 +479,11 @@ def build_parser() -> argparse.ArgumentParser:
     col.set_defaults(run=_collect)
 
     swp = verb("sweep", help="run a sweep definition through Ray Tune into the results DB",
-                description="Run a sweep file (a name in sweeps/: smoke, quick, quick-contested, paper, "
-                            "paper-contested, ablation, sensitivity; sweeps/NAME; or a path; with or "
-                            "without .toml): expert data, pre-training, the online grid. Runs already "
-                            "FINISHED in the DB are not redone; with all of them FINISHED, nothing runs.")
+                description="Run a sweep file (a name in sweeps/: "
+                            f"{', '.join(sorted(p.stem for p in SWEEPS_DIR.glob('*.toml')))}; sweeps/NAME; "
+                            "or a path; with or without .toml): expert data, pre-training, the online grid. "
+                            "Runs already FINISHED in the DB are not redone; with all of them FINISHED, "
+                            "nothing runs.")
     swp.add_argument("sweep_file", metavar="SWEEP",
                      help="sweep file: a name in sweeps/, sweeps/NAME or a path, with or without .toml")
     swp.add_argument("--resume", action="store_true",
@@ -493,8 +494,9 @@ def build_parser() -> argparse.ArgumentParser:
                 description="Every sweep of a profile, then its report (resumes what an earlier "
                             "call left unfinished).")
     rep.add_argument("--profile", default="quick", choices=list(PROFILES),
-                     help="budget profile (default: quick, <= 20 min on 2 cores); ablation and sensitivity "
-                          "are the paper-budget ablation and oracle-data sweeps at rho = 20")
+                     help="budget profile (default: quick, about half an hour on 2 cores; paper and "
+                          "ablation take hours): its sweep files, in order: "
+                          + "; ".join(f"{name}: {', '.join(profile_sweeps(name))}" for name in PROFILES))
     rep.set_defaults(run=_reproduce)
 
     rpt = verb("report", help="build the PDF report from the results DB alone",
