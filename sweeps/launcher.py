@@ -409,24 +409,25 @@ def _run_grid(sweep: Sweep, raw: dict[str, Any], root: Path, stage: str, grid: l
     path = storage / name
     fingerprint = storage / f"{name}.sweep.json"  # what the stored Tune experiment was started with
     same = fingerprint.exists() and json.loads(fingerprint.read_text()) == json.loads(json.dumps(raw))
-    restored = resume and same and tune.Tuner.can_restore(str(path))
-    if restored:
-        tuner = tune.Tuner.restore(str(path), trainable, resume_errored=True)
-    else:  # a fresh grid (a changed sweep file too); FINISHED runs of unchanged cells are skipped
-        storage.mkdir(parents=True, exist_ok=True)
-        fingerprint.write_text(json.dumps(raw, sort_keys=True))
-        common = {"sweep": raw, "source": sweep.source, "results": str(root),
-                  "tracking_uri": tracking_uri(root)}
-        tuner = tune.Tuner(
-            trainable,
-            param_space={**common, "cell": tune.grid_search(grid)},
-            tune_config=tune.TuneConfig(reuse_actors=True),
-            run_config=tune.RunConfig(
-                name=name, storage_path=str(storage), verbose=0,
-                callbacks=[_progress_callback(stage, grid, key, verbose)],
-                failure_config=tune.FailureConfig(max_failures=sweep.max_failures),
-                checkpoint_config=tune.CheckpointConfig(num_to_keep=1)))
+    # inside banners: restoring reads the trials' files and warns of each one an interrupt left unwritten
     with banners(Path(root), verbose):
+        restored = resume and same and tune.Tuner.can_restore(str(path))
+        if restored:
+            tuner = tune.Tuner.restore(str(path), trainable, resume_errored=True)
+        else:  # a fresh grid (a changed sweep file too); FINISHED runs of unchanged cells are skipped
+            storage.mkdir(parents=True, exist_ok=True)
+            fingerprint.write_text(json.dumps(raw, sort_keys=True))
+            common = {"sweep": raw, "source": sweep.source, "results": str(root),
+                      "tracking_uri": tracking_uri(root)}
+            tuner = tune.Tuner(
+                trainable,
+                param_space={**common, "cell": tune.grid_search(grid)},
+                tune_config=tune.TuneConfig(reuse_actors=True),
+                run_config=tune.RunConfig(
+                    name=name, storage_path=str(storage), verbose=0,
+                    callbacks=[_progress_callback(stage, grid, key, verbose)],
+                    failure_config=tune.FailureConfig(max_failures=sweep.max_failures),
+                    checkpoint_config=tune.CheckpointConfig(num_to_keep=1)))
         results = tuner.fit()  # the progress callback writes through `_emit`, where `log` did
     errors = [str(r.config.get("cell")) + f": {type(r.error).__name__}: {_last_line(r.error)}"
               for r in results if r.error is not None]

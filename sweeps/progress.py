@@ -2,9 +2,12 @@
 stage and for the job, one line per finished trial.
 
 A trial's duration is estimated from the finished trials of its own kind (the expert data, one method's
-pre-training, one method's online runs, a run already in the DB), else of its stage, else of any kind;
-a stage's remaining time is its remaining work over the cores (never less than its longest remaining
-trial), and stages run one after another, so the job's is the sum of its stages'.
+pre-training, one method's online runs), else of its family (any pre-training, any online run), else of
+its own stage; a stage none of whose trials has finished has no estimate yet (`?`: a pre-training says
+nothing about an online run). What is already there when the job is planned (a FINISHED run, a cached
+model) counts as done from the start. A stage's remaining time is its remaining work over the cores
+(never less than its longest remaining trial), and stages run one after another, so the job's is the sum
+of its stages'.
 """
 
 from __future__ import annotations
@@ -30,13 +33,15 @@ def duration(seconds: float | None) -> str:
 
 @dataclass
 class Stage:
-    """The planned trials of one stage: trial kind per grid index; what started when; what finished."""
+    """The planned trials of one stage: trial kind per grid index; what started when; what finished;
+    how long its finished trials took (skips aside)."""
 
     label: str
     kinds: list[str]
     started: dict[int, float] = field(default_factory=dict)
     finished: set[int] = field(default_factory=set)
     start: float | None = None
+    durations: list[float] = field(default_factory=list)
 
 
 class JobProgress:
@@ -49,8 +54,9 @@ class JobProgress:
 
     def plan(self, stage: str, kinds: list[str], label: str | None = None) -> None:
         """Add a stage's trials (in its grid's order) to the job, under the key `stage`; `label` names
-        it in the lines (default: the key)."""
-        self.stages[stage] = Stage(label or stage, list(kinds))
+        it in the lines (default: the key). Its skips are done already."""
+        self.stages[stage] = Stage(label or stage, list(kinds),
+                                   finished={i for i, kind in enumerate(kinds) if kind == SKIP})
 
     def trial_started(self, stage: str, index: int) -> None:
         s = self.stages[stage]
@@ -64,11 +70,14 @@ class JobProgress:
         now = self.clock()
         s.start = now if s.start is None else s.start
         s.finished.add(index)
-        self.durations[s.kinds[index]].append(now - s.started.get(index, now))
+        took = now - s.started.get(index, now)
+        self.durations[s.kinds[index]].append(took)
+        if s.kinds[index] != SKIP:
+            s.durations.append(took)
 
-    def estimate(self, kind: str) -> float | None:
+    def estimate(self, kind: str, stage: str | None = None) -> float | None:
         """Mean duration of finished trials of this kind, else of the same family ("online dt" ->
-        "online"), else of everything but skips; None before any trial finished."""
+        "online"), else of `stage`'s finished trials but skips; None when none of these has finished."""
         if self.durations.get(kind):
             return _mean(self.durations[kind])
         family = [d for k, ds in self.durations.items() if k.split()[0] == kind.split()[0] for d in ds]
@@ -76,7 +85,7 @@ class JobProgress:
             return _mean(family)
         if kind == SKIP:
             return 1.0
-        rest = [d for k, ds in self.durations.items() if k != SKIP for d in ds]
+        rest = self.stages[stage].durations if stage in self.stages else []
         return _mean(rest) if rest else None
 
     def left_s(self, stage: str) -> float | None:
@@ -85,7 +94,7 @@ class JobProgress:
         for index, kind in enumerate(s.kinds):
             if index in s.finished:
                 continue
-            guess = self.estimate(kind)
+            guess = self.estimate(kind, stage)
             if guess is None:
                 return None
             left = max(guess - (now - s.started[index]), 0.0) if index in s.started else guess

@@ -22,17 +22,18 @@ def test_the_eta_comes_from_trials_of_the_same_kind_over_the_cores():
     clock.now = 10.0
     job.trial_finished("x:prepare", 1)  # a pre-training took 10 s
     job.trial_started("x:prepare", 2)
-    # prepare: the data trial is guessed from the family "data" (none), then from everything: 10 s, of
+    # prepare: the data trial is guessed from the family "data" (none), then from its stage: 10 s, of
     # which 10 s have passed -> 0; ipo from the family "pretrain": 10 s -> max(10 / 2, 10) = 10 s.
-    # online: apdt, apdt, dt guessed 10 s each (no online trial yet), the skip 1 s: 31 / 2 = 15.5 s.
-    assert job.line("x:prepare") == "[prepare 1/3, 0m10s, ETA 0m10s | job 1/7, 0m10s, ETA 0m26s]"
+    # online: no online trial has finished, so no guess (a pre-training's 10 s says nothing about it);
+    # the skip, there already, counts as done: job 2/7
+    assert job.line("x:prepare") == "[prepare 1/3, 0m10s, ETA 0m10s | job 2/7, 0m10s, ETA ?]"
     clock.now = 40.0
     job.trial_finished("x:prepare", 0)  # the data took 40 s
     job.trial_finished("x:prepare", 2)  # ipo took 30 s
     job.trial_started("x:online", 0)
     job.trial_started("x:online", 3)
     clock.now = 41.0
-    job.trial_finished("x:online", 3)  # the skip took 1 s
+    job.trial_finished("x:online", 3)  # the skip, done from the start: not counted twice, no duration
     job.trial_started("x:online", 1)
     clock.now = 46.0
     job.trial_finished("x:online", 0)  # apdt took 6 s
@@ -53,3 +54,25 @@ def test_no_estimate_before_any_trial_finished():
 
 def test_durations_read_as_minutes_or_hours():
     assert [duration(None), duration(7.4), duration(125), duration(3725)] == ["?", "0m07s", "2m05s", "1h02m"]
+
+
+def test_a_resumed_job_counts_what_is_there_and_guesses_a_stage_only_from_its_own_kind():
+    clock = Clock()
+    job = JobProgress(cpus=2, clock=clock)
+    job.plan("x:prepare", [SKIP, SKIP, SKIP], label="prepare")  # everything cached by an earlier call
+    job.plan("x:pretrain", [SKIP, "pretrain apdt", "pretrain dt"], label="pretrain")
+    job.plan("x:online", ["online apdt"] * 4, label="online")
+    assert job.line("x:prepare") == "[prepare 3/3, 0m00s, ETA 0m00s | job 4/10, 0m00s, ETA ?]"
+    job.trial_started("x:pretrain", 1)
+    job.trial_started("x:pretrain", 2)
+    clock.now = 600.0
+    job.trial_finished("x:pretrain", 1)  # 10 min
+    # pretrain: dt from the family, 600 s, all of it passed -> 0; online: nothing to go on -> ?
+    assert job.line("x:pretrain") == "[pretrain 2/3, 10m00s, ETA 0m00s | job 5/10, 10m00s, ETA ?]"
+    clock.now = 700.0
+    job.trial_finished("x:pretrain", 2)
+    job.trial_started("x:online", 0)
+    job.trial_started("x:online", 1)
+    clock.now = 720.0
+    job.trial_finished("x:online", 0)  # 20 s: the other three 20 s each, one of them running for 20 s
+    assert job.line("x:online") == "[online 1/4, 0m20s, ETA 0m20s | job 7/10, 12m00s, ETA 0m20s]"
