@@ -68,25 +68,37 @@ def test_a_second_writer_is_refused_in_one_line_and_no_run_doubles(tmp_path):
     assert set(finished_steps(ResultsDB.at(root), "tiny")) == {"slow-rho4-s0", "hover-oldest-rho4-s0"}
 
 
+def kill_9_sweep_file(folder: Path) -> Path:
+    """One learning td3-lag row beside a heuristic, long enough to be killed halfway."""
+    path = tiny_sweep(folder, algorithms=("hover-oldest", "td3-lag"), episodes=40, extra=TD3,
+                      top="pretrain_episodes = 8")
+    path.write_text(path.read_text().replace("checkpoint_every = 2", "checkpoint_every = 5"))
+    return path
+
+
+def td3_history(results: ResultsDB) -> list[tuple[int, float]]:
+    (run,) = [r for r in results.runs("tiny") if r.info.run_name == "td3-lag-rho4-s0"]
+    return results.history(run.info.run_id, "aoi")
+
+
+@pytest.fixture(scope="module")
+def uninterrupted_td3_history(tmp_path_factory) -> list[tuple[int, float]]:
+    """The kill-9 sweep run through once: what both kill-9 cases must end with (run once for both)."""
+    folder = tmp_path_factory.mktemp("uninterrupted")
+    done = subprocess.run(command(folder / "results", "sweep", str(kill_9_sweep_file(folder))),
+                          env=environment(), capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    return td3_history(ResultsDB.at(folder / "results"))
+
+
 @pytest.mark.parametrize("checkpoint_lost", [False, True])
-def test_kill_9_mid_sweep_then_resume_matches_an_uninterrupted_sweep(tmp_path, checkpoint_lost):
+def test_kill_9_mid_sweep_then_resume_matches_an_uninterrupted_sweep(tmp_path, checkpoint_lost,
+                                                                    uninterrupted_td3_history):
     """SIGKILL of the whole process group while a learning td3-lag run is halfway: the same command again
     marks the stale run, finishes every cell once with each step logged once, and td3-lag's history is
     the uninterrupted sweep's. Also when the kill left Tune's state naming a checkpoint that is gone (it
     struck while Ray replaced one): the stage then runs again as a fresh grid."""
-    def sweep_file(folder: Path) -> Path:
-        path = tiny_sweep(folder, algorithms=("hover-oldest", "td3-lag"), episodes=40, extra=TD3,
-                          top="pretrain_episodes = 8")
-        path.write_text(path.read_text().replace("checkpoint_every = 2", "checkpoint_every = 5"))
-        return path
-
-    reference_root = tmp_path / "reference"
-    done = subprocess.run(command(reference_root, "sweep", str(sweep_file(tmp_path / "a"))),
-                          env=environment(), capture_output=True, text=True, timeout=300)
-    assert done.returncode == 0, done.stderr[-2000:]
-    reference = ResultsDB.at(reference_root)
-
-    root, path = tmp_path / "results", sweep_file(tmp_path / "b")
+    root, path = tmp_path / "results", kill_9_sweep_file(tmp_path / "b")
     first = subprocess.Popen(command(root, "sweep", str(path)), env=environment(),
                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     wait_for(lambda: finished_count(root / "mlflow.db") >= 1 and running_steps(root / "mlflow.db") >= 10)
@@ -108,12 +120,7 @@ def test_kill_9_mid_sweep_then_resume_matches_an_uninterrupted_sweep(tmp_path, c
     steps = finished_steps(db, "tiny")  # fails on a cell FINISHED twice
     assert steps == {"hover-oldest-rho4-s0": list(range(40)), "td3-lag-rho4-s0": list(range(40))}
     assert db.runs("tiny", "RUNNING") == []
-
-    def history(results: ResultsDB) -> list[tuple[int, float]]:
-        (run,) = [r for r in results.runs("tiny") if r.info.run_name == "td3-lag-rho4-s0"]
-        return results.history(run.info.run_id, "aoi")
-
-    assert history(db) == history(reference)
+    assert td3_history(db) == uninterrupted_td3_history
 
 
 def test_corrupted_cached_models_are_said_moved_aside_and_rebuilt(tmp_path):
