@@ -19,6 +19,7 @@ import torch
 from torch import nn
 
 from apdt.datasets import PROMPT_LEN, Dataset
+from apdt.env.actions import snap_user_component
 from apdt.features import cost_to_go_units, flat_dim, normalised_users, return_to_go_units
 from apdt.model import USER_HEADS, DecisionModel, ModelOutput, slot_tokens
 from apdt.registry import Algorithm, Observation, PretrainSetup, Transition
@@ -273,10 +274,13 @@ class DecisionAgent(Algorithm):
             return self.model(c.to_torch(), prompt_tokens=self.prompt_tokens)
 
     def take(self, output: ModelOutput) -> np.ndarray:
-        """The last slot's action from the model's output; it enters the context."""
+        """The last slot's action from the model's output, its user component at the centre of the row
+        it selects (the same user: the env acts on the row), which is how the datasets and the prompts
+        hold a3; so it enters the context, and what the agent records of its episode."""
         argmax = self.config.pointer_act == "argmax"
         mask = torch.from_numpy(self.context.mask)
         action = output.to_act(mask, argmax)[:, -1].numpy().astype(np.float64)
+        action[:, 2] = snap_user_component(action[:, 2], self.context.mask[:, -1].sum(axis=1))
         self.context.actions[:, -1] = action
         return action
 

@@ -19,14 +19,16 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-PROTOCOL = "5"
+PROTOCOL = "6"
 """The protocol a run follows, as its `protocol` tag (docs/protocol.md): 3 = the paper's heads and claims as
 written, one TD3-Lag for the expert, the row and DT's helper, one pre-training budget for the DRL methods;
 4 = 3 with runs that say whether they learn (`improved`, `improvement`; `convergence_episode` read on
 improving runs only) beside frozen controls (§5.3); 5 = 4 with the episodes that do not depend on each
 other (frozen controls, heuristics, every evaluation) played side by side in batches, which draws the
-exploring and random policies' noise in another order. `apdt report --publish` publishes only runs of the
-current protocol."""
+exploring and random policies' noise in another order; 6 = 5 with DT's and APDT's own actions held in their
+context (and in APDT's online prompts) with the user component at the chosen row's centre, as the datasets
+hold it (the same users chosen; before, the context held the head's raw a3, which pre-training never saw).
+`apdt report --publish` publishes only runs of the current protocol."""
 
 
 def stage_times(root: Path) -> dict[str, dict[str, float]]:

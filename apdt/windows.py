@@ -67,9 +67,10 @@ class Window:
                    padding=np.ones((num, width), bool))
 
     def shift(self) -> None:
-        """Every field one slot to the left, in place; the last slot is then the caller's to fill."""
-        for key, value in self.arrays().items():
-            setattr(self, key, np.roll(value, -1, axis=1))
+        """Every field one slot to the left, in place (numpy copies overlapping slices as if through a
+        buffer); the last slot keeps its old values and is the caller's to fill, every field of it."""
+        for value in self.arrays().values():
+            value[:, :-1] = value[:, 1:]
 
 
 def windows(data: Dataset, episodes: np.ndarray, ends: np.ndarray, context: int, scenario: Scenario

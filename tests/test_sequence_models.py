@@ -223,8 +223,9 @@ def test_the_paper_rows_have_the_scalar_head_and_the_pointer_is_a_variant():
 @pytest.mark.parametrize("name, variant", [("apdt-pointer", {}), ("dt-pointer", {})])
 def test_user_component_is_a_row_choice_at_a_bin_centre(name, variant, datasets):
     """The pointer head (this suite's extension): a3 is trained as the weighted mean of the rows' bin
-    centres and acted on at the top row's centre; absent rows get no weight. The paper's scalar head
-    regresses a3 and has no row weights."""
+    centres and acted on at the top row's centre; absent rows get no weight. Acting on the expectation
+    instead chooses the row the weighted mean falls in, at its centre. The paper's scalar head regresses
+    a3 and has no row weights."""
     algo, _ = trained(name, datasets, **variant)
     obs = BatchedUavAoi(TARGET, 4, seed=5).reset()
     state = algo.rng.bit_generator.state  # the same prompt for both ways of acting
@@ -239,7 +240,10 @@ def test_user_component_is_a_row_choice_at_a_bin_centre(name, variant, datasets)
     expectation, _ = trained(name, datasets, **variant, pointer_act="expectation")  # what the MSE trains
     expectation.rng.bit_generator.state = state
     expectation.begin_episode(obs)
-    np.testing.assert_allclose(expectation.act(obs)[:, 2], (rows * centres).sum(1), rtol=1e-5, atol=1e-6)
+    mean = (rows * centres).sum(1)
+    row_of_mean = np.minimum(np.floor((mean + 1) / 2 * count[:, 0]), count[:, 0] - 1)
+    np.testing.assert_allclose(expectation.act(obs)[:, 2], 2 * (row_of_mean + 0.5) / count[:, 0] - 1,
+                               rtol=1e-6, atol=1e-7)
     for scalar in ("dt", "apdt"):
         conventional, _ = trained(scalar, datasets)
         conventional.begin_episode(obs)
@@ -435,3 +439,33 @@ def test_dt_resumed_mid_online_phase_continues_exactly(datasets, tmp_path):
     resumed.load(tmp_path / "dt.npz")
     assert len(resumed.helper_episodes) == 2
     assert run_episodes(TARGET, resumed, 3, seed=0, first_episode=2) == reference[2:]
+
+
+def test_the_context_at_each_slot_holds_the_episodes_last_slots_as_recorded(datasets):
+    """What DT reads when it acts at slot t: the recorded episode's states, masks and actions at slots
+    t-K+1 .. t (the slot being decided with a zero action), padding before slot 0, as `windows` cuts
+    them from the recording; checked at every slot of an episode, past the point where the context
+    first fills and shifts."""
+    algo, _ = trained("dt", datasets)
+    seen = []
+    predict = algo.predict
+
+    def watching(obs):
+        output = predict(obs)
+        seen.append(copy.deepcopy(algo.context.arrays()))
+        return output
+
+    algo.predict = watching
+    (episode,), _ = record(algo, TARGET, 1, seed=3)
+    k = algo.config.context
+    for t, context in enumerate(seen):
+        cut = windows(episode, np.array([0]), np.array([t]), k, TARGET)
+        keep = ~cut.padding[0]
+        np.testing.assert_array_equal(context["padding"][0], cut.padding[0])
+        np.testing.assert_array_equal(context["timesteps"][0][keep], cut.timesteps[0][keep])
+        np.testing.assert_array_equal(context["mask"][0][keep], cut.mask[0][keep])
+        np.testing.assert_allclose(context["uav"][0][keep], cut.uav[0][keep], rtol=1e-6)
+        np.testing.assert_allclose(context["users"][0][keep], cut.users[0][keep], rtol=1e-6)
+        np.testing.assert_allclose(context["actions"][0][keep][:-1], cut.actions[0][keep][:-1], rtol=1e-6)
+        assert not context["actions"][0][-1].any()  # not yet chosen
+    assert len(seen) == TARGET.horizon > k
