@@ -114,6 +114,11 @@ def _progress_callback(stage: str, grid: list[dict[str, Any]], key: str, verbose
             if job is not None:
                 job.trial_started(key, self.index(trial))
 
+        def was_there(self, trial) -> bool:
+            """A trial the job's plan found done (a cached model, the datasets): counted from the start."""
+            job = self.job()
+            return job is not None and job.stages[key].kinds[self.index(trial)] == progress.SKIP
+
         def finished(self, trial) -> str:
             job = self.job()
             if job is None:
@@ -126,7 +131,7 @@ def _progress_callback(stage: str, grid: list[dict[str, Any]], key: str, verbose
             if "non_finite" in result:
                 _emit(key, f"{self.finished(trial)} {cell} FAILED: {result['non_finite']}")
             elif result.get("done"):
-                if result.get("skipped"):
+                if result.get("skipped") or self.was_there(trial):
                     extra = " (finished before, not redone)"
                 else:
                     extra = f" final_aoi {result['final_aoi']:.3f}" if "final_aoi" in result else ""
