@@ -69,7 +69,8 @@ class SequenceConfig:
     """Width of the pointer head's queries and keys (APDT: also of the attention pooling)."""
     pointer_act: str = "argmax"
     """With the pointer head, how a3 is acted on: 'argmax' (the bin centre of the most weighted row) or
-    'expectation' (the weighted mean of the bin centres that the MSE trains)."""
+    'expectation' (the row that the weighted mean of the bin centres, what the MSE trains, falls in, at
+    its centre)."""
     online_learning: bool = True
     """False: the frozen control online (`<method>-frozen`): no fine-tuning, and APDT's prompt buffer
     keeps only its pre-training prompts."""

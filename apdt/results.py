@@ -27,7 +27,8 @@ improving runs only) beside frozen controls (§5.3); 5 = 4 with the episodes tha
 other (frozen controls, heuristics, every evaluation) played side by side in batches, which draws the
 exploring and random policies' noise in another order; 6 = 5 with DT's and APDT's own actions held in their
 context (and in APDT's online prompts) with the user component at the chosen row's centre, as the datasets
-hold it (the same users chosen; before, the context held the head's raw a3, which pre-training never saw).
+hold it (the same users chosen; before, the context held the head's raw a3, where the datasets hold a3 at bin
+centres whenever someone is present).
 `apdt report --publish` publishes only runs of the current protocol."""
 
 

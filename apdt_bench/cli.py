@@ -416,7 +416,7 @@ def _version() -> str:
 def build_parser() -> argparse.ArgumentParser:
     from apdt import registry
     from apdt.scenario import PRESETS
-    from sweeps.spec import PROFILES, SWEEPS_DIR, profile_sweeps
+    from sweeps.spec import PROFILES, profile_sweeps, sweep_names
 
     parser = OneLineParser(prog="apdt", description="apdt-bench: re-run the APDT paper's experiments.")
     parser.add_argument("--version", action="version", version=f"apdt-bench {_version()}")
@@ -480,7 +480,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     swp = verb("sweep", help="run a sweep definition through Ray Tune into the results DB",
                 description="Run a sweep file (a name in sweeps/: "
-                            f"{', '.join(sorted(p.stem for p in SWEEPS_DIR.glob('*.toml')))}; sweeps/NAME; "
+                            f"{', '.join(sweep_names())}; sweeps/NAME; "
                             "or a path; with or without .toml): expert data, pre-training, the online grid. "
                             "Runs already FINISHED in the DB are not redone; with all of them FINISHED, "
                             "nothing runs.")
@@ -496,7 +496,8 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--profile", default="quick", choices=list(PROFILES),
                      help="budget profile (default: quick, about half an hour on 2 cores; paper and "
                           "ablation take hours): its sweep files, in order: "
-                          + "; ".join(f"{name}: {', '.join(profile_sweeps(name))}" for name in PROFILES))
+                          + "; ".join(f"{name}: {', '.join(profile_sweeps(name, strict=False))}"
+                                      for name in PROFILES))
     rep.set_defaults(run=_reproduce)
 
     rpt = verb("report", help="build the PDF report from the results DB alone",

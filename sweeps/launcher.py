@@ -151,8 +151,8 @@ def stage_key(sweep: Sweep, stage: str) -> str:
 
 
 def plan(job: JobProgress, sweep: Sweep, root: Path, finished: set[pipeline.Cell] | None = None) -> None:
-    """Add every stage of `sweep` to `job`, each trial with its kind: what is already there (a FINISHED
-    run, a cached model, the datasets) is a skip, whose estimate is its own."""
+    """Add (or plan again) every stage of `sweep` in `job`, each trial with its kind: what is already there
+    (a FINISHED run, a cached model, the datasets) is a skip, counted as done from the start."""
     root = Path(root).resolve()
     finished = pipeline.finished_cells(sweep, root, ResultsDB.at(root)) if finished is None else finished
     paths = pipeline.data_paths(sweep, root)
@@ -171,7 +171,8 @@ def plan(job: JobProgress, sweep: Sweep, root: Path, finished: set[pipeline.Cell
         if pipeline.needs_datasets(algorithm) and digests is None:
             return f"pretrain {algorithm}"
         spec = pipeline.model_spec(sweep, algorithm, cell["seed"], root, digests)
-        cached = pretrained.model_path(root, spec).with_suffix(".summary.json").exists()
+        path = pretrained.model_path(root, spec)
+        cached = path.exists() and path.with_suffix(".summary.json").exists()
         return progress.SKIP if cached else f"pretrain {algorithm}"
 
     for stage in STAGES:
@@ -356,9 +357,10 @@ def run_sweep(sweep: Sweep, raw: dict[str, Any], root: Path, resume: bool = Fals
         stale = db.mark_stale(sweep.experiment)
     if stale:
         log(f"{count(len(stale), 'run')} left RUNNING by an interrupted sweep marked KILLED")
-    if pipeline.verify_cache(sweep, root, log):
+    moved = pipeline.verify_cache(sweep, root, log)
+    if moved:
         log("the corrupted files above are rebuilt by this sweep")
-    if job is None or stage_key(sweep, STAGES[0]) not in job.stages:
+    if job is None or stage_key(sweep, STAGES[0]) not in job.stages or moved:  # moved: no longer done
         job = job or JobProgress(int(_cpus()) or 1)
         with banners(root, verbose):
             plan(job, sweep, root)
@@ -415,6 +417,7 @@ def _run_grid(sweep: Sweep, raw: dict[str, Any], root: Path, stage: str, grid: l
     fingerprint = storage / f"{name}.sweep.json"  # what the stored Tune experiment was started with
     same = fingerprint.exists() and json.loads(fingerprint.read_text()) == json.loads(json.dumps(raw))
     # inside banners: restoring reads the trials' files and warns of each one an interrupt left unwritten
+    # (Ray's warnings, silenced without --verbose)
     with banners(Path(root), verbose):
         restored = resume and same and tune.Tuner.can_restore(str(path))
         if restored:

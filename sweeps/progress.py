@@ -3,8 +3,8 @@ stage and for the job, one line per finished trial.
 
 A trial's duration is estimated from the finished trials of its own kind (the expert data, one method's
 pre-training, one method's online runs), else of its family (any pre-training, any online run), else of
-its own stage; a stage none of whose trials has finished has no estimate yet (`?`: a pre-training says
-nothing about an online run). What is already there when the job is planned (a FINISHED run, a cached
+its own stage; with none of these finished it has no estimate yet (`?`: a pre-training says nothing about
+an online run). What is already there when the job is planned (a FINISHED run, a cached
 model) counts as done from the start. A stage's remaining time is its remaining work over the cores
 (never less than its longest remaining trial), and stages run one after another, so the job's is the sum
 of its stages'.
@@ -33,8 +33,8 @@ def duration(seconds: float | None) -> str:
 
 @dataclass
 class Stage:
-    """The planned trials of one stage: trial kind per grid index; what started when; what finished;
-    how long its finished trials took (skips aside)."""
+    """The planned trials of one stage: trial kind per grid index; what started when; what finished (the
+    skips from the start); how long the others took."""
 
     label: str
     kinds: list[str]
@@ -70,10 +70,9 @@ class JobProgress:
         now = self.clock()
         s.start = now if s.start is None else s.start
         s.finished.add(index)
-        took = now - s.started.get(index, now)
+        took = now - s.started.get(index, now)  # never a skip's: those are done from the start
         self.durations[s.kinds[index]].append(took)
-        if s.kinds[index] != SKIP:
-            s.durations.append(took)
+        s.durations.append(took)
 
     def estimate(self, kind: str, stage: str | None = None) -> float | None:
         """Mean duration of finished trials of this kind, else of the same family ("online dt" ->
@@ -83,8 +82,6 @@ class JobProgress:
         family = [d for k, ds in self.durations.items() if k.split()[0] == kind.split()[0] for d in ds]
         if family:
             return _mean(family)
-        if kind == SKIP:
-            return 1.0
         rest = self.stages[stage].durations if stage in self.stages else []
         return _mean(rest) if rest else None
 

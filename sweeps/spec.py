@@ -151,11 +151,23 @@ def register_plugins(plugins: dict[str, str]) -> None:
         registry.register(name, target)
 
 
-def profile_sweeps(profile: str) -> list[str]:
+def sweep_names() -> list[str]:
+    """The names of the sweep files in `sweeps/`, in file-name order."""
+    return sorted(path.stem for path in SWEEPS_DIR.glob("*.toml"))
+
+
+def profile_sweeps(profile: str, strict: bool = True) -> list[str]:
     """The sweep files of a profile, by name: the one named like the profile first (`quick`, `paper`),
-    then the others in file-name order (`quick-contested`, `paper-contested`)."""
-    found = [path.stem for path in sorted(SWEEPS_DIR.glob("*.toml"))
-             if read_table(path).get("profile") == profile]
+    then the others in file-name order (`quick-contested`, `paper-contested`). A file in `sweeps/` that
+    cannot be read is a SweepError, or with `strict=False` (the CLI's help) left out."""
+    found = []
+    for stem in sweep_names():
+        try:
+            if read_table(SWEEPS_DIR / f"{stem}.toml").get("profile") == profile:
+                found.append(stem)
+        except SweepError:
+            if strict:
+                raise
     return sorted(found, key=lambda stem: (stem != profile, stem))
 
 
@@ -170,7 +182,7 @@ def resolve(name_or_path: str | Path) -> Path:
     for candidate in candidates:
         if candidate.is_file():
             return candidate.resolve()
-    names = ", ".join(sorted(p.stem for p in SWEEPS_DIR.glob("*.toml")))
+    names = ", ".join(sweep_names())
     raise SweepError(f"{name_or_path}: no such sweep file; give a path or one of the names in "
                      f"{SWEEPS_DIR}: {names}")
 

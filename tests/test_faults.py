@@ -142,6 +142,8 @@ def test_corrupted_cached_models_are_said_moved_aside_and_rebuilt(tmp_path):
     for model in models:
         assert f"{model}: corrupted, expected sha256" in again.stdout
         assert (model.parent / f"{model.name}.corrupt").exists() and model.exists()  # rebuilt
+    rebuilt = [line for line in again.stdout.splitlines() if "algorithm=td3-lag, seed=0 done" in line]
+    assert rebuilt and "not redone" not in rebuilt[0]  # the progress counts it as work, not as there
 
 
 @pytest.mark.parametrize("content, message", [

@@ -455,6 +455,24 @@ def test_two_sweep_files_that_name_one_experiment_leave_its_rows_undecided(tmp_p
     assert _sweep_rows("quick") is None
 
 
+def test_the_help_lists_the_sweep_files_and_a_file_that_is_not_one_breaks_only_the_profile(
+        tmp_path, monkeypatch):
+    """Every verb's help names the sweep files in sweeps/ and each profile's; a file there that does not
+    parse is left out of the help (`apdt --version` still works) but stops `reproduce` of a profile."""
+    from apdt_bench.cli import build_parser
+    from sweeps.spec import SWEEPS_DIR, SweepError, profile_sweeps
+
+    (tmp_path / "smoke.toml").write_text((SWEEPS_DIR / "smoke.toml").read_text())
+    (tmp_path / "notes.toml").write_text("not = [toml")
+    monkeypatch.setattr("sweeps.spec.SWEEPS_DIR", tmp_path)
+    parser = build_parser()
+    helps = {a.dest: a for a in parser._subparsers._group_actions[0].choices["reproduce"]._actions}
+    assert "smoke: smoke; quick: ;" in " ".join(helps["profile"].help.split())
+    assert "notes, smoke;" in parser._subparsers._group_actions[0].choices["sweep"].description
+    with pytest.raises(SweepError, match="notes.toml: not valid TOML"):
+        profile_sweeps("smoke")
+
+
 def test_two_copies_of_a_results_folder_rebuild_the_same_report_with_every_page(tmp_path):
     """Artifacts are found under the results folder, not at the absolute path the DB recorded: a copy
     elsewhere (and the original, moved) rebuild byte-identical reports, APDT's attention page included."""
