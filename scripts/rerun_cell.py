@@ -11,7 +11,9 @@ data, pre-training and online run: nothing is taken from the published run); the
 AoIs. Exit 0 when they agree to 1e-9 (relative), 1 when they differ, 2 on bad input. The same seed and
 config give the same numbers on one machine; on another CPU they may differ in the last digits or more
 (docs/harness.md). Several hours for a sequence model at the paper's budgets (it needs the expert data
-and its pre-training); minutes for a heuristic; TD3-Lag about a quarter of an hour on 2 cores.
+and its pre-training); TD3-Lag about a quarter of an hour on 2 cores. A cell whose row learns from no
+dataset (a heuristic, a `-scratch` row) collects none at a commit that skips the data trial for such a
+sweep (since the one after 29defea): minutes; code published before that collects the expert data anyway.
 """
 
 from __future__ import annotations

@@ -1,8 +1,9 @@
 """Runs a sweep through Ray Tune (docs/protocol.md §6): three grids, one CPU per trial, into one MLflow DB.
 
     prepare   one trial for the expert data (the expert's model at the data seed, then one dataset per
-              training scenario), and one per (algorithm, seed) for the methods that pre-train without
-              the datasets (cached by content hash; the expert's own (algorithm, seed) is the data trial's)
+              training scenario; none when no row learns from them), and one per (algorithm, seed)
+              for the methods that pre-train without the datasets (cached by content hash; the
+              expert's own (algorithm, seed) is the data trial's)
     pretrain  one trial per (algorithm, seed) of the methods that learn from the datasets
     online    one trial per (algorithm, density, seed), checkpointed, retried, resumable
 
@@ -185,6 +186,8 @@ def _grid(sweep: Sweep, stage: str) -> list[dict[str, Any]]:
     trained = dict.fromkeys(sweep.pretrains_as(a) for a in registry.with_helpers(sweep.algorithms))
     pretraining = [{"algorithm": a, "seed": s} for a in trained for s in sweep.seeds]
     if stage == "prepare":  # the data first: the longest trial starts first
+        if not pipeline.uses_data(sweep):  # no row learns from them: none collected
+            return [c for c in pretraining if not pipeline.needs_datasets(c["algorithm"])]
         expert = {"algorithm": sweep.data.expert, "seed": sweep.data.seed}
         return [{"data": sweep.data.expert}] + [
             c for c in pretraining if not pipeline.needs_datasets(c["algorithm"]) and c != expert]

@@ -124,6 +124,12 @@ def needs_datasets(algorithm: str) -> bool:
     return registry.algorithm_class(algorithm).uses_datasets
 
 
+def uses_data(sweep: Sweep) -> bool:
+    """Whether a row of the sweep (or a model one builds on) learns from the datasets: a sweep where none
+    does (heuristics, rows trained from scratch, one such cell re-run) collects no expert data."""
+    return any(needs_datasets(a) for a in registry.with_helpers(sweep.algorithms))
+
+
 def pretrained_model(sweep: Sweep, algorithm: str, seed: int, root: Path, log: Log = print
                      ) -> tuple[Path, dict[str, float]]:
     """The cached pre-trained model of (algorithm, seed), verified, or trained (resumably) if it is not
@@ -187,10 +193,11 @@ def finished_cells(sweep: Sweep, root: Path, db: ResultsDB) -> set[Cell]:
     """The cells that already have a FINISHED run of their config_hash (never run again); none when the
     datasets the hashes depend on are not there yet or not intact."""
     paths = data_paths(sweep, root)
-    if not (db.exists() and all(p.exists() for p in paths.values())):
+    have_data = all(p.exists() for p in paths.values())
+    if not db.exists() or (uses_data(sweep) and not have_data):
         return set()
     try:
-        digests = dataset_digests(paths)
+        digests = dataset_digests(paths) if have_data else {}
     except IntegrityError:  # a corrupted dataset: the sweep says so and rebuilds it
         return set()
     done = {r.data.tags.get("config_hash") for r in db.runs(sweep.experiment)}

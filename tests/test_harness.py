@@ -284,6 +284,24 @@ def test_online_run_logs_one_run_with_tags_params_metrics_and_is_never_redone(tm
     assert len(db.runs("tiny")) == 1
 
 
+def test_a_sweep_where_no_row_learns_from_the_datasets_collects_none(tmp_path):
+    from sweeps.launcher import _grid
+
+    sweep = load(tiny_sweep(tmp_path, algorithms=("hover-oldest", "random")))
+    assert not pipeline.uses_data(sweep)
+    assert _grid(sweep, "prepare") == [{"algorithm": "hover-oldest", "seed": 0},
+                                       {"algorithm": "random", "seed": 0}]  # no {"data": ...} trial
+    root = tmp_path / "results"
+    db = ResultsDB.at(root)
+    db.experiment_id(sweep.experiment)
+    pipeline.online_run(sweep, pipeline.Cell("random", 4.0, 0), root, db, log=quiet)
+    assert not any(p.exists() for p in pipeline.data_paths(sweep, root).values())
+    assert pipeline.finished_cells(sweep, root, db) == {pipeline.Cell("random", 4.0, 0)}  # found without data
+    assert db.runs("tiny")[0].data.tags["expert_sha256"] == "none"
+    with_dt = load(tiny_sweep(tmp_path / "dt", algorithms=("dt", "random")))
+    assert pipeline.uses_data(with_dt) and _grid(with_dt, "prepare")[0] == {"data": "hover-oldest"}
+
+
 def test_pretrained_models_are_cached_by_content_and_shared_by_densities(tmp_path):
     sweep, root, db = prepared(tmp_path, algorithms=("td3-lag",),
                                top="pretrain_episodes = 8", extra="[config.td3-lag]\nnum_envs = 4\n")
