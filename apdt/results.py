@@ -9,8 +9,10 @@ makes an interrupted sweep resumable without lost or duplicated runs.
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
 import os
+import platform
 import shutil
 import threading
 import time
@@ -186,6 +188,32 @@ def git_dirty() -> str:
         return "unknown" if out.returncode else ("1" if out.stdout.strip() else "0")
     except (OSError, subprocess.SubprocessError):
         return "unknown"
+
+
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def memory_gib() -> str:
+    try:
+        pages, size = os.sysconf("SC_PHYS_PAGES"), os.sysconf("SC_PAGE_SIZE")
+        return f"{pages * size / 2**30:.0f} GiB"
+    except (ValueError, OSError):
+        return "unknown"
+
+
+@functools.cache
+def machine() -> str:
+    """The machine a run ran on (its `machine` tag): the same seed and config give the same numbers on
+    one machine, not necessarily on another CPU, so provenance names the machines of its runs."""
+    return (f"{platform.node() or 'unknown'}, {platform.system()} {platform.machine()}, CPU {cpu_model()}, "
+            f"{os.cpu_count()} cores, {memory_gib()}")
 
 
 def package_versions() -> dict[str, str]:

@@ -7,13 +7,13 @@ are published only for the protocol they were made with.
 from __future__ import annotations
 
 import csv
-import os
-import platform
 import shutil
+from collections import Counter
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from apdt.results import PROTOCOL, ResultsDB, stage_times
+from apdt.results import PROTOCOL, ResultsDB, machine, stage_times
+from apdt.wording import count
 from reports.build import build_report, left_out_line
 from reports.data import ReportError, load
 
@@ -37,22 +37,21 @@ def write_runs(results, dest: Path) -> None:
                              repr(float(run.summary.get("eval_aoi", float("nan")))), run.run_id])
 
 
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
-
-
-def memory_gib() -> str:
-    try:
-        pages, size = os.sysconf("SC_PHYS_PAGES"), os.sysconf("SC_PAGE_SIZE")
-        return f"{pages * size / 2**30:.0f} GiB"
-    except (ValueError, OSError):
-        return "unknown"
+def machines_line(results) -> str:
+    """Where the runs ran, from their `machine` tags: the same seed gives the same numbers on one machine
+    only, so a sweep resumed on another machine says so here."""
+    found = Counter(r.tags.get("machine", "") for r in results.runs)
+    unrecorded = found.pop("", 0)
+    if not found:
+        return f"- machine: not recorded by the runs (code before `machine` tag); published on {machine()}"
+    parts = [f"{name} ({count(n, 'run')})" if len(found) + bool(unrecorded) > 1 else name
+             for name, n in sorted(found.items())]
+    if unrecorded:
+        parts.append(f"not recorded ({count(unrecorded, 'run')})")
+    if len(found) + bool(unrecorded) == 1:
+        return f"- machine: {parts[0]}"
+    return ("- machines: " + "; ".join(parts) + " (the same seed gives the same numbers on one machine only: "
+            "a cell re-runs to its number on its own machine)")
 
 
 def claim_rows(dest: Path) -> list[dict[str, str]]:
@@ -145,8 +144,7 @@ def publish(root: Path, experiment: str, dest: Path, log: Callable[[str], None] 
              f"- code: git {', '.join(sorted({r.git_sha for r in results.runs}))}; uncommitted changes: "
              + dirty_line(results),
              *(f"- {line}" for line in left_out_line(results)),
-             f"- machine: {platform.node() or 'unknown'}, {platform.system()} {platform.machine()}, CPU "
-             f"{cpu_model()}, {os.cpu_count()} cores, {memory_gib()}",
+             machines_line(results),
              "- packages: " + ", ".join(f"{k[8:]} {v}" for k, v in sorted(tags.items())
                                         if k.startswith("version.")),
              f"- tuned values: {tags.get('tuned', 'not recorded')}",

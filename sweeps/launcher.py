@@ -360,6 +360,11 @@ def run_sweep(sweep: Sweep, raw: dict[str, Any], root: Path, resume: bool = Fals
         stale = db.mark_stale(sweep.experiment)
     if stale:
         log(f"{count(len(stale), 'run')} left RUNNING by an interrupted sweep marked KILLED")
+    elsewhere = pipeline.machines_elsewhere(db, sweep.experiment)
+    if elsewhere and not os.environ.get("RAY_ADDRESS"):  # on a cluster the trials run elsewhere anyway
+        log(f"note: runs of '{sweep.experiment}' in this results folder ran on another machine "
+            f"({'; '.join(elsewhere)}); the same seed gives the same numbers on one machine only, "
+            "so provenance will name each machine")
     moved = pipeline.verify_cache(sweep, root, log)
     if moved:
         log("the corrupted files above are rebuilt by this sweep")

@@ -29,7 +29,7 @@ from apdt.experts import dataset_digests, dataset_path, expert_datasets, expert_
 from apdt.metrics import evaluation_summary, run_summary
 from apdt.pretrained import ModelSpec, NonFiniteError, check_finite  # noqa: F401 (re-exported)
 from apdt.registry import Algorithm
-from apdt.results import PROTOCOL, ResultsDB, flatten_params, git_dirty, git_sha, package_versions
+from apdt.results import PROTOCOL, ResultsDB, flatten_params, git_dirty, git_sha, machine, package_versions
 from apdt.rollout import run_episodes
 from apdt.seeding import seed_everything
 from sweeps.spec import Sweep
@@ -181,12 +181,20 @@ def run_identity(sweep: Sweep, cell: Cell, root: Path, known: dict[str, str] | N
     tags = {"algorithm": cell.algorithm, "base_algorithm": registry.base_algorithm(cell.algorithm),
             "density": f"{cell.density:g}", "seed": str(cell.seed),
             "profile": sweep.profile, "git_sha": git_sha(), "git_dirty": git_dirty(), "config_hash": key,
+            "machine": machine(),
             "dataset_sha256": config_hash(digests), "preset": sweep.preset, "pretrain_key": pre_key,
             "expert_sha256": expert_sha256(paths), "protocol": PROTOCOL,
             "tuned": f"{sweep.tuned}, tuned at {sweep.tuned_at}" if sweep.tuned else "none (defaults)",
             "sweep_file": Path(sweep.source).name, **package_versions(),
             **{f"dataset_sha256.{k}": v for k, v in digests.items()}}
     return key, tags, {**flatten_params(config), "config_full": json.dumps(config, sort_keys=True)}
+
+
+def machines_elsewhere(db: ResultsDB, experiment: str) -> list[str]:
+    """The machines other than this one that FINISHED runs of `experiment` ran on (their `machine` tags):
+    a sweep resumed there says so, since the same seed gives the same numbers on one machine only."""
+    found = {r.data.tags.get("machine") for r in db.runs(experiment)} if db.exists() else set()
+    return sorted(found - {machine(), None})
 
 
 def finished_cells(sweep: Sweep, root: Path, db: ResultsDB) -> set[Cell]:

@@ -410,7 +410,7 @@ def test_a_stage_clock_records_while_the_stage_runs_and_adds_on_resume(tmp_path)
 
 
 def test_publish_copies_the_tables_and_figures_with_provenance_and_refuses_another_protocol(tmp_path):
-    from apdt.results import PROTOCOL, add_stage_time
+    from apdt.results import PROTOCOL, add_stage_time, machine
     from reports.publish import publish, readme_table
 
     sweep, root, db = prepared(tmp_path)
@@ -423,13 +423,17 @@ def test_publish_copies_the_tables_and_figures_with_provenance_and_refuses_anoth
                                                "fig4.png", "provenance.md", "runs.csv"}
     text = (dest / "provenance.md").read_text()
     assert "runs: 2 FINISHED" in text and f"protocol {PROTOCOL}" in text and "online 1.00 h" in text
-    assert "CPU " in text and "git " in text
+    assert f"- machine: {machine()}\n" in text and "git " in text  # where the runs ran, from their tags
     flags = {r.data.tags["git_dirty"] for r in db.runs("tiny")}  # the test's own checkout, clean or not
     assert flags <= {"0", "1"} and ("uncommitted changes: none" in text) == (flags == {"0"})
     table = readme_table(dest).splitlines()
     assert table[0] == "| id | claim | claimed | value | 95 % CI | verdict |" and len(table) == 2 + 10
     assert table[2].startswith("| C1 | APDT converges 4.5x faster than conventional DRL | ")
     run = db.runs("tiny")[0]
+    db.client.set_tag(run.info.run_id, "machine", "elsewhere")  # a sweep resumed on another machine
+    text = (publish(root, "tiny", tmp_path / "resumed", log=quiet) / "provenance.md").read_text()
+    assert f"- machines: elsewhere (1 run); {machine()} (1 run) (the same seed" in text
+    assert pipeline.machines_elsewhere(db, "tiny") == ["elsewhere"]  # what a resumed sweep warns of
     db.client.set_tag(run.info.run_id, "protocol", "2")
     with pytest.raises(ReportError, match=f"runs of protocol 2, {PROTOCOL}, not {PROTOCOL}"):
         publish(root, "tiny", tmp_path / "again", log=quiet)
