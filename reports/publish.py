@@ -76,13 +76,14 @@ def readme_table(dest: Path) -> str:
 CLAIM_SOURCES = {"C0": ("paper", "paper-contested", "paper-scratch"), "C1": ("paper", "paper-scratch"),
                  "C2": ("paper", "paper-contested"), "C3": ("paper", "paper-contested"),
                  "C4": ("paper", "paper-scratch"), "C5a": ("frontier",), "C5b": ("frontier",),
-                 "C6": ("paper", "paper-contested"), "C7": ("ablation", "ablation-contested"),
-                 "C8": ("ablation", "ablation-contested"), "C9": ("frontier",)}
+                 "C6": ("paper", "paper-contested"), "C7": ("ablation-apdt", "ablation-contested"),
+                 "C8": ("ablation-apdt", "ablation-contested"), "C9": ("frontier",)}
 """Which published experiments read each claim (docs/results/<experiment>), first the one that
 decides it: the paper's setting (`binding`, the paper's methods) for C1-C4 and C6; the calibrated
 deployment where learning online pays (`paper-scratch`) as the second reading of C0, C1 and C4; C5 and
 C9 where the budget can discriminate (`frontier`: `contested` on the behaviour mixture); the ablations
-under both presets for C7 and C8."""
+under both presets for C7 and C8 (under `binding` from `ablation-apdt`, the part of `ablation` that
+decides them: its runs of `apdt`, `apdt-flat` and `apdt-no-prompt` are those `ablation` would make)."""
 
 
 def claims_overview(results_dir: Path) -> str:
