@@ -81,12 +81,23 @@ def resolved(sweep: Sweep, name: str) -> dict:
     return vars(registry.build_config(cls, sweep.algorithm_config(name) or None))
 
 
-def ratio(source: Sweep, target: Sweep, name: str, fields=BUDGETS) -> float:
-    """The largest target / source ratio of `fields`; infinite where the source has 0 of a field the
-    target uses (nothing measured to scale)."""
-    a, b = resolved(source, name), resolved(target, name)
+def ratio(source: Sweep, target: Sweep, name: str, fields=BUDGETS, stand: str | None = None) -> float:
+    """The largest target / source ratio of `fields` (the source's row `stand`, `name` by default);
+    infinite where the source has 0 of a field the target uses (nothing measured to scale)."""
+    a, b = resolved(source, stand or name), resolved(target, name)
     ratios = [b[f] / a[f] if a[f] else (float("inf") if b[f] else 1.0) for f in fields if f in a]
     return max(ratios, default=1.0)
+
+
+def stand_in(target: Sweep, name: str, measured: set[str]) -> str | None:
+    """The measured row that estimates `name`: itself, else the row its variant modifies, and so on up
+    (`apdt-pointer-c0.8` -> `apdt-pointer` -> `apdt`); None when none of them was measured."""
+    while name not in measured:
+        up = target.variants.get(name, {}).get("algorithm") or registry.base_algorithm(name)
+        if up == name:
+            return None
+        name = up
+    return name
 
 
 def item(cell: dict) -> str:
@@ -139,24 +150,36 @@ def main() -> None:
             data.append(float(result["time_total_s"]) * expert_ratio)
             continue
         name = cell["algorithm"]
-        if name not in registry.with_helpers(target.algorithms):
-            continue
         if "density" not in cell:
-            pre[name].append(scaled_pretraining(result, ratio(source, target, name)))
+            pre[name].append(result)
+        else:
+            online[name][float(cell["density"])].append(result)
+    # each target row from its own measured trials, or from those of the row it modifies (said below)
+    rows = registry.with_helpers(target.algorithms)
+    standing = {name: stand_in(target, name, set(pre) | set(online)) for name in rows}
+    pre_s: dict[str, list[float]] = defaultdict(list)
+    online_s: dict[str, dict[float, list[float]]] = defaultdict(lambda: defaultdict(list))
+    for name, measured in standing.items():
+        if measured is None:
             continue
-        steps = ratio(source, target, name, ("finetune_steps", "online_finetune_steps"))
+        own_model = target.pretrains_as(name) == name  # a frozen or frontier row deploys another's model
+        for result in pre.get(measured, []) if own_model else []:
+            pre_s[name].append(scaled_pretraining(result, ratio(source, target, name, stand=measured)))
+        steps = ratio(source, target, name, ("finetune_steps", "online_finetune_steps"), stand=measured)
         if steps == float("inf"):
             unknown.add(name)
             steps = 1.0
-        seconds, bound = scaled_online(result, target.online_episodes / source.online_episodes, steps)
-        online[name][float(cell["density"])].append(seconds)
-        if bound:
-            bounds.add(name)
+        for density, results_at in online.get(measured, {}).items():
+            for result in results_at:
+                seconds, bound = scaled_online(result, target.online_episodes / source.online_episodes, steps)
+                online_s[name][density].append(seconds)
+                bounds |= {name} if bound else set()
+    pre, online = pre_s, online_s
     estimate = {"expert data": np.mean(data) if data else 0.0}
-    for name in registry.with_helpers(target.algorithms):
+    for name in rows:
         trained = len([s for s in target.seeds if (name, s) != (d.expert, d.seed)])
         estimate[f"pre-training {name}"] = np.mean(pre[name]) * trained if pre.get(name) else 0.0
-        if online.get(name):
+        if online.get(name) and name in target.algorithms:  # a helper only (DT's td3-lag) runs no cell
             xs = sorted(online[name])
             per_run = [np.mean(online[name][x]) for x in xs]
             runs = [np.interp(rho, xs, per_run) for rho in target.densities_of(name)]
@@ -175,6 +198,13 @@ def main() -> None:
         print(f"  {key:<26} {seconds / 3600:7.2f} core-h{extra}")
     print(f"  total                      {total / 3600:7.2f} core-h = {total / args.cores / 3600:.1f} h on "
           f"{args.cores} cores")
+    borrowed = {n: m for n, m in standing.items() if m is not None and m != n}
+    if borrowed:
+        print("  (estimated from the measured trials of the row each modifies, which the measured sweep "
+              "ran in its place: " + ", ".join(f"{n} from {m}" for n, m in borrowed.items()) + ")")
+    missing = sorted(n for n, m in standing.items() if m is None)
+    if missing:
+        print(f"  (not estimated, nothing of theirs or of a row they modify measured: {', '.join(missing)})")
     if bounds:
         print(f"  (a bound, not an estimate, for {', '.join(sorted(bounds))}: the measured runs do not say "
               "how much of an episode was fine-tuning)")
