@@ -258,6 +258,12 @@ def register_variant(name: str, algorithm: str, overrides: dict[str, Any]) -> No
     _VARIANTS[name] = (algorithm, dict(overrides))
 
 
+def parent(name: str) -> str:
+    """The name a variant modifies, one step up its chain (`apdt-pointer-frozen` -> `apdt-pointer`); a
+    registered algorithm or an unknown name is its own."""
+    return _VARIANTS[name][0] if name in _VARIANTS else name
+
+
 def base_algorithm(name: str) -> str:
     """The registered algorithm a name runs: itself, or what its variant chain ends at."""
     while name in _VARIANTS:

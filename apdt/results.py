@@ -210,10 +210,11 @@ def memory_gib() -> str:
 
 @functools.cache
 def machine() -> str:
-    """The machine a run ran on (its `machine` tag): the same seed and config give the same numbers on
-    one machine, not necessarily on another CPU, so provenance names the machines of its runs."""
-    return (f"{platform.node() or 'unknown'}, {platform.system()} {platform.machine()}, CPU {cpu_model()}, "
-            f"{os.cpu_count()} cores, {memory_gib()}")
+    """The machine a run ran on (its `machine` tag: OS, CPU model, cores, memory; not the host name, which a
+    new container of the same machine changes): the same seed and config give the same numbers on one
+    machine, not necessarily on another CPU, so provenance names the machines of its runs."""
+    cpu = f"CPU {cpu_model()}, {os.cpu_count()} cores"
+    return f"{platform.system()} {platform.machine()}, {cpu}, {memory_gib()}"
 
 
 def package_versions() -> dict[str, str]:

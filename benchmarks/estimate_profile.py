@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from apdt import registry
+from sweeps import pipeline
 from sweeps.spec import Sweep, load
 
 BUDGETS = ("pretrain_episodes", "pretrain_steps")
@@ -93,7 +94,7 @@ def stand_in(target: Sweep, name: str, measured: set[str]) -> str | None:
     """The measured row that estimates `name`: itself, else the row its variant modifies, and so on up
     (`apdt-pointer-c0.8` -> `apdt-pointer` -> `apdt`); None when none of them was measured."""
     while name not in measured:
-        up = target.variants.get(name, {}).get("algorithm") or registry.base_algorithm(name)
+        up = target.variants.get(name, {}).get("algorithm") or registry.parent(name)
         if up == name:
             return None
         name = up
@@ -162,7 +163,8 @@ def main() -> None:
     for name, measured in standing.items():
         if measured is None:
             continue
-        own_model = target.pretrains_as(name) == name  # a frozen or frontier row deploys another's model
+        # a frozen or frontier row deploys another's model; a `-scratch` row starts untrained
+        own_model = target.pretrains_as(name) == name and not resolved(target, name).get("from_scratch")
         for result in pre.get(measured, []) if own_model else []:
             pre_s[name].append(scaled_pretraining(result, ratio(source, target, name, stand=measured)))
         steps = ratio(source, target, name, ("finetune_steps", "online_finetune_steps"), stand=measured)
@@ -175,14 +177,27 @@ def main() -> None:
                 online_s[name][density].append(seconds)
                 bounds |= {name} if bound else set()
     pre, online = pre_s, online_s
-    estimate = {"expert data": np.mean(data) if data else 0.0}
+    collects = pipeline.uses_data(target)  # a sweep where no row learns from the datasets collects none
+    estimate = {"expert data": np.mean(data) if data and collects else 0.0}
+    live: set[str] = set()
     for name in rows:
-        trained = len([s for s in target.seeds if (name, s) != (d.expert, d.seed)])
+        trained = len([s for s in target.seeds if not collects or (name, s) != (d.expert, d.seed)])
         estimate[f"pre-training {name}"] = np.mean(pre[name]) * trained if pre.get(name) else 0.0
         if online.get(name) and name in target.algorithms:  # a helper only (DT's td3-lag) runs no cell
             xs = sorted(online[name])
             per_run = [np.mean(online[name][x]) for x in xs]
             runs = [np.interp(rho, xs, per_run) for rho in target.densities_of(name)]
+            # a helper whose recorded episodes the measured row replayed runs live here (DT without a
+            # `td3-lag` row): its online time moves into this row's cells
+            learns = resolved(target, name).get("online_learning", True)  # a frozen DT plays no helper
+            replayed = set(pipeline.recorded_bases(source, standing[name] or name)) if learns else set()
+            for helper in replayed - set(pipeline.recorded_bases(target, name)):
+                if online.get(helper):
+                    hx = sorted(online[helper])
+                    hrun = [np.mean(online[helper][x]) for x in hx]
+                    runs = [r + np.interp(rho, hx, hrun) for r, rho in zip(runs, target.densities_of(name),
+                                                                           strict=True)]
+                    live.add(f"{name} (its {helper} helper)")
             estimate[f"online {name}"] = sum(runs) * len(target.seeds)
     total = sum(estimate.values())
     print(f"\nestimate for {target.experiment!r} ({len(target.algorithms)} methods x {len(target.densities)} "
@@ -202,6 +217,9 @@ def main() -> None:
     if borrowed:
         print("  (estimated from the measured trials of the row each modifies, which the measured sweep "
               "ran in its place: " + ", ".join(f"{n} from {m}" for n, m in borrowed.items()) + ")")
+    if live:
+        print(f"  (with the helper's own online time added, live here where the measured row replayed it: "
+              f"{', '.join(sorted(live))})")
     missing = sorted(n for n, m in standing.items() if m is None)
     if missing:
         print(f"  (not estimated, nothing of theirs or of a row they modify measured: {', '.join(missing)})")

@@ -70,8 +70,8 @@ def fairness(sweep, runs) -> list[str]:
     for run in runs:
         tags = run.data.tags
         if tags["algorithm"] == sweep.data.expert and tags["seed"] == str(sweep.data.seed) \
-                and tags.get("expert_sha256", "none") != "none" \
-                and tags.get("pretrained_sha256") != tags.get("expert_sha256"):  # "none": no data collected
+                and any(k.startswith("dataset_sha256.") for k in tags) \
+                and tags.get("pretrained_sha256") != tags.get("expert_sha256"):  # where data were collected
             found.append(f"{run.info.run_name}: pretrained_sha256 {tags.get('pretrained_sha256')} is not the "
                          f"datasets' expert_sha256 {tags.get('expert_sha256')}")
     models = {(r.data.tags["algorithm"], r.data.tags["seed"]): r.data.tags.get("pretrained_sha256")

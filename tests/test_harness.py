@@ -161,6 +161,19 @@ def test_the_profiles_sweep_files_parse():
     assert load("paper").data.expert_steps == 100_000 and len(load("paper").seeds) == 5
 
 
+def test_ablation_apdt_is_the_part_of_ablation_that_decides_c7_and_c8_with_the_same_models():
+    part, whole = load("ablation-apdt"), load("ablation")
+    assert {"apdt", "apdt-flat", "apdt-no-prompt"} <= set(part.algorithms) < set(whole.algorithms)
+    same = ("preset", "data", "seeds", "densities", "online_episodes", "checkpoint_every", "tuned")
+    assert all(getattr(part, f) == getattr(whole, f) for f in same)
+    digests = {"u11": "a", "u13": "b", "u15": "c"}  # any datasets, the same for both
+    for row in ("apdt", "apdt-flat", "apdt-no-prompt"):
+        keys = {pipeline.model_spec(s, row, 0, Path("r"), digests).key for s in (part, whole, load("paper"))
+                if row in s.algorithms}
+        assert len(keys) == 1, row  # one model file, whichever sweep trains it first
+    assert registry.parent("apdt-pointer-frozen") == "apdt-pointer" and registry.parent("apdt") == "apdt"
+
+
 def test_a_variant_takes_its_algorithms_config_then_its_overrides_then_its_own_table():
     raw = {"experiment": "x", "profile": "smoke", "preset": "binding", "algorithms": ["apdt", "a-v"],
            "densities": [15.0, 20.0], "seeds": [0], "online_episodes": 2,
@@ -432,7 +445,8 @@ def test_publish_copies_the_tables_and_figures_with_provenance_and_refuses_anoth
     run = db.runs("tiny")[0]
     db.client.set_tag(run.info.run_id, "machine", "elsewhere")  # a sweep resumed on another machine
     text = (publish(root, "tiny", tmp_path / "resumed", log=quiet) / "provenance.md").read_text()
-    assert f"- machines: elsewhere (1 run); {machine()} (1 run) (the same seed" in text
+    first, second = sorted(["elsewhere", machine()])
+    assert f"- machines: {first} (1 run); {second} (1 run) (the same seed" in text
     assert pipeline.machines_elsewhere(db, "tiny") == ["elsewhere"]  # what a resumed sweep warns of
     db.client.set_tag(run.info.run_id, "protocol", "2")
     with pytest.raises(ReportError, match=f"runs of protocol 2, {PROTOCOL}, not {PROTOCOL}"):

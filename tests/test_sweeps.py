@@ -233,7 +233,7 @@ def test_a_finished_sweep_run_again_says_nothing_to_do_before_ray_starts(tmp_pat
                    "nothing to do\n")
 
 
-@pytest.mark.parametrize("name", ["paper", "paper-contested", "paper-scratch", "ablation",
+@pytest.mark.parametrize("name", ["paper", "paper-contested", "paper-scratch", "ablation", "ablation-apdt",
                                   "ablation-contested", "frontier", "quick", "quick-contested"])
 def test_rerun_cell_cuts_a_published_sweep_to_one_cell_with_the_same_settings(name, tmp_path):
     """scripts/rerun_cell.py writes the sweep file back as TOML (tomllib reads it as the original) and
