@@ -13,7 +13,7 @@ config give the same numbers on one machine; on another CPU they may differ in t
 (docs/harness.md). Several hours for a sequence model at the paper's budgets (it needs the expert data
 and its pre-training); TD3-Lag about a quarter of an hour on 2 cores. A cell whose row learns from no
 dataset (a heuristic, a `-scratch` row) collects none at a commit that skips the data trial for such a
-sweep (since the one after 29defea): minutes; code published before that collects the expert data anyway.
+sweep (code from 5bb5eaf on): minutes; code published before that collects the expert data anyway.
 """
 
 from __future__ import annotations
