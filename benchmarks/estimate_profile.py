@@ -101,6 +101,12 @@ def stand_in(target: Sweep, name: str, measured: set[str]) -> str | None:
     return name
 
 
+def per_run(seconds_at: dict[float, list[float]], densities) -> list[float]:
+    """One run's estimated seconds at each density, interpolated between the measured densities' means."""
+    xs = sorted(seconds_at)
+    return [float(np.interp(rho, xs, [np.mean(seconds_at[x]) for x in xs])) for rho in densities]
+
+
 def item(cell: dict) -> str:
     """The estimate's line a trial belongs to."""
     if "data" in cell:
@@ -184,19 +190,15 @@ def main() -> None:
         trained = len([s for s in target.seeds if not collects or (name, s) != (d.expert, d.seed)])
         estimate[f"pre-training {name}"] = np.mean(pre[name]) * trained if pre.get(name) else 0.0
         if online.get(name) and name in target.algorithms:  # a helper only (DT's td3-lag) runs no cell
-            xs = sorted(online[name])
-            per_run = [np.mean(online[name][x]) for x in xs]
-            runs = [np.interp(rho, xs, per_run) for rho in target.densities_of(name)]
+            runs = per_run(online[name], target.densities_of(name))
             # a helper whose recorded episodes the measured row replayed runs live here (DT without a
             # `td3-lag` row): its online time moves into this row's cells
             learns = resolved(target, name).get("online_learning", True)  # a frozen DT plays no helper
             replayed = set(pipeline.recorded_bases(source, standing[name] or name)) if learns else set()
             for helper in replayed - set(pipeline.recorded_bases(target, name)):
                 if online.get(helper):
-                    hx = sorted(online[helper])
-                    hrun = [np.mean(online[helper][x]) for x in hx]
-                    runs = [r + np.interp(rho, hx, hrun) for r, rho in zip(runs, target.densities_of(name),
-                                                                           strict=True)]
+                    runs = [r + h for r, h in zip(runs, per_run(online[helper], target.densities_of(name)),
+                                                  strict=True)]
                     live.add(f"{name} (its {helper} helper)")
             estimate[f"online {name}"] = sum(runs) * len(target.seeds)
     total = sum(estimate.values())

@@ -43,13 +43,12 @@ def machines_line(results) -> str:
     found = Counter(r.tags.get("machine", "") for r in results.runs)
     unrecorded = found.pop("", 0)
     if not found:
-        return f"- machine: not recorded by the runs (code before `machine` tag); published on {machine()}"
-    parts = [f"{name} ({count(n, 'run')})" if len(found) + bool(unrecorded) > 1 else name
-             for name, n in sorted(found.items())]
+        return f"- machine: not recorded by the runs (made before the tag); published on {machine()}"
+    if len(found) == 1 and not unrecorded:
+        return f"- machine: {next(iter(found))}"
+    parts = [f"{name} ({count(n, 'run')})" for name, n in sorted(found.items())]
     if unrecorded:
         parts.append(f"not recorded ({count(unrecorded, 'run')})")
-    if len(found) + bool(unrecorded) == 1:
-        return f"- machine: {parts[0]}"
     return ("- machines: " + "; ".join(parts) + " (the same seed gives the same numbers on one machine only: "
             "a cell re-runs to its number on its own machine)")
 

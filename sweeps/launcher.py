@@ -185,12 +185,10 @@ def plan(job: JobProgress, sweep: Sweep, root: Path, finished: set[pipeline.Cell
 def _grid(sweep: Sweep, stage: str) -> list[dict[str, Any]]:
     trained = dict.fromkeys(sweep.pretrains_as(a) for a in registry.with_helpers(sweep.algorithms))
     pretraining = [{"algorithm": a, "seed": s} for a in trained for s in sweep.seeds]
-    if stage == "prepare":  # the data first: the longest trial starts first
-        if not pipeline.uses_data(sweep):  # no row learns from them: none collected
-            return [c for c in pretraining if not pipeline.needs_datasets(c["algorithm"])]
-        expert = {"algorithm": sweep.data.expert, "seed": sweep.data.seed}
-        return [{"data": sweep.data.expert}] + [
-            c for c in pretraining if not pipeline.needs_datasets(c["algorithm"]) and c != expert]
+    if stage == "prepare":  # the data first (none when no row learns from them): the longest trial first
+        data = [{"data": sweep.data.expert}] if pipeline.uses_data(sweep) else []
+        expert = {"algorithm": sweep.data.expert, "seed": sweep.data.seed} if data else None  # the data's
+        return data + [c for c in pretraining if not pipeline.needs_datasets(c["algorithm"]) and c != expert]
     if stage == "pretrain":
         return [c for c in pretraining if pipeline.needs_datasets(c["algorithm"])]
     return [{"algorithm": a, "density": d, "seed": s} for a, d, s in sweep.cells()
