@@ -222,7 +222,8 @@ def _sweep_rows(experiment: str) -> tuple[str, ...] | None:
     return _load_sweep(str(named[0]))[0].algorithms if named else None
 
 
-def _run_sweeps(names: list[str], root: Path, resume: bool, verbose: bool = False) -> int:
+def _run_sweeps(names: list[str], root: Path, resume: bool, verbose: bool = False,
+                seeds: tuple[int, ...] | None = None) -> int:
     from apdt.results import ResultsDB, check_cluster, check_db, tracking_uri
     from apdt.wording import count
     from sweeps.launcher import banners, init_ray, plan, run_sweep, shutdown_ray
@@ -230,6 +231,8 @@ def _run_sweeps(names: list[str], root: Path, resume: bool, verbose: bool = Fals
     from sweeps.progress import JobProgress
 
     loaded = [_load_sweep(name) for name in names]  # every file valid before anything runs
+    if seeds is not None:
+        loaded = [_only_seeds(sweep, raw, seeds) for sweep, raw in loaded]
     try:
         check_cluster(tracking_uri(root), os.environ.get("RAY_ADDRESS"))
     except ValueError as error:
@@ -268,6 +271,30 @@ def _run_sweeps(names: list[str], root: Path, resume: bool, verbose: bool = Fals
     return status
 
 
+def _seed_list(text: str) -> tuple[int, ...]:
+    """`--seeds 0,1`: distinct integers, in the order given."""
+    try:
+        seeds = tuple(int(part) for part in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: a comma-separated list of integers") from None
+    if len(set(seeds)) != len(seeds):
+        raise argparse.ArgumentTypeError(f"{text!r}: a seed given twice")
+    return seeds
+
+
+def _only_seeds(sweep, raw: dict, seeds: tuple[int, ...]):
+    """The sweep restricted to some of its seeds (a part of it, for a session or a machine): the same
+    cells, so the same run identities and numbers, as the whole sweep makes for those seeds."""
+    from sweeps.spec import parse
+
+    missing = [s for s in seeds if s not in sweep.seeds]
+    if missing:
+        raise UsageError(f"--seeds {','.join(map(str, seeds))}: {sweep.source} has no seed "
+                         f"{', '.join(map(str, missing))} (its seeds: {', '.join(map(str, sweep.seeds))})")
+    part = {**raw, "seeds": [s for s in sweep.seeds if s in seeds]}
+    return parse(part, sweep.source), part
+
+
 def _cores() -> int:
     """The CPUs Ray gives the trials (one each)."""
     import ray
@@ -276,7 +303,7 @@ def _cores() -> int:
 
 
 def _sweep(args: argparse.Namespace) -> int:
-    return _run_sweeps([args.sweep_file], results_dir(args), args.resume, args.verbose)
+    return _run_sweeps([args.sweep_file], results_dir(args), args.resume, args.verbose, args.seeds)
 
 
 def _reproduce(args: argparse.Namespace) -> int:
@@ -488,6 +515,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="sweep file: a name in sweeps/, sweeps/NAME or a path, with or without .toml")
     swp.add_argument("--resume", action="store_true",
                      help="continue an interrupted sweep from its trial checkpoints")
+    swp.add_argument("--seeds", type=_seed_list, metavar="S,S",
+                     help="run only these of the file's seeds (a part of the sweep; the rest later, or on "
+                          "another machine: docs/harness.md)")
     swp.set_defaults(run=_sweep)
 
     rep = verb("reproduce", help="the whole pipeline: data, pre-training, sweeps, report",
