@@ -34,13 +34,16 @@ def manifest_path(path: str | os.PathLike) -> Path:
     return Path(f"{path}.json")
 
 
-def save_arrays(path: str | os.PathLike, arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> str:
-    """Write `path` (.npz) and its manifest `path.json`; returns the archive's SHA-256."""
+def save_arrays(path: str | os.PathLike, arrays: dict[str, np.ndarray], meta: dict[str, Any],
+                compressed: bool = False) -> str:
+    """Write `path` (.npz, deflated if `compressed`) and its manifest `path.json`; returns the archive's
+    SHA-256."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
     with open(tmp, "wb") as handle:
-        np.savez(handle, **{k: np.asarray(v) for k, v in arrays.items()})
+        write = np.savez_compressed if compressed else np.savez
+        write(handle, **{k: np.asarray(v) for k, v in arrays.items()})
     digest = sha256_file(tmp)
     manifest = manifest_path(path)
     tmp_manifest = manifest.with_name(manifest.name + ".tmp")

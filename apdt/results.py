@@ -16,7 +16,7 @@ import platform
 import shutil
 import threading
 import time
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -227,6 +227,17 @@ def package_versions() -> dict[str, str]:
         except PackageNotFoundError:
             out[f"version.{name}"] = "absent"
     return out
+
+
+def newest_per_cell(runs: Sequence[Any], rows: Sequence[str] | None = None) -> list:
+    """The newest of `runs` (MLflow runs, oldest first, as `ResultsDB.runs` gives them) in each
+    (algorithm, density, seed) cell, of `rows` only if given: the runs the report reads."""
+    newest: dict[tuple[str, str, str], Any] = {}
+    for run in runs:  # a later run of a cell supersedes an earlier one
+        tags = run.data.tags
+        if rows is None or tags["algorithm"] in rows:
+            newest[(tags["algorithm"], tags["density"], tags["seed"])] = run
+    return list(newest.values())
 
 
 @dataclass

@@ -334,18 +334,7 @@ def _report(args: argparse.Namespace) -> int:
     from reports.build import ReportError, build_report
 
     check_db(tracking_uri(results_dir(args)), reading=True)  # read only: never a schema written
-    experiment = args.experiment
-    db = ResultsDB.at(results_dir(args))
-    names = db.experiments() if db.exists() else []
-    if experiment is None:
-        if len(names) != 1:
-            raise UsageError(f"{db.uri}: " + (f"holds the experiments {', '.join(names)}; choose one with "
-                                              "--experiment" if names else "no finished runs yet"))
-        experiment = names[0]
-    elif db.exists() and experiment not in names:
-        raise UsageError(f"--experiment={experiment}: no finished runs of it in {db.uri}; the experiments "
-                         f"with results are {', '.join(names)}" if names else
-                         f"--experiment={experiment}: {db.uri} holds no finished runs yet")
+    experiment = _chosen_experiment(args.experiment, ResultsDB.at(results_dir(args)))
     rows = _sweep_rows(experiment)
     try:
         if args.publish:
@@ -363,6 +352,59 @@ def _report(args: argparse.Namespace) -> int:
         raise ResultsUnavailableError(f"{error.filename or results_dir(args)}: cannot write the report "
                                       f"({error.strerror}); make the folder writable or copy it") from None
     print(f"report: {pdf}")
+    return 0
+
+
+def _chosen_experiment(experiment: str | None, db) -> str:
+    """`--experiment`, checked against the DB, or the DB's only experiment with FINISHED runs."""
+    names = db.experiments() if db.exists() else []
+    if experiment is None:
+        if len(names) != 1:
+            raise UsageError(f"{db.uri}: " + (f"holds the experiments {', '.join(names)}; choose one with "
+                                              "--experiment" if names else "no finished runs yet"))
+        return names[0]
+    if db.exists() and experiment not in names:
+        raise UsageError(f"--experiment={experiment}: no finished runs of it in {db.uri}; the experiments "
+                         f"with results are {', '.join(names)}" if names else
+                         f"--experiment={experiment}: {db.uri} holds no finished runs yet")
+    return experiment
+
+
+def _export(args: argparse.Namespace) -> int:
+    from apdt.results import ResultsDB, check_db, tracking_uri
+    from apdt.transfer import TransferError, export_runs
+
+    root, target = results_dir(args), Path(args.path)
+    if target.suffix != ".npz":
+        raise UsageError(f"{target}: a record is written as a .npz file (with its .npz.json manifest)")
+    check_db(tracking_uri(root), reading=True)
+    db = ResultsDB.at(root)
+    if not db.exists():
+        raise UsageError(f"{db.uri}: no results DB (run `apdt sweep` first)")
+    experiment = _chosen_experiment(args.experiment, db)
+    try:
+        meta = export_runs(db, root, experiment, target, rows=_sweep_rows(experiment))
+    except TransferError as error:
+        raise UsageError(str(error)) from None
+    print(f"exported {meta['runs']} runs of {experiment!r} (seeds {', '.join(map(str, meta['seeds']))}; "
+          f"{'; '.join(meta['machines'])}) to {target}")
+    return 0
+
+
+def _import(args: argparse.Namespace) -> int:
+    from apdt.results import ResultsDB, check_db, tracking_uri
+    from apdt.transfer import TransferError, import_runs, read_record
+
+    root = results_dir(args)
+    source = Path(args.path)
+    try:
+        read_record(source)  # the whole record checked before anything is written
+    except TransferError as error:
+        raise UsageError(str(error)) from None
+    check_db(tracking_uri(root), reading=False)
+    imported, skipped = import_runs(ResultsDB.at(root), root, source,
+                                    log=lambda line: print(line, flush=True))
+    print(f"imported {imported} runs into {root}" + (f"; {skipped} were there already" if skipped else ""))
     return 0
 
 
@@ -539,6 +581,23 @@ def build_parser() -> argparse.ArgumentParser:
                      help="also copy claims.md, per_density.md and the figures to DIR with a provenance.md "
                           "(e.g. docs/results/paper); runs of another protocol are refused")
     rpt.set_defaults(run=_report)
+
+    exp = verb("export", help="write an experiment's runs to one file, for another results folder",
+               description="The newest FINISHED run of every cell of an experiment (tags, params, every "
+                           "metric's history, the artifacts the report reads, the stage clocks) to one "
+                           ".npz record with a SHA-256 manifest: a sweep split over sessions or machines "
+                           "(docs/harness.md).")
+    exp.add_argument("path", metavar="FILE.npz", help="the record to write (and FILE.npz.json)")
+    exp.add_argument("--experiment",
+                     help="MLflow experiment (default: the DB's only experiment with finished runs)")
+    exp.set_defaults(run=_export)
+
+    imp = verb("import", help="add the runs of an exported record to this results folder",
+               description="Write a record's runs into the results DB as FINISHED runs; cells it holds "
+                           "already are skipped, and a sweep run afterwards does not redo the imported "
+                           "cells. Refuses a record of another protocol.")
+    imp.add_argument("path", metavar="FILE.npz", help="a record written by `apdt export`")
+    imp.set_defaults(run=_import)
 
     tun = verb("tune", help="Optuna search, the same trial budget for every learned algorithm",
                 description="Tune each learned algorithm with the same number of trials (one "

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from apdt.results import ResultsDB
+from apdt.results import ResultsDB, newest_per_cell
 
 CURVES = ("aoi", "energy_kj", "oldest_first_aoi", "lower_bound_aoi", "violation", "oldest_choice_fraction",
           "repeat_choice_fraction", "lambda")
@@ -86,16 +86,14 @@ def load(db: ResultsDB, experiment: str, rows: Sequence[str] | None = None) -> R
     runs = db.runs(experiment)
     if not runs:
         raise ReportError(f"experiment {experiment!r}: no FINISHED runs in {db.uri}")
-    out, duplicates = [], []
+    out = []
     order = {name: i for i, name in enumerate(ORDER)}
-    newest: dict[tuple[str, str, str], object] = {}
-    for run in runs:  # oldest first: a cell re-run with another config supersedes the older run
-        cell = (run.data.tags["algorithm"], run.data.tags["density"], run.data.tags["seed"])
-        if cell in newest and (rows is None or cell[0] in rows):  # a row not shown: nor its old runs
-            duplicates.append(newest[cell].info.run_id)
-        newest[cell] = run
+    newest = newest_per_cell(runs)  # a cell re-run with another config supersedes the older run
+    kept = {run.info.run_id for run in newest}
+    duplicates = [run.info.run_id for run in runs if run.info.run_id not in kept  # a row not shown: nor
+                  and (rows is None or run.data.tags["algorithm"] in rows)]  # its superseded runs
     left_out: dict[str, int] = {}
-    for run in newest.values():
+    for run in newest:
         tags, metrics = run.data.tags, run.data.metrics
         if rows is not None and tags["algorithm"] not in rows:
             left_out[tags["algorithm"]] = left_out.get(tags["algorithm"], 0) + 1

@@ -1,7 +1,8 @@
 """Check what `apdt reproduce` left in a results folder: every grid cell FINISHED exactly once with every
 episode logged once, the tags of docs/protocol.md §6, the report's files with every claim, and no stationary
 row (heuristic, `random`, frozen control) that reads as learning (§5.3). Used by
-CI after the smoke profile. Usage: python scripts/check_results.py RESULTS SWEEP (exit 1 with the reasons).
+CI after the smoke profile. Usage: python scripts/check_results.py RESULTS SWEEP [SEEDS] (SEEDS, e.g. 0,1: a
+part run with `apdt sweep --seeds`; exit 1 with the reasons).
 """
 
 from __future__ import annotations
@@ -17,12 +18,13 @@ from reports.learning import false_positives
 from sweeps.spec import load
 
 
-def problems(root: Path, sweep_name: str) -> list[str]:
+def problems(root: Path, sweep_name: str, seeds: tuple[int, ...] | None = None) -> list[str]:
+    """What is wrong with the folder's runs of the sweep (of `seeds` only, for a part run with them)."""
     sweep = load(sweep_name)
     db = ResultsDB.at(root)
     found: list[str] = []
     runs = db.runs(sweep.experiment)
-    expected = {f"{a}-rho{d:g}-s{s}" for a, d, s in sweep.cells()}
+    expected = {f"{a}-rho{d:g}-s{s}" for a, d, s in sweep.cells() if seeds is None or s in seeds}
     names = [r.info.run_name for r in runs]
     if sorted(names) != sorted(expected):
         found.append(f"FINISHED runs {sorted(names)} != grid {sorted(expected)}")
@@ -74,6 +76,10 @@ def fairness(sweep, runs) -> list[str]:
                 and tags.get("pretrained_sha256") != tags.get("expert_sha256"):  # where data were collected
             found.append(f"{run.info.run_name}: pretrained_sha256 {tags.get('pretrained_sha256')} is not the "
                          f"datasets' expert_sha256 {tags.get('expert_sha256')}")
+    datasets = {r.data.tags["dataset_sha256"] for r in runs
+                if any(k.startswith("dataset_sha256.") for k in r.data.tags)}
+    if len(datasets) > 1:  # e.g. a part made on another machine collected other data
+        found.append(f"the runs read {len(datasets)} sets of datasets: {', '.join(sorted(datasets))}")
     models = {(r.data.tags["algorithm"], r.data.tags["seed"]): r.data.tags.get("pretrained_sha256")
               for r in runs}
     for (algorithm, seed), sha in models.items():
@@ -84,7 +90,8 @@ def fairness(sweep, runs) -> list[str]:
 
 def main() -> int:
     root, sweep_name = Path(sys.argv[1]).resolve(), sys.argv[2]
-    found = problems(root, sweep_name)
+    seeds = tuple(int(s) for s in sys.argv[3].split(",")) if len(sys.argv) > 3 else None
+    found = problems(root, sweep_name, seeds)
     for line in found:
         print(f"check_results: {line}", file=sys.stderr)
     if not found:

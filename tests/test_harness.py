@@ -776,3 +776,71 @@ def test_the_runs_keep_the_datasets_energy_and_the_data_page_draws_it(tmp_path):
                    "episode_aoi": [1.0] * 4, "episode_policy": ["hover-oldest"] * 3 + ["fly-oldest"]}}
     fig = figure_datasets(data, Results("e", []))
     assert fig.axes[0].get_title() == "u3: 4 episodes, 75% in budget"  # 9, 9.5, 10 of 4
+
+
+def test_a_sweep_split_over_two_results_folders_and_joined_by_export_and_import_reports_as_one(tmp_path):
+    """Seed 0 in one folder, exported; imported into a second folder, which then runs seed 1: the same
+    claims and per-density tables as one folder that ran both, the imported cell never redone, the
+    stage clocks carried, and the record refused when it is corrupted or of another protocol."""
+    from apdt.checkpoint import manifest_path
+    from apdt.results import add_stage_time, stage_times
+    from apdt.transfer import TransferError, export_runs, import_runs, read_record
+
+    extra = "[config.apdt]\npretrain_steps = 3\nd_model = 16\nlayers = 1\ncontext = 4\nbatch_size = 4"
+    algorithms = ("hover-oldest", "random", "apdt-pointer")
+
+    def folder(name: str):
+        sweep, root, db = prepared(tmp_path / name, algorithms=algorithms, episodes=4, extra=extra)
+        text = Path(sweep.source).read_text().replace("seeds = [0]", "seeds = [0, 1]")
+        Path(sweep.source).write_text(text)
+        return load(sweep.source), root, db
+
+    def run(sweep, root, db, seeds) -> list[float]:
+        return [pipeline.online_run(sweep, pipeline.Cell(a, 4.0, s), root, db, log=quiet).get("skipped", 0.0)
+                for s in seeds for a in algorithms]
+
+    whole, root_whole, db_whole = folder("whole")
+    run(whole, root_whole, db_whole, (0, 1))
+    part, root_a, db_a = folder("a")
+    run(part, root_a, db_a, (0,))
+    add_stage_time(root_a, "tiny", "online", 60.0)
+    record = tmp_path / "tiny-s0.npz"
+    meta = export_runs(db_a, root_a, "tiny", record)
+    assert meta["runs"] == 3 and meta["seeds"] == [0] and meta["experiment"] == "tiny"
+
+    second, root_b, db_b = folder("b")
+    assert import_runs(db_b, root_b, record, log=quiet) == (3, 0)
+    assert stage_times(root_b)["tiny"] == {"online": 60.0}
+    assert run(second, root_b, db_b, (0, 1)) == [1.0, 1.0, 1.0, 0.0, 0.0, 0.0]  # seed 0 is there already
+    assert import_runs(db_b, root_b, record, log=quiet) == (0, 3)  # nothing twice
+    assert stage_times(root_b)["tiny"] == {"online": 60.0}
+    imported = {r.info.run_name: r.data.tags for r in db_b.runs("tiny") if "imported_from" in r.data.tags}
+    assert sorted(imported) == ["apdt-pointer-rho4-s0", "hover-oldest-rho4-s0", "random-rho4-s0"]
+    reports = [build_report(root, "tiny", log=quiet).parent for root in (root_b, root_whole)]
+    assert (reports[0] / "claims.csv").read_bytes() == (reports[1] / "claims.csv").read_bytes()
+    tables = [(r / "per_density.csv").read_text().splitlines() for r in reports]
+    assert tables[0][0].endswith(",wall s")  # the one column that differs: two executions' own clocks
+    assert [line.rsplit(",", 1)[0] for line in tables[0]] == [line.rsplit(",", 1)[0] for line in tables[1]]
+    from scripts.check_results import problems
+
+    assert problems(root_b, second.source) == []
+    one = db_b.runs("tiny")[-1]
+    db_b.client.set_tag(one.info.run_id, "dataset_sha256", "elsewhere")  # a part that read other data
+    assert any("2 sets of datasets" in line for line in problems(root_b, second.source))
+    joined, alone = load_results(db_b, "tiny"), load_results(db_whole, "tiny")
+    def numbers(summary: dict[str, float]) -> dict[str, float]:
+        return {k: v for k, v in summary.items() if not k.endswith("wall_s")}
+
+    for a, b in zip(joined.runs, alone.runs, strict=True):
+        assert (a.algorithm, a.seed, a.config) == (b.algorithm, b.seed, b.config)
+        assert numbers(a.summary) == numbers(b.summary)
+        assert all(np.array_equal(a.curves[k], b.curves[k]) for k in a.curves)
+
+    manifest = json.loads(manifest_path(record).read_text())
+    manifest["meta"]["protocols"] = ["0"]
+    manifest_path(record).write_text(json.dumps(manifest))
+    with pytest.raises(TransferError, match="runs of protocol 0, this code is protocol"):
+        read_record(record)
+    record.write_bytes(record.read_bytes()[:-10])
+    with pytest.raises(TransferError, match="not a readable run record"):
+        read_record(record)

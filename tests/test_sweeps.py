@@ -107,6 +107,10 @@ def test_an_interrupted_sweep_resumes_with_no_run_lost_or_duplicated(tmp_path):
     (["ui"], "no results DB yet"),
     (["reproduce", "--profile", "huge"], "invalid choice: 'huge'"),
     (["sweep", "smoke", "--colour"], "unrecognized arguments: --colour"),
+    (["sweep", "smoke", "--seeds", "0,7"], "--seeds 0,7: "),
+    (["import", "no-such-record.npz"], "no-such-record.npz: not a readable run record"),
+    (["export", "--experiment", "paper", "paper.npz"], "no results DB"),
+    (["export", "paper.txt"], "paper.txt: a record is written as a .npz file"),
 ])
 def test_bad_harness_input_exits_2_with_one_line_and_writes_nothing(tmp_path, capsys, argv, message,
                                                                       monkeypatch):
