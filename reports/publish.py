@@ -1,6 +1,7 @@
 """`apdt report --publish DIR`: what a reader needs and git can hold, from one experiment's report: the
-claims and per-density tables (Markdown), the figures (PNG), and `provenance.md` (the code, the machine,
-the packages, the wall time per stage, the DB's run count). Runs of another protocol are refused: results
+claims and per-density tables (Markdown), the figures (PNG), `provenance.md` (the code, the machine,
+the packages, the wall time per stage, the DB's run count), and the runs themselves (runs.csv, a line
+each; runs.npz, whole). Runs of another protocol are refused: results
 are published only for the protocol they were made with.
 """
 
@@ -13,6 +14,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from apdt.results import PROTOCOL, ResultsDB, machine, stage_times
+from apdt.transfer import export_runs
 from apdt.wording import count
 from reports.build import build_report, left_out_line
 from reports.data import ReportError, load
@@ -21,6 +23,9 @@ PUBLISHED = ("claims.md", "per_density.md", "online_effect.md", "fig3.png", "lea
              "data.png", "frontier.png", "fig4.png", "attention.png")
 RUNS_FILE = "runs.csv"
 """Every published run, a line each: what `scripts/rerun_cell.py` re-runs one cell against."""
+RECORD_FILE = "runs.npz"
+"""Every published run whole (apdt/transfer.py), with its manifest `runs.npz.json`: `apdt import` it to
+rebuild the report elsewhere, or to continue a sweep published in part (`apdt sweep --seeds`)."""
 RUN_COLUMNS = ("algorithm", "density", "seed", "git_sha", "config_hash", "sweep_file", "final_aoi",
                "eval_aoi", "run_id")
 
@@ -134,13 +139,15 @@ def publish(root: Path, experiment: str, dest: Path, log: Callable[[str], None] 
         if (source / name).is_file():
             shutil.copy2(source / name, dest / name)
     write_runs(results, dest)
+    export_runs(ResultsDB.at(root), root, experiment, dest / RECORD_FILE, rows=rows)
     tags = results.runs[0].tags
+    seeds = sorted({r.seed for r in results.runs})
     times = stage_times(root).get(experiment, {})
     lines = [f"# Provenance of `{experiment}`", "",
              f"- runs: {len(results.runs)} FINISHED in the DB (profile {tags.get('profile')}, preset "
              f"{tags.get('preset')}, sweep file {tags.get('sweep_file')}, protocol {PROTOCOL}), "
              f"{len(results.algorithms())} rows x {len(results.densities())} densities x "
-             f"{len({r.seed for r in results.runs})} seeds",
+             f"{count(len(seeds), 'seed')} ({', '.join(map(str, seeds))})",
              f"- code: git {', '.join(sorted({r.git_sha for r in results.runs}))}; uncommitted changes: "
              + dirty_line(results),
              *(f"- {line}" for line in left_out_line(results)),
@@ -152,7 +159,11 @@ def publish(root: Path, experiment: str, dest: Path, log: Callable[[str], None] 
                                                     for stage, seconds in times.items())
                                           + f"; in all {sum(times.values()) / 3600:.2f} h"
                                           if times else "not recorded"),
-             "", "Files: " + ", ".join(n for n in (*PUBLISHED, RUNS_FILE) if (dest / n).exists()) + "."]
+             f"- record: {RECORD_FILE} holds these runs whole (tags, params, every metric's history); "
+             f"`apdt import {RECORD_FILE}` rebuilds this report in another results folder, or continues the "
+             "sweep there with the seeds it lacks (`apdt sweep FILE --seeds ...`, docs/harness.md)",
+             "", "Files: " + ", ".join(n for n in (*PUBLISHED, RUNS_FILE, RECORD_FILE) if (dest / n).exists())
+             + "."]
     (dest / "provenance.md").write_text("\n".join(lines) + "\n")
     log(f"published {experiment} to {dest}; its claims for the README:\n{readme_table(dest)}")
     return dest

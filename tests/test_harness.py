@@ -433,7 +433,8 @@ def test_publish_copies_the_tables_and_figures_with_provenance_and_refuses_anoth
     add_stage_time(root, "tiny", "online", 1800.0)  # a resumed call adds to it
     dest = publish(root, "tiny", tmp_path / "published", log=quiet)
     assert {p.name for p in dest.iterdir()} == {"claims.md", "per_density.md", "fig3.png", "energy.png",
-                                               "fig4.png", "provenance.md", "runs.csv"}
+                                               "fig4.png", "provenance.md", "runs.csv", "runs.npz",
+                                               "runs.npz.json"}
     text = (dest / "provenance.md").read_text()
     assert "runs: 2 FINISHED" in text and f"protocol {PROTOCOL}" in text and "online 1.00 h" in text
     assert f"- machine: {machine()}\n" in text and "git " in text  # where the runs ran, from their tags
