@@ -41,9 +41,13 @@ def save_arrays(path: str | os.PathLike, arrays: dict[str, np.ndarray], meta: di
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as handle:
-        write = np.savez_compressed if compressed else np.savez
-        write(handle, **{k: np.asarray(v) for k, v in arrays.items()})
+    try:
+        with open(tmp, "wb") as handle:
+            write = np.savez_compressed if compressed else np.savez
+            write(handle, **{k: np.asarray(v) for k, v in arrays.items()})
+    except BaseException:
+        tmp.unlink(missing_ok=True)  # nothing half-written left behind
+        raise
     digest = sha256_file(tmp)
     manifest = manifest_path(path)
     tmp_manifest = manifest.with_name(manifest.name + ".tmp")

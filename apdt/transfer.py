@@ -2,39 +2,57 @@
 
 `export_runs` writes the newest FINISHED run of every (algorithm, density, seed) cell of an experiment to
 one compressed archive (apdt/checkpoint.py: no pickle, a SHA-256 manifest): its tags, params, every
-metric's history, the small artifacts the report reads, and the experiment's stage clocks.
-`import_runs` writes them into another DB as FINISHED runs with the same tags, so that a sweep run there
-skips their cells (same config hash) and the report reads them as its own. The numbers are the other
-machine's: each run keeps its `machine` and `git_sha` tags, and provenance names both machines.
+metric's history (steps, timestamps, values), the small artifacts the report reads, and the experiment's
+stage clocks. `import_runs` writes them into another DB as FINISHED runs with the same tags, so that a
+sweep run there skips their cells (same config hash) and the report reads them as its own. The numbers
+are the other machine's: each run keeps its `machine` and `git_sha` tags, and provenance names both.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import tempfile
-from collections.abc import Callable, Sequence
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from apdt.checkpoint import load_arrays, read_meta, save_arrays
+from apdt.checkpoint import load_arrays, save_arrays
 from apdt.results import PROTOCOL, ResultsDB, add_stage_time, newest_per_cell, stage_times
 
 CARRIED_ARTIFACTS = ("attention.npz", "attention.npz.json", "datasets.json")
 """The run artifacts the report reads (APDT's attention page, the data page); checkpoints stay behind."""
 FORMAT = 1
 """Version of the archive's layout."""
+IMPORTS_FILE = "imports.json"
+"""`<results>/imports.json`: the records imported into the folder (SHA-256 -> experiment, runs, when), so
+that a record's stage clocks are added once however often it is imported."""
 
 
 class TransferError(ValueError):
     """A record that cannot be imported here; the message names the file and why."""
 
 
+@dataclass(frozen=True)
+class Record:
+    """An exported record, read and checked whole (`read_record`)."""
+
+    path: Path
+    sha256: str
+    experiment: str
+    runs: list[dict[str, Any]]
+    stage_times: dict[str, float]
+    arrays: dict[str, np.ndarray]
+
+
 def export_runs(db: ResultsDB, root: Path, experiment: str, path: Path,
-                rows: Sequence[str] | None = None) -> dict[str, Any]:
+                rows: list[str] | tuple[str, ...] | None = None) -> dict[str, Any]:
     """Write the experiment's runs (see the module docstring) to `path` (.npz) and its manifest; returns
-    the manifest's metadata (experiment, protocol, runs, seeds, machines)."""
+    the manifest's metadata (experiment, protocols, runs, seeds, machines, git shas, dataset digests)."""
     runs = newest_per_cell(db.runs(experiment), rows)
     if not runs:
         raise TransferError(f"experiment {experiment!r}: no FINISHED runs in {db.uri}")
@@ -44,10 +62,11 @@ def export_runs(db: ResultsDB, root: Path, experiment: str, path: Path,
         for i, run in enumerate(runs):
             run_id = run.info.run_id
             keys = sorted(run.data.metrics)
-            for key in keys:
+            for key in keys:  # logging order kept: MLflow's latest value is the last (step, timestamp)
                 history = sorted((m.step, m.timestamp, m.value)
                                  for m in db.client.get_metric_history(run_id, key))
                 arrays[f"steps/{i}/{key}"] = np.array([s for s, _, _ in history], np.int64)
+                arrays[f"timestamps/{i}/{key}"] = np.array([t for _, t, _ in history], np.int64)
                 arrays[f"values/{i}/{key}"] = np.array([v for _, _, v in history], np.float64)
             carried = [n for n in db.artifact_names(experiment, run_id) if n in CARRIED_ARTIFACTS]
             for name in carried:
@@ -61,8 +80,11 @@ def export_runs(db: ResultsDB, root: Path, experiment: str, path: Path,
             "protocols": sorted({t.get("protocol", "unknown") for t in tags}),
             "seeds": sorted({int(t["seed"]) for t in tags}),
             "machines": sorted({t.get("machine", "unknown") for t in tags}),
-            "git_shas": sorted({t.get("git_sha", "unknown") for t in tags})}
-    payload = {"runs": described, "stage_times": stage_times(root).get(experiment, {})}
+            "git_shas": sorted({t.get("git_sha", "unknown") for t in tags}),
+            "dataset_sha256": sorted({t["dataset_sha256"] for t in tags
+                                      if any(k.startswith("dataset_sha256.") for k in t)})}
+    payload = {"format": FORMAT, "experiment": experiment, "runs": described,
+               "stage_times": stage_times(root).get(experiment, {})}
     arrays["runs.json"] = np.frombuffer(json.dumps(payload, sort_keys=True).encode(), np.uint8)
     save_arrays(path, arrays, meta, compressed=True)
     return meta
@@ -73,65 +95,83 @@ def _user_tags(tags: dict[str, str]) -> dict[str, str]:
     return {k: v for k, v in tags.items() if not k.startswith("mlflow.")}
 
 
-def read_record(path: Path) -> tuple[dict[str, Any], dict[str, Any], dict[str, np.ndarray]]:
-    """(manifest metadata, runs payload, arrays) of an exported record, its hash checked; refuses a record
-    of another layout or protocol (its runs would never match this code's cells)."""
+def read_record(path: Path) -> Record:
+    """The record at `path`, its hash checked and its content complete (every run with a config hash and
+    each metric's three arrays of one length), of this code's protocol (another protocol's runs would never
+    match this code's cells); a TransferError naming the file and what is wrong otherwise."""
     path = Path(path)
     try:
-        meta = read_meta(path)
         arrays, _ = load_arrays(path)
         payload = json.loads(arrays.pop("runs.json").tobytes())
+        sha256 = json.loads(Path(f"{path}.json").read_text())["sha256"]
     except (OSError, ValueError, KeyError) as error:
         raise TransferError(f"{path}: not a readable run record ({type(error).__name__}: {error})") from None
-    if meta.get("format") != FORMAT:
-        raise TransferError(f"{path}: record format {meta.get('format')!r}, this code reads {FORMAT}")
-    if meta.get("protocols") != [PROTOCOL]:
-        raise TransferError(f"{path}: runs of protocol {', '.join(meta.get('protocols', []))}, this code is "
-                            f"protocol {PROTOCOL}: a sweep here would not reuse them")
-    return meta, payload, arrays
+    if payload.get("format") != FORMAT:
+        raise TransferError(f"{path}: record format {payload.get('format')!r}, this code reads {FORMAT}")
+    protocols = sorted({r["tags"].get("protocol", "none") for r in payload["runs"]})
+    if protocols != [PROTOCOL]:
+        raise TransferError(f"{path}: runs of protocol {', '.join(protocols)}, this code is protocol "
+                            f"{PROTOCOL}: a sweep here would not reuse them")
+    for i, run in enumerate(payload["runs"]):
+        lengths = [{len(arrays.get(f"{part}/{i}/{key}", ())) for part in ("steps", "timestamps", "values")}
+                   for key in run["metrics"]]
+        ragged = [n for n in lengths if len(n) != 1 or 0 in n]  # each metric: three arrays of one length
+        missing = [n for n in run["artifacts"] if f"artifact/{i}/{n}" not in arrays]
+        if "config_hash" not in run["tags"] or ragged or missing:
+            raise TransferError(f"{path}: run {run.get('name')!r} is incomplete (config hash, metric "
+                                "histories or artifacts missing)")
+    return Record(path, sha256, payload["experiment"], payload["runs"], payload["stage_times"], arrays)
 
 
-def import_runs(db: ResultsDB, root: Path, path: Path, log: Callable[[str], None] = print
+def import_runs(db: ResultsDB, root: Path, record: Record, log: Callable[[str], None] = print
                 ) -> tuple[int, int]:
     """Write the record's runs into `db` as FINISHED runs (tag `imported_from`); a cell whose run (same
-    config hash) is FINISHED there already is skipped. The record's stage clocks are added to the
-    results folder's when none of its runs was there before. Returns (imported, skipped)."""
+    config hash) is FINISHED there already is skipped. A run that fails to be written is marked FAILED
+    (never read; a later import writes it again). The record's stage clocks are added to the results
+    folder's the first time the record is imported there (`imports.json`). Returns (imported, skipped)."""
     from mlflow.entities import Metric, Param
 
-    meta, payload, arrays = read_record(path)
-    experiment = meta["experiment"]
-    todo = [(i, r) for i, r in enumerate(payload["runs"])
-            if db.finished_run(experiment, r["tags"]["config_hash"]) is None]
-    skipped = len(payload["runs"]) - len(todo)
-    origin = f"{Path(path).name} ({', '.join(meta['machines'])})"
+    todo = [(i, r) for i, r in enumerate(record.runs)
+            if db.finished_run(record.experiment, r["tags"]["config_hash"]) is None]
+    machines = sorted({r["tags"].get("machine", "unknown") for r in record.runs})
+    origin = f"{record.path.name} sha256 {record.sha256[:16]} ({'; '.join(machines)})"
     client = db.client
-    experiment_id = db.experiment_id(experiment)
+    experiment_id = db.experiment_id(record.experiment) if todo else None
     with tempfile.TemporaryDirectory() as scratch:
         for n, (i, described) in enumerate(todo, 1):
-            run = client.create_run(experiment_id, start_time=described["start_time"],
-                                    tags={**described["tags"], "imported_from": origin},
-                                    run_name=described["name"])
-            run_id = run.info.run_id
-            params = [Param(k, v) for k, v in sorted(described["params"].items())]
-            metrics = [Metric(key, float(value), described["start_time"], int(step))
-                       for key in described["metrics"]
-                       for step, value in zip(arrays[f"steps/{i}/{key}"], arrays[f"values/{i}/{key}"],
-                                              strict=True)]
-            for start in range(0, len(params), 100):  # MLflow's caps per batch
-                client.log_batch(run_id, params=params[start:start + 100])
-            for start in range(0, len(metrics), 1000):
-                client.log_batch(run_id, metrics=metrics[start:start + 1000])
-            for name in described["artifacts"]:
-                file = Path(scratch) / run_id / name
-                file.parent.mkdir(parents=True, exist_ok=True)
-                file.write_bytes(arrays[f"artifact/{i}/{name}"].tobytes())
-                client.log_artifact(run_id, str(file))
+            run_id = client.create_run(experiment_id, start_time=described["start_time"],
+                                       tags={**described["tags"], "imported_from": origin},
+                                       run_name=described["name"]).info.run_id
+            try:
+                params = [Param(k, v) for k, v in sorted(described["params"].items())]
+                metrics = [Metric(key, float(value), int(stamp), int(step))
+                           for key in described["metrics"]
+                           for step, stamp, value in zip(record.arrays[f"steps/{i}/{key}"],
+                                                         record.arrays[f"timestamps/{i}/{key}"],
+                                                         record.arrays[f"values/{i}/{key}"], strict=True)]
+                for start in range(0, len(params), 100):  # MLflow's caps per batch
+                    client.log_batch(run_id, params=params[start:start + 100])
+                for start in range(0, len(metrics), 1000):
+                    client.log_batch(run_id, metrics=metrics[start:start + 1000])
+                for name in described["artifacts"]:
+                    file = Path(scratch) / run_id / name
+                    file.parent.mkdir(parents=True, exist_ok=True)
+                    file.write_bytes(record.arrays[f"artifact/{i}/{name}"].tobytes())
+                    client.log_artifact(run_id, str(file))
+            except BaseException:
+                db.finish(run_id, "FAILED")
+                raise
             client.set_terminated(run_id, "FINISHED", end_time=described["end_time"])
             if n % 50 == 0:
-                log(f"imported {n}/{len(todo)} runs of {experiment!r}")
-    if todo and not skipped:
-        for stage, seconds in payload["stage_times"].items():
-            add_stage_time(root, experiment, stage, seconds)
-    elif todo:
-        log(f"{path}: {skipped} of its runs were here already; its stage clocks are not added")
-    return len(todo), skipped
+                log(f"imported {n}/{len(todo)} runs of {record.experiment!r}")
+    imports_path = Path(root) / IMPORTS_FILE
+    imports = json.loads(imports_path.read_text()) if imports_path.exists() else {}
+    if record.sha256 not in imports:
+        for stage, seconds in record.stage_times.items():
+            add_stage_time(root, record.experiment, stage, seconds)
+        imports[record.sha256] = {"file": record.path.name, "experiment": record.experiment,
+                                  "runs": len(record.runs), "imported": time.strftime("%Y-%m-%d %H:%M:%S")}
+        partial = imports_path.with_name(IMPORTS_FILE + ".tmp")
+        partial.write_text(json.dumps(imports, indent=1, sort_keys=True))
+        os.replace(partial, imports_path)
+    return len(todo), len(record.runs) - len(todo)

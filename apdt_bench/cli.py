@@ -386,6 +386,8 @@ def _export(args: argparse.Namespace) -> int:
         meta = export_runs(db, root, experiment, target, rows=_sweep_rows(experiment))
     except TransferError as error:
         raise UsageError(str(error)) from None
+    except OSError as error:  # e.g. a folder that does not exist or cannot be written
+        raise UsageError(f"{error.filename or target}: cannot write the record ({error.strerror})") from None
     print(f"exported {meta['runs']} runs of {experiment!r} (seeds {', '.join(map(str, meta['seeds']))}; "
           f"{'; '.join(meta['machines'])}) to {target}")
     return 0
@@ -398,12 +400,13 @@ def _import(args: argparse.Namespace) -> int:
     root = results_dir(args)
     source = Path(args.path)
     try:
-        read_record(source)  # the whole record checked before anything is written
+        record = read_record(source)  # the whole record checked before anything is written
     except TransferError as error:
         raise UsageError(str(error)) from None
     check_db(tracking_uri(root), reading=False)
-    imported, skipped = import_runs(ResultsDB.at(root), root, source,
-                                    log=lambda line: print(line, flush=True))
+    with writer_lock(root):  # not beside a sweep writing the same folder
+        imported, skipped = import_runs(ResultsDB.at(root), root, record,
+                                        log=lambda line: print(line, flush=True))
     print(f"imported {imported} runs into {root}" + (f"; {skipped} were there already" if skipped else ""))
     return 0
 

@@ -24,6 +24,7 @@ def problems(root: Path, sweep_name: str, seeds: tuple[int, ...] | None = None) 
     db = ResultsDB.at(root)
     found: list[str] = []
     runs = db.runs(sweep.experiment)
+    found += [f"seed {s} is not one of the sweep's" for s in seeds or () if s not in sweep.seeds]
     expected = {f"{a}-rho{d:g}-s{s}" for a, d, s in sweep.cells() if seeds is None or s in seeds}
     names = [r.info.run_name for r in runs]
     if sorted(names) != sorted(expected):
@@ -90,7 +91,11 @@ def fairness(sweep, runs) -> list[str]:
 
 def main() -> int:
     root, sweep_name = Path(sys.argv[1]).resolve(), sys.argv[2]
-    seeds = tuple(int(s) for s in sys.argv[3].split(",")) if len(sys.argv) > 3 else None
+    try:
+        seeds = tuple(int(s) for s in sys.argv[3].split(",")) if len(sys.argv) > 3 else None
+    except ValueError:
+        print(f"check_results: SEEDS={sys.argv[3]!r}: a comma-separated list of integers", file=sys.stderr)
+        return 2
     found = problems(root, sweep_name, seeds)
     for line in found:
         print(f"check_results: {line}", file=sys.stderr)

@@ -780,12 +780,16 @@ def test_the_runs_keep_the_datasets_energy_and_the_data_page_draws_it(tmp_path):
 
 
 def test_a_sweep_split_over_two_results_folders_and_joined_by_export_and_import_reports_as_one(tmp_path):
-    """Seed 0 in one folder, exported; imported into a second folder, which then runs seed 1: the same
-    claims and per-density tables as one folder that ran both, the imported cell never redone, the
-    stage clocks carried, and the record refused when it is corrupted or of another protocol."""
-    from apdt.checkpoint import manifest_path
+    """Seed 0 in one folder (`--seeds 0`: the whole sweep's cells), exported; imported into a second
+    folder, which then runs seed 1: the same claims and per-density tables as one folder that ran both,
+    the imported cells never redone, their artifacts and re-logged metrics carried, the stage clocks added
+    once, and the record refused when it is corrupted or of another protocol."""
+    import tomllib
+
     from apdt.results import add_stage_time, stage_times
-    from apdt.transfer import TransferError, export_runs, import_runs, read_record
+    from apdt.transfer import TransferError, read_record
+    from apdt_bench.cli import _only_seeds, main
+    from scripts.check_results import problems
 
     extra = "[config.apdt]\npretrain_steps = 3\nd_model = 16\nlayers = 1\ncontext = 4\nbatch_size = 4"
     algorithms = ("hover-oldest", "random", "apdt-pointer")
@@ -803,45 +807,63 @@ def test_a_sweep_split_over_two_results_folders_and_joined_by_export_and_import_
     whole, root_whole, db_whole = folder("whole")
     run(whole, root_whole, db_whole, (0, 1))
     part, root_a, db_a = folder("a")
+    part, _ = _only_seeds(part, tomllib.loads(Path(part.source).read_text()), (0,))
+    assert part.seeds == (0,) and part.cells() == [c for c in whole.cells() if c[2] == 0]
+    def identities(sweep_file) -> list[str]:  # of the part's cells, as `sweep_file` defines them
+        return [pipeline.run_identity(sweep_file, pipeline.Cell(a, d, s), root_whole)[0]
+                for a, d, s in part.cells()]
+
+    assert identities(part) == identities(whole)  # the part's cells are the whole sweep's
     run(part, root_a, db_a, (0,))
+    retried = next(r for r in db_a.runs("tiny") if r.info.run_name == "random-rho4-s0").info.run_id
+    db_a.log_summary(retried, {"run_wall_s": 99.0})  # a retried finish logs its summary again at step 0
     add_stage_time(root_a, "tiny", "online", 60.0)
     record = tmp_path / "tiny-s0.npz"
-    meta = export_runs(db_a, root_a, "tiny", record)
-    assert meta["runs"] == 3 and meta["seeds"] == [0] and meta["experiment"] == "tiny"
+    assert main(["--results", str(root_a), "export", "--experiment", "tiny", str(record)]) == 0
 
     second, root_b, db_b = folder("b")
-    assert import_runs(db_b, root_b, record, log=quiet) == (3, 0)
+    assert main(["--results", str(root_b), "import", str(record)]) == 0
     assert stage_times(root_b)["tiny"] == {"online": 60.0}
     assert run(second, root_b, db_b, (0, 1)) == [1.0, 1.0, 1.0, 0.0, 0.0, 0.0]  # seed 0 is there already
-    assert import_runs(db_b, root_b, record, log=quiet) == (0, 3)  # nothing twice
+    assert main(["--results", str(root_b), "import", str(record)]) == 0  # nothing twice, clocks once
     assert stage_times(root_b)["tiny"] == {"online": 60.0}
-    imported = {r.info.run_name: r.data.tags for r in db_b.runs("tiny") if "imported_from" in r.data.tags}
+    imported = {r.info.run_name: r for r in db_b.runs("tiny") if "imported_from" in r.data.tags}
     assert sorted(imported) == ["apdt-pointer-rho4-s0", "hover-oldest-rho4-s0", "random-rho4-s0"]
+    assert len(db_b.runs("tiny")) == 6
+    copy = imported["random-rho4-s0"]
+    assert copy.data.metrics["run_wall_s"] == 99.0 and len(db_b.history(copy.info.run_id, "run_wall_s")) == 2
+    assert "attention.npz" in db_b.artifact_names("tiny", imported["apdt-pointer-rho4-s0"].info.run_id)
     reports = [build_report(root, "tiny", log=quiet).parent for root in (root_b, root_whole)]
     assert (reports[0] / "claims.csv").read_bytes() == (reports[1] / "claims.csv").read_bytes()
     tables = [(r / "per_density.csv").read_text().splitlines() for r in reports]
     assert tables[0][0].endswith(",wall s")  # the one column that differs: two executions' own clocks
     assert [line.rsplit(",", 1)[0] for line in tables[0]] == [line.rsplit(",", 1)[0] for line in tables[1]]
-    from scripts.check_results import problems
 
-    assert problems(root_b, second.source) == []
-    one = db_b.runs("tiny")[-1]
-    db_b.client.set_tag(one.info.run_id, "dataset_sha256", "elsewhere")  # a part that read other data
-    assert any("2 sets of datasets" in line for line in problems(root_b, second.source))
-    joined, alone = load_results(db_b, "tiny"), load_results(db_whole, "tiny")
     def numbers(summary: dict[str, float]) -> dict[str, float]:
         return {k: v for k, v in summary.items() if not k.endswith("wall_s")}
 
+    joined, alone = load_results(db_b, "tiny"), load_results(db_whole, "tiny")
     for a, b in zip(joined.runs, alone.runs, strict=True):
         assert (a.algorithm, a.seed, a.config) == (b.algorithm, b.seed, b.config)
         assert numbers(a.summary) == numbers(b.summary)
         assert all(np.array_equal(a.curves[k], b.curves[k]) for k in a.curves)
+    assert problems(root_b, second.source) == [] and problems(root_a, part.source, (0,)) != []  # no report
+    reader = next(r for r in db_b.runs("tiny") if r.info.run_name == "apdt-pointer-rho4-s1")
+    db_b.client.set_tag(reader.info.run_id, "dataset_sha256", "elsewhere")  # a part that read other data
+    assert any("2 sets of datasets" in line for line in problems(root_b, second.source))
 
-    manifest = json.loads(manifest_path(record).read_text())
-    manifest["meta"]["protocols"] = ["0"]
-    manifest_path(record).write_text(json.dumps(manifest))
-    with pytest.raises(TransferError, match="runs of protocol 0, this code is protocol"):
-        read_record(record)
+    payload = read_record(record)
+    assert payload.experiment == "tiny" and len(payload.runs) == 3
+    arrays = dict(np.load(record))
+    runs = json.loads(arrays["runs.json"].tobytes())
+    runs["runs"][0]["tags"]["protocol"] = "0"
+    arrays["runs.json"] = np.frombuffer(json.dumps(runs).encode(), np.uint8)
+    other = tmp_path / "other.npz"
+    from apdt.checkpoint import save_arrays
+
+    save_arrays(other, arrays, {})
+    with pytest.raises(TransferError, match="runs of protocol 0, .*this code is protocol"):
+        read_record(other)
     record.write_bytes(record.read_bytes()[:-10])
     with pytest.raises(TransferError, match="not a readable run record"):
         read_record(record)
