@@ -378,6 +378,12 @@ def run_sweep(sweep: Sweep, raw: dict[str, Any], root: Path, resume: bool = Fals
             failed[stage] = errors
             if stage in ("prepare", "pretrain"):  # a failed run leaves the others' inputs intact
                 break
+        other = pipeline.other_datasets(sweep, root, db) if stage == "prepare" else {}
+        if other:
+            log(f"note: {count(sum(other.values()), 'FINISHED run')} of '{sweep.experiment}' read other "
+                f"datasets ({', '.join(other)}) than this folder collected: their cells that learn from the "
+                "data run again here, and check_results names both sets (parts of one sweep must make the "
+                "same data)")
     with banners(root, verbose):  # every trial has ended: a RUNNING run now is a killed worker's
         left = db.mark_stale(sweep.experiment)
     if left:

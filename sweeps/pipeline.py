@@ -190,6 +190,22 @@ def run_identity(sweep: Sweep, cell: Cell, root: Path, known: dict[str, str] | N
     return key, tags, {**flatten_params(config), "config_full": json.dumps(config, sort_keys=True)}
 
 
+def other_datasets(sweep: Sweep, root: Path, db: ResultsDB) -> dict[str, int]:
+    """The datasets' digests (`dataset_sha256`) other than this folder's that FINISHED runs of the sweep's
+    experiment read, with their run counts: runs imported from a part made on a machine that collected
+    other data, whose cells that learn from the data this sweep runs again (docs/harness.md)."""
+    paths = data_paths(sweep, root)
+    if not paths or not all(p.exists() for p in paths.values()) or not db.exists():
+        return {}
+    here = config_hash(dataset_digests(paths))
+    found: dict[str, int] = {}
+    for run in db.runs(sweep.experiment):
+        tags = run.data.tags
+        if any(k.startswith("dataset_sha256.") for k in tags) and tags["dataset_sha256"] != here:
+            found[tags["dataset_sha256"]] = found.get(tags["dataset_sha256"], 0) + 1
+    return found
+
+
 def machines_elsewhere(db: ResultsDB, experiment: str) -> list[str]:
     """The machines other than this one that FINISHED runs of `experiment` ran on (their `machine` tags):
     a sweep resumed there says so, since the same seed gives the same numbers on one machine only."""

@@ -851,6 +851,7 @@ def test_a_sweep_split_over_two_results_folders_and_joined_by_export_and_import_
     reader = next(r for r in db_b.runs("tiny") if r.info.run_name == "apdt-pointer-rho4-s1")
     db_b.client.set_tag(reader.info.run_id, "dataset_sha256", "elsewhere")  # a part that read other data
     assert any("2 sets of datasets" in line for line in problems(root_b, second.source))
+    assert pipeline.other_datasets(second, root_b, db_b) == {"elsewhere": 1}  # what a sweep here notes
 
     payload = read_record(record)
     assert payload.experiment == "tiny" and len(payload.runs) == 3
