@@ -58,6 +58,8 @@ def export_runs(db: ResultsDB, root: Path, experiment: str, path: Path,
         raise TransferError(f"experiment {experiment!r}: no FINISHED runs in {db.uri}")
     arrays: dict[str, np.ndarray] = {}
     described = []
+    names = {run.info.run_id: [n for n in db.artifact_names(experiment, run.info.run_id)
+                               if n in CARRIED_ARTIFACTS] for run in runs}
     with tempfile.TemporaryDirectory() as scratch:
         for i, run in enumerate(runs):
             run_id = run.info.run_id
@@ -65,10 +67,12 @@ def export_runs(db: ResultsDB, root: Path, experiment: str, path: Path,
             for key in keys:  # logging order kept: MLflow's latest value is the last (step, timestamp)
                 history = sorted((m.step, m.timestamp, m.value)
                                  for m in db.client.get_metric_history(run_id, key))
-                arrays[f"steps/{i}/{key}"] = np.array([s for s, _, _ in history], np.int64)
+                steps = np.array([s for s, _, _ in history], np.int64)
+                if not np.array_equal(steps, np.arange(len(steps))):  # else implied: 0, 1, ...
+                    arrays[f"steps/{i}/{key}"] = steps
                 arrays[f"timestamps/{i}/{key}"] = np.array([t for _, t, _ in history], np.int64)
                 arrays[f"values/{i}/{key}"] = np.array([v for _, _, v in history], np.float64)
-            carried = [n for n in db.artifact_names(experiment, run_id) if n in CARRIED_ARTIFACTS]
+            carried = [n for n in names[run_id] if _first_seed_with(run, n, runs, names)]
             for name in carried:
                 file = db.download(run_id, name, Path(scratch) / run_id, experiment)
                 arrays[f"artifact/{i}/{name}"] = np.frombuffer(file.read_bytes(), np.uint8)
@@ -88,6 +92,19 @@ def export_runs(db: ResultsDB, root: Path, experiment: str, path: Path,
     arrays["runs.json"] = np.frombuffer(json.dumps(payload, sort_keys=True).encode(), np.uint8)
     save_arrays(path, arrays, meta, compressed=True)
     return meta
+
+
+def _first_seed_with(run: Any, artifact: str, runs: list, names: dict[str, list[str]]) -> bool:
+    """Whether `run` is at the Fig. 3 density and the lowest seed of its algorithm there among the runs
+    that have `artifact`: where the report reads it (its attention and data pages take the first such run
+    in seed order), so a record carries no other copy (APDT's attention episode is 45 kB a run)."""
+    def cell(r: Any) -> tuple[str, str]:
+        return r.data.tags["algorithm"], r.data.tags["density"]
+
+    fig3 = json.loads(run.data.params["config_full"])["fig3_density"]
+    seeds = [int(r.data.tags["seed"]) for r in runs
+             if cell(r) == cell(run) and artifact in names[r.info.run_id]]
+    return float(run.data.tags["density"]) == float(fig3) and int(run.data.tags["seed"]) == min(seeds)
 
 
 def _user_tags(tags: dict[str, str]) -> dict[str, str]:
@@ -113,7 +130,8 @@ def read_record(path: Path) -> Record:
         raise TransferError(f"{path}: runs of protocol {', '.join(protocols)}, this code is protocol "
                             f"{PROTOCOL}: a sweep here would not reuse them")
     for i, run in enumerate(payload["runs"]):
-        lengths = [{len(arrays.get(f"{part}/{i}/{key}", ())) for part in ("steps", "timestamps", "values")}
+        lengths = [{len(arrays.get(f"{part}/{i}/{key}", ())) for part in ("timestamps", "values")}
+                   | ({len(arrays[f"steps/{i}/{key}"])} if f"steps/{i}/{key}" in arrays else set())
                    for key in run["metrics"]]
         ragged = [n for n in lengths if len(n) != 1 or 0 in n]  # each metric: three arrays of one length
         missing = [n for n in run["artifacts"] if f"artifact/{i}/{n}" not in arrays]
@@ -121,6 +139,12 @@ def read_record(path: Path) -> Record:
             raise TransferError(f"{path}: run {run.get('name')!r} is incomplete (config hash, metric "
                                 "histories or artifacts missing)")
     return Record(path, sha256, payload["experiment"], payload["runs"], payload["stage_times"], arrays)
+
+
+def _steps(record: Record, i: int, key: str) -> np.ndarray:
+    """A metric's steps: as recorded, or 0, 1, ... where the record left them implied."""
+    recorded = record.arrays.get(f"steps/{i}/{key}")
+    return recorded if recorded is not None else np.arange(len(record.arrays[f"values/{i}/{key}"]))
 
 
 def import_runs(db: ResultsDB, root: Path, record: Record, log: Callable[[str], None] = print
@@ -146,7 +170,7 @@ def import_runs(db: ResultsDB, root: Path, record: Record, log: Callable[[str], 
                 params = [Param(k, v) for k, v in sorted(described["params"].items())]
                 metrics = [Metric(key, float(value), int(stamp), int(step))
                            for key in described["metrics"]
-                           for step, stamp, value in zip(record.arrays[f"steps/{i}/{key}"],
+                           for step, stamp, value in zip(_steps(record, i, key),
                                                          record.arrays[f"timestamps/{i}/{key}"],
                                                          record.arrays[f"values/{i}/{key}"], strict=True)]
                 for start in range(0, len(params), 100):  # MLflow's caps per batch
