@@ -229,6 +229,12 @@ def package_versions() -> dict[str, str]:
     return out
 
 
+def datasets_read(tags: Mapping[str, str]) -> str | None:
+    """The digest of the datasets a run read (its `dataset_sha256` tag), or None for a run whose sweep
+    collected none (its tags then name no dataset file)."""
+    return tags["dataset_sha256"] if any(k.startswith("dataset_sha256.") for k in tags) else None
+
+
 def newest_per_cell(runs: Sequence[Any], rows: Sequence[str] | None = None) -> list:
     """The newest of `runs` (MLflow runs, oldest first, as `ResultsDB.runs` gives them) in each
     (algorithm, density, seed) cell, of `rows` only if given: the runs the report reads."""

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from apdt.checkpoint import load_arrays, save_arrays
-from apdt.results import PROTOCOL, ResultsDB, add_stage_time, newest_per_cell, stage_times
+from apdt.results import PROTOCOL, ResultsDB, add_stage_time, datasets_read, newest_per_cell, stage_times
 
 CARRIED_ARTIFACTS = ("attention.npz", "attention.npz.json", "datasets.json")
 """The run artifacts the report reads (APDT's attention page, the data page); checkpoints stay behind."""
@@ -58,8 +58,7 @@ def export_runs(db: ResultsDB, root: Path, experiment: str, path: Path,
         raise TransferError(f"experiment {experiment!r}: no FINISHED runs in {db.uri}")
     arrays: dict[str, np.ndarray] = {}
     described = []
-    names = {run.info.run_id: [n for n in db.artifact_names(experiment, run.info.run_id)
-                               if n in CARRIED_ARTIFACTS] for run in runs}
+    carried_by = _where_the_report_reads(db, experiment, runs)
     with tempfile.TemporaryDirectory() as scratch:
         for i, run in enumerate(runs):
             run_id = run.info.run_id
@@ -72,7 +71,7 @@ def export_runs(db: ResultsDB, root: Path, experiment: str, path: Path,
                     arrays[f"steps/{i}/{key}"] = steps
                 arrays[f"timestamps/{i}/{key}"] = np.array([t for _, t, _ in history], np.int64)
                 arrays[f"values/{i}/{key}"] = np.array([v for _, _, v in history], np.float64)
-            carried = [n for n in names[run_id] if _first_seed_with(run, n, runs, names)]
+            carried = carried_by.get(run_id, [])
             for name in carried:
                 file = db.download(run_id, name, Path(scratch) / run_id, experiment)
                 arrays[f"artifact/{i}/{name}"] = np.frombuffer(file.read_bytes(), np.uint8)
@@ -85,8 +84,7 @@ def export_runs(db: ResultsDB, root: Path, experiment: str, path: Path,
             "seeds": sorted({int(t["seed"]) for t in tags}),
             "machines": sorted({t.get("machine", "unknown") for t in tags}),
             "git_shas": sorted({t.get("git_sha", "unknown") for t in tags}),
-            "dataset_sha256": sorted({t["dataset_sha256"] for t in tags
-                                      if any(k.startswith("dataset_sha256.") for k in t)})}
+            "dataset_sha256": sorted({datasets_read(t) for t in tags} - {None})}
     payload = {"format": FORMAT, "experiment": experiment, "runs": described,
                "stage_times": stage_times(root).get(experiment, {})}
     arrays["runs.json"] = np.frombuffer(json.dumps(payload, sort_keys=True).encode(), np.uint8)
@@ -94,17 +92,23 @@ def export_runs(db: ResultsDB, root: Path, experiment: str, path: Path,
     return meta
 
 
-def _first_seed_with(run: Any, artifact: str, runs: list, names: dict[str, list[str]]) -> bool:
-    """Whether `run` is at the Fig. 3 density and the lowest seed of its algorithm there among the runs
-    that have `artifact`: where the report reads it (its attention and data pages take the first such run
-    in seed order), so a record carries no other copy (APDT's attention episode is 45 kB a run)."""
-    def cell(r: Any) -> tuple[str, str]:
-        return r.data.tags["algorithm"], r.data.tags["density"]
-
-    fig3 = json.loads(run.data.params["config_full"])["fig3_density"]
-    seeds = [int(r.data.tags["seed"]) for r in runs
-             if cell(r) == cell(run) and artifact in names[r.info.run_id]]
-    return float(run.data.tags["density"]) == float(fig3) and int(run.data.tags["seed"]) == min(seeds)
+def _where_the_report_reads(db: ResultsDB, experiment: str, runs: list) -> dict[str, list[str]]:
+    """run id -> the CARRIED_ARTIFACTS the record keeps of it: those of each algorithm's lowest seed at the
+    Fig. 3 density among the runs that have them, where the report reads them (its attention and data
+    pages take the first such run in seed order); no other copy (APDT's attention episode is 45 kB a run)."""
+    lowest: dict[tuple[str, str], tuple[int, str]] = {}  # (algorithm, artifact) -> (seed, run id)
+    for run in runs:
+        tags = run.data.tags
+        if float(tags["density"]) != float(json.loads(run.data.params["config_full"])["fig3_density"]):
+            continue
+        for name in set(db.artifact_names(experiment, run.info.run_id)) & set(CARRIED_ARTIFACTS):
+            key, candidate = (tags["algorithm"], name), (int(tags["seed"]), run.info.run_id)
+            if key not in lowest or candidate < lowest[key]:
+                lowest[key] = candidate
+    carried: dict[str, list[str]] = {}
+    for (_, name), (_, run_id) in sorted(lowest.items()):
+        carried.setdefault(run_id, []).append(name)
+    return carried
 
 
 def _user_tags(tags: dict[str, str]) -> dict[str, str]:

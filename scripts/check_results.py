@@ -11,7 +11,7 @@ import csv
 import sys
 from pathlib import Path
 
-from apdt.results import RUN_TAGS, ResultsDB
+from apdt.results import RUN_TAGS, ResultsDB, datasets_read
 from reports.claims import FROZEN, LEARNED, TEXTS
 from reports.data import load as load_results
 from reports.learning import false_positives
@@ -73,12 +73,11 @@ def fairness(sweep, runs) -> list[str]:
     for run in runs:
         tags = run.data.tags
         if tags["algorithm"] == sweep.data.expert and tags["seed"] == str(sweep.data.seed) \
-                and any(k.startswith("dataset_sha256.") for k in tags) \
+                and datasets_read(tags) is not None \
                 and tags.get("pretrained_sha256") != tags.get("expert_sha256"):  # where data were collected
             found.append(f"{run.info.run_name}: pretrained_sha256 {tags.get('pretrained_sha256')} is not the "
                          f"datasets' expert_sha256 {tags.get('expert_sha256')}")
-    datasets = {r.data.tags["dataset_sha256"] for r in runs
-                if any(k.startswith("dataset_sha256.") for k in r.data.tags)}
+    datasets = {datasets_read(r.data.tags) for r in runs} - {None}
     if len(datasets) > 1:  # e.g. a part made on another machine collected other data
         found.append(f"the runs read {len(datasets)} sets of datasets: {', '.join(sorted(datasets))}")
     models = {(r.data.tags["algorithm"], r.data.tags["seed"]): r.data.tags.get("pretrained_sha256")

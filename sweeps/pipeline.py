@@ -29,7 +29,16 @@ from apdt.experts import dataset_digests, dataset_path, expert_datasets, expert_
 from apdt.metrics import evaluation_summary, run_summary
 from apdt.pretrained import ModelSpec, NonFiniteError, check_finite  # noqa: F401 (re-exported)
 from apdt.registry import Algorithm
-from apdt.results import PROTOCOL, ResultsDB, flatten_params, git_dirty, git_sha, machine, package_versions
+from apdt.results import (
+    PROTOCOL,
+    ResultsDB,
+    datasets_read,
+    flatten_params,
+    git_dirty,
+    git_sha,
+    machine,
+    package_versions,
+)
 from apdt.rollout import run_episodes
 from apdt.seeding import seed_everything
 from sweeps.spec import Sweep
@@ -200,9 +209,9 @@ def other_datasets(sweep: Sweep, root: Path, db: ResultsDB) -> dict[str, int]:
     here = config_hash(dataset_digests(paths))
     found: dict[str, int] = {}
     for run in db.runs(sweep.experiment):
-        tags = run.data.tags
-        if any(k.startswith("dataset_sha256.") for k in tags) and tags["dataset_sha256"] != here:
-            found[tags["dataset_sha256"]] = found.get(tags["dataset_sha256"], 0) + 1
+        read = datasets_read(run.data.tags)
+        if read is not None and read != here:
+            found[read] = found.get(read, 0) + 1
     return found
 
 
