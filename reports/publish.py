@@ -111,6 +111,21 @@ def claims_overview(results_dir: Path) -> str:
     return "\n".join(out) + "\n"
 
 
+def code_line(results) -> str:
+    """The commit(s) the runs came from. A sweep made in parts or resumed across commits names each commit
+    with the seeds it made; they all follow one protocol (publish refuses others), and a commit that
+    changes a number raises the protocol (docs/protocol.md), so the commits between them change none."""
+    seeds_of: dict[str, set[int]] = {}
+    for run in results.runs:
+        seeds_of.setdefault(run.git_sha, set()).add(run.seed)
+    if len(seeds_of) == 1:
+        return f"- code: git {next(iter(seeds_of))}"
+    parts = [f"{sha} (seeds {', '.join(map(str, sorted(seeds)))})" for sha, seeds in sorted(
+        seeds_of.items(), key=lambda item: (min(item[1]), item[0]))]
+    return (f"- code: git {'; '.join(parts)}: one protocol ({PROTOCOL}), which rises with every commit that "
+            "changes a number, so no commit between them changed one")
+
+
 def dirty_line(results) -> str:
     """Whether any run came from a tree with uncommitted changes (its `git_dirty` tag)."""
     flags = [r.tags.get("git_dirty") for r in results.runs]
@@ -148,8 +163,7 @@ def publish(root: Path, experiment: str, dest: Path, log: Callable[[str], None] 
              f"{tags.get('preset')}, sweep file {tags.get('sweep_file')}, protocol {PROTOCOL}), "
              f"{len(results.algorithms())} rows x {len(results.densities())} densities x "
              f"{count(len(seeds), 'seed')} ({', '.join(map(str, seeds))})",
-             f"- code: git {', '.join(sorted({r.git_sha for r in results.runs}))}; uncommitted changes: "
-             + dirty_line(results),
+             code_line(results) + "; uncommitted changes: " + dirty_line(results),
              *(f"- {line}" for line in left_out_line(results)),
              machines_line(results),
              "- packages: " + ", ".join(f"{k[8:]} {v}" for k, v in sorted(tags.items())

@@ -449,6 +449,12 @@ def test_publish_copies_the_tables_and_figures_with_provenance_and_refuses_anoth
     first, second = sorted(["elsewhere", machine()])
     assert f"- machines: {first} (1 run); {second} (1 run) (the same seed" in text
     assert pipeline.machines_elsewhere(db, "tiny") == ["elsewhere"]  # what a resumed sweep warns of
+    assert f"- code: git {run.data.tags['git_sha']}; uncommitted" in text  # one commit: named once
+    later = next(r for r in db.runs("tiny") if r.info.run_id != run.info.run_id)
+    db.client.set_tag(later.info.run_id, "git_sha", "f" * 40)  # a part made at a later commit
+    text = (publish(root, "tiny", tmp_path / "parts", log=quiet) / "provenance.md").read_text()
+    first_sha = min(run.data.tags["git_sha"], "f" * 40)
+    assert f"- code: git {first_sha} (seeds 0); " in text and f"one protocol ({PROTOCOL})" in text
     db.client.set_tag(run.info.run_id, "protocol", "2")
     with pytest.raises(ReportError, match=f"runs of protocol 2, {PROTOCOL}, not {PROTOCOL}"):
         publish(root, "tiny", tmp_path / "again", log=quiet)
