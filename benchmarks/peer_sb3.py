@@ -233,8 +233,6 @@ def main(argv: list[str] | None = None) -> int:
     seeds = args.seeds if args.seeds is not None else list(sweep.seeds)
     pretrain = args.pretrain_episodes or settings(sweep, "td3-lag")["pretrain_episodes"]
     episodes = args.online_episodes or sweep.online_episodes
-    suite = suite_runs(args.results, args.experiment or sweep.experiment, sweep.fig3_density) \
-        if args.results else {}
     print(f"budget {args.budget}: {pretrain} pre-training episodes over {len(sweep.training_scenarios())} "
           f"training scenarios, {episodes} online at rho = {sweep.fig3_density:g}, `{sweep.preset}`")
     print(f"{'method':10} {'seed':>4} {'final AoI':>10} {'eval AoI':>9} {'suite row':>10} {'final':>8} "
@@ -244,6 +242,9 @@ def main(argv: list[str] | None = None) -> int:
         row = PAIRS[kind]
         for seed in seeds:
             got = run(kind, sweep, seed, pretrain, episodes, sweep.eval_episodes)
+            # read after each SB3 run, not once at the start: a sweep still running beside gets paired too
+            suite = suite_runs(args.results, args.experiment or sweep.experiment, sweep.fig3_density) \
+                if args.results else {}
             theirs = suite.get((row, seed), {})
             print(f"sb3-{kind:6} {seed:>4} {got['final_aoi']:>10.3f} {got['eval_aoi']:>9.3f} {row:>10} "
                   f"{theirs.get('final_aoi', np.nan):>8.3f} {theirs.get('eval_aoi', np.nan):>8.3f} "
