@@ -474,7 +474,8 @@ def test_the_context_at_each_slot_holds_the_episodes_last_slots_as_recorded(data
 def test_pointer_modes_counts_the_argmax_rows_against_the_expert_by_hand():
     """scripts/pointer_modes.py: one window of 4 slots, the first padding; 3 users with AoI (1, 5, 3) in
     every slot, so row 0 is the just-served user and row 1 the oldest. Expert rows (real slots) 1, 2, 0:
-    just served 1/3, oldest 1/3. Argmax rows 1, 1, 0: just served 1/3, oldest 2/3, the expert's 2/3."""
+    just served 1/3, oldest 1/3. Argmax rows 1, 1, 0 (weight 0.75 each): just served 1/3, oldest 2/3, the
+    expert's 2/3."""
     from types import SimpleNamespace
 
     from apdt.env.actions import row_centre
@@ -490,10 +491,10 @@ def test_pointer_modes_counts_the_argmax_rows_against_the_expert_by_hand():
                     mask=torch.ones(1, 4, 3, dtype=torch.bool), actions=actions,
                     timesteps=torch.arange(4)[None], padding=torch.tensor([[True, False, False, False]]))
     picked = torch.tensor([[2, 1, 1, 0]])
-    logp = torch.log(torch.nn.functional.one_hot(picked, 3) * 0.5 + 0.25)  # weights 0.75 / 0.25 / 0.25
+    logp = torch.log(torch.nn.functional.one_hot(picked, 3) * 0.5 + 0.25)  # the picked row 0.75, others 0.25
     algo = SimpleNamespace(sample_batch=lambda data, scenario, size: (window, None),
                            model=lambda w, p: SimpleNamespace(row_logp=logp))
     got = shares(algo, SimpleNamespace(scenario=lambda: None))
     assert got == pytest.approx({"expert just served": 1 / 3, "expert oldest": 1 / 3,
                                  "argmax just served": 1 / 3, "argmax oldest": 2 / 3,
-                                 "argmax = expert": 2 / 3})
+                                 "argmax = expert": 2 / 3, "top row's weight": 0.75})
