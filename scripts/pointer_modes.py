@@ -11,9 +11,9 @@ left out.
 Usage: python scripts/pointer_modes.py --model RESULTS/models/apdt-pointer-KEY.npz --datasets RESULTS/datasets
        [--preset P] [--seed 0] [--retrain [--save PATH]]
 --preset defaults to the model's own (its manifest); one dataset per user count must match.
---retrain pre-trains a fresh model with the given model's config and seed on --datasets first (about
-80 s on one core at the `quick` budget), to read other data with the same settings; --save keeps it, to
-deploy with `apdt simulate --model PATH`.
+--retrain pre-trains a fresh model with the given model's config and seed on --datasets first, through the
+sweeps' own path (apdt.pretrained, in a throwaway folder; about 80 s on one core at the `quick` budget),
+to read other data with the same settings; --save keeps it, to deploy with `apdt simulate --model PATH`.
 """
 
 from __future__ import annotations
@@ -30,8 +30,8 @@ from apdt import registry
 from apdt.checkpoint import manifest_path
 from apdt.datasets import Dataset
 from apdt.env.actions import user_row
-from apdt.registry import PretrainSetup
-from apdt.seeding import seed_everything
+from apdt.experts import dataset_digests
+from apdt.pretrained import ModelSpec, pretrained_model
 
 WINDOWS = 512
 """Windows drawn per dataset (each predicts every one of its slots)."""
@@ -65,15 +65,15 @@ def load_model(path: Path, scenario, retrain_on: dict[str, Path] | None):
     meta = model_meta(path)
     if meta["config"].get("user_head") != "pointer":
         fail(f"--model: {path} is not a pointer-head model (user_head={meta['config'].get('user_head')!r})")
-    algo = registry.make(f"{meta['algorithm']}-pointer", meta["config"], scenario=scenario, seed=meta["seed"])
-    if retrain_on is None:
-        algo.load(path)
-        return algo
-    scenarios = tuple(Dataset.load(p).scenario() for p in retrain_on.values())
-    seed_everything(meta["seed"])  # as apdt.pretrained does before a sweep's pre-training
+    name = f"{meta['algorithm']}-pointer"
+    algo = registry.make(name, meta["config"], scenario=scenario, seed=meta["seed"])
     with tempfile.TemporaryDirectory() as tmp:
-        algo.pretrain(PretrainSetup(scenarios, seed=meta["seed"], datasets=retrain_on,
-                                    checkpoint=Path(tmp) / "partial.npz", log=lambda line: None))
+        if retrain_on is not None:  # pre-trained as a sweep pre-trains it, in a throwaway results folder
+            spec = ModelSpec(name, meta["config"], meta["seed"],
+                             tuple(Dataset.load(p).scenario() for p in retrain_on.values()),
+                             dataset_digests(retrain_on))
+            path, _ = pretrained_model(spec, Path(tmp), scenario, datasets=retrain_on, log=lambda line: None)
+        algo.load(path)
     return algo
 
 
