@@ -61,7 +61,10 @@ def model_meta(path: Path) -> dict:
     return json.loads(manifest_path(path).read_text())["meta"]
 
 
-def load_model(path: Path, scenario, retrain_on: dict[str, Path] | None):
+def load_model(path: Path, data: dict[str, Dataset], retrain_on: dict[str, Path] | None):
+    """The model at `path`, or (with `retrain_on`, the files `data` was loaded from) one pre-trained anew
+    on them with its config and seed; set up for the scenario of the most users in `data`."""
+    scenario = list(data.values())[-1].scenario()
     meta = model_meta(path)
     if meta["config"].get("user_head") != "pointer":
         fail(f"--model: {path} is not a pointer-head model (user_head={meta['config'].get('user_head')!r})")
@@ -70,7 +73,7 @@ def load_model(path: Path, scenario, retrain_on: dict[str, Path] | None):
     with tempfile.TemporaryDirectory() as tmp:
         if retrain_on is not None:  # pre-trained as a sweep pre-trains it, in a throwaway results folder
             spec = ModelSpec(name, meta["config"], meta["seed"],
-                             tuple(Dataset.load(p).scenario() for p in retrain_on.values()),
+                             tuple(d.scenario() for d in data.values()),
                              dataset_digests(retrain_on))
             path, _ = pretrained_model(spec, Path(tmp), scenario, datasets=retrain_on, log=lambda line: None)
         algo.load(path)
@@ -119,7 +122,7 @@ def main() -> None:
     data = {name: Dataset.load(p) for name, p in paths.items()}
     if args.save and not args.retrain:
         fail("--save: only with --retrain (the model as saved is already a file)")
-    algo = load_model(args.model, list(data.values())[-1].scenario(), paths if args.retrain else None)
+    algo = load_model(args.model, data, paths if args.retrain else None)
     if args.save:
         algo.save(args.save)
     rows = {name: shares(algo, d) for name, d in data.items()}
