@@ -463,6 +463,13 @@ def claims(results: Results, fig3_density: float) -> list[Claim]:
     return out
 
 
+def _span(head: str, pts: list[tuple[float, float, float]], tail: str) -> str:
+    """'<head> t1, t2, ... <tail>: final energy lo-hi kJ, AoI lo-hi' over a row's (target, energy, AoI)."""
+    energy, aoi = [p[1] for p in pts], [p[2] for p in pts]
+    return (f"{head} {', '.join(f'{p[0]:g}' for p in pts)} {tail}: final energy "
+            f"{min(energy):.1f}-{max(energy):.1f} kJ, AoI {min(aoi):.2f}-{max(aoi):.2f}")
+
+
 def _frontier_claim(results: Results, d: float) -> Claim:
     """C9 on the `apdt-c<target>` rows: per seed the rank correlation of target and final energy, its
     mean over seeds with its paired CI; the note gives how many targets at or above hovering's energy
@@ -475,10 +482,11 @@ def _frontier_claim(results: Results, d: float) -> Claim:
     budget = results.budget_kj()
     hover = [final_energy(r) for r in results.select("hover-oldest", d)]
     floor = float(np.mean(hover)) if hover else 0.0
-    feasible = [(t, e) for t, e, _ in points(results, "apdt", d) if t * budget >= floor]
+    apdt_points = points(results, "apdt", d)
+    feasible = [(t, e) for t, e, _ in apdt_points if t * budget >= floor]
     met = sum(e <= (1.0 + MET_TOLERANCE) * t * budget for t, e in feasible)
     notes = [f"targets at or above hovering's energy ({floor:.1f} kJ) met within {MET_TOLERANCE:.0%}: "
-             f"{met} of {len(feasible)}"]
+             f"{met} of {len(feasible)}", _span("apdt at C(1) x", apdt_points, "of the budget")]
     for other in (POINTER, "apdt-no-cost"):
         others = rank_correlations(results, other, d)
         if others:
@@ -486,10 +494,7 @@ def _frontier_claim(results: Results, d: float) -> Claim:
             notes.append(f"{other}{' (control: no cost token)' if other == 'apdt-no-cost' else ''}: "
                          f"{_fmt(mean)}")
     for row in frontier_rows(results, d, "target_return"):  # DT: what a return target alone does
-        pts = points(results, row, d, "target_return")
-        energy, aoi = [p[1] for p in pts], [p[2] for p in pts]
-        notes.append(f"{row} at R(1) x {', '.join(f'{p[0]:g}' for p in pts)} of its rule (no cost token): "
-                     f"final energy {min(energy):.1f}-{max(energy):.1f} kJ, "
-                     f"AoI {min(aoi):.2f}-{max(aoi):.2f}")
+        notes.append(_span(f"{row} at R(1) x", points(results, row, d, "target_return"),
+                           "of its rule (no cost token)"))
     return _claim("C9", text, measured, claimed, reading, one_sided(FRONTIER_BAR, True)(reading), None,
                   "; ".join(notes))

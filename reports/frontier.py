@@ -90,8 +90,10 @@ def figure_frontier(results: Results, density: float, budget_kj: float, color_of
             (line,) = ax.plot([p[1] for p in pts], [p[2] for p in pts], marker="o", color=color_of(row),
                               label=f"{row} at {spec.target} = {', '.join(f'{p[0]:g}' for p in pts)} "
                                     f"{spec.unit}")
-            for target, energy, aoi in pts:
-                ax.annotate(f"{target:g}", (energy, aoi), textcoords="offset points", xytext=(4, 4),
+            # the line runs through the targets in order; labelling its two ends keeps points that sit
+            # on top of each other (a token that steers nothing) readable
+            for (target, energy, aoi), offset in zip((pts[0], pts[-1]), ((-14, -10), (4, 4)), strict=True):
+                ax.annotate(f"{target:g}", (energy, aoi), textcoords="offset points", xytext=offset,
                             fontsize=7, color=line.get_color())
         for name in heuristics:
             runs = results.select(name, density)
@@ -108,8 +110,8 @@ def figure_frontier(results: Results, density: float, budget_kj: float, color_of
     from reports.style import captioned
 
     captioned(fig, results, [
-        "Read: a row whose cost token steers moves right as its target C(1) (labels, x budget) grows, "
-        "and stays left of the budget (red) when asked to;",
+        "Read: a row whose cost token steers moves right as its target C(1) (its ends labelled, x budget) "
+        "grows, and stays left of the budget (red) when asked to;",
         "apdt-no-cost (no token) should not move; DT (right panel) aims only at a return. C9: the rank "
         "correlation of target and final energy."], 0.08)
     return fig

@@ -260,13 +260,16 @@ def test_c9_reads_the_rank_correlation_of_target_and_final_energy_by_hand():
     their 0.3 x 46.75 = 14.0 kJ range): rank correlation 1 at every seed, CI [1, 1] above 0.8: holds.
     Targets at or above hovering's 40 kJ: 0.9, 1.0 and 1.1 of 46.75 (0.8 x 46.75 = 37.4 is below it).
     Means over seeds 42.7, 45.2 and 47.7 kJ against 1.05 x (42.08, 46.75, 51.43) = 44.18, 49.09, 54.0:
-    3 of 3 met. The control without the cost token spends 41 kJ whatever the target: correlation 0."""
+    3 of 3 met; over all four targets the means run from 20 + 20 + 0.2 = 40.2 to 20 + 27.5 + 0.2 = 47.7
+    kJ, at AoI 30. The control without the cost token spends 41 kJ whatever the target: correlation 0."""
     from reports.claims import claims
 
     results = _frontier_results(lambda row, t, s: 41.0 if row == "apdt-no-cost" else 20.0 + 25 * t + 0.1 * s)
     c9 = {c.id: c for c in claims(results, 20.0)}["C9"]
     assert (c9.value, c9.low, c9.high, c9.verdict) == (1.0, 1.0, 1.0, "holds")
     assert "met within 5%: 3 of 3" in c9.note
+    assert ("apdt at C(1) x 0.8, 0.9, 1, 1.1 of the budget: final energy 40.2-47.7 kJ, AoI 30.00-30.00"
+            in c9.note)
     assert "apdt-no-cost (control: no cost token): 0.000 [0.000, 0.000], 5 seeds" in c9.note
     flat = _frontier_results(lambda row, t, s: 41.0 + 0.1 * ((s + int(10 * t)) % 3))  # no order in t
     assert {c.id: c for c in claims(flat, 20.0)}["C9"].verdict == "does not hold"
