@@ -473,7 +473,8 @@ def _span(head: str, pts: list[tuple[float, float, float]], tail: str) -> str:
 def _frontier_claim(results: Results, d: float) -> Claim:
     """C9 on the `apdt-c<target>` rows: per seed the rank correlation of target and final energy, its
     mean over seeds with its paired CI; the note gives how many targets at or above hovering's energy
-    were met, and the same correlation for apdt-pointer and for apdt-no-cost (the control)."""
+    were met, the energy and AoI APDT spans over its targets, and the same correlation for apdt-pointer
+    and for apdt-no-cost (the control)."""
     text, measured, claimed = TEXTS["C9"]
     correlations = rank_correlations(results, "apdt", d)
     if not correlations:

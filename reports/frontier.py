@@ -73,7 +73,7 @@ def frontier_rows(results: Results, density: float, knob: str = "target_cost") -
 
 def figure_frontier(results: Results, density: float, budget_kj: float, color_of=lambda a: None,
                     heuristics: tuple[str, ...] = ("hover-oldest", "fly-oldest", "paced-oldest", "random")):
-    """Final energy against final AoI, one point per target per row (labelled with the target), the
+    """Final energy against final AoI, one point per target per row (its two end targets labelled), the
     heuristics as single points, the budget as a vertical line. A row whose cost token steers spreads
     along the energy axis; its control without the token should stay in one place."""
     import matplotlib.pyplot as plt
