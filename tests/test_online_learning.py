@@ -279,6 +279,27 @@ def test_c9_reads_the_rank_correlation_of_target_and_final_energy_by_hand():
     assert (c9.value, c9.verdict) == (0.0, "does not hold")
 
 
+def test_c9_a_row_that_hovers_or_steers_backwards_does_not_hold_though_hovering_meets_the_targets():
+    """Rows that cannot steer, fed to C9's rule. One that hovers at every target (40 kJ, as hover-oldest
+    and a frozen model that ignores C(1) do): spread 0 < 7.0 kJ, correlation 0 at every seed: does not
+    hold, while the note's met count, which hovering passes, reads 3 of 3 (40 <= 44.18, 49.09, 54.0): so
+    the verdict rests on the correlation, and the note says where the energy sits (40.0-40.0 kJ). One
+    built to fail, spending 70 - 25 t + 0.1 seed kJ (7.5 kJ over the targets, backwards): correlation -1
+    at every seed, CI [-1, -1] below 0.8: does not hold; met: 45.2 and 42.7 kJ at 1.0 and 1.1, not 47.7
+    at 0.9 (> 44.18): 2 of 3."""
+    from reports.claims import claims
+
+    hovers = {c.id: c for c in claims(_frontier_results(lambda row, t, s: 40.0), 20.0)}["C9"]
+    assert (hovers.value, hovers.low, hovers.high, hovers.verdict) == (0.0, 0.0, 0.0, "does not hold")
+    assert "met within 5%: 3 of 3" in hovers.note
+    assert "final energy 40.0-40.0 kJ" in hovers.note
+    backwards = {c.id: c for c in claims(_frontier_results(lambda row, t, s: 70.0 - 25 * t + 0.1 * s),
+                                         20.0)}["C9"]
+    assert (backwards.value, backwards.low, backwards.high) == pytest.approx((-1.0, -1.0, -1.0))
+    assert backwards.verdict == "does not hold"
+    assert "met within 5%: 2 of 3" in backwards.note
+
+
 def test_a_method_that_beats_its_control_but_whose_runs_do_not_improve_has_no_speed():
     """APDT beats its frozen control by 2 at every seed, but none of its runs improves (convergence 0,
     `improved` 0): its 0 is not "settled at once", so C1 and C4 are not testable (the ratio would read
