@@ -71,11 +71,40 @@ def frontier_rows(results: Results, density: float, knob: str = "target_cost") -
     return [a for a in results.algorithms() if len(targets_of(results, a, density, knob)) >= 2]
 
 
+HUDDLE = 0.02
+"""A row whose points all lie within this share of the panel's width and height is drawn as one place:
+its targets get one label ("0.8-1.2") instead of one at each end."""
+
+_HUDDLE_OFFSETS = ((6, 6), (6, -12), (-34, 6), (-34, -12))
+"""Where the label of the 1st, 2nd, ... huddled row sits (points from its mean): rows that steer nothing
+often sit on top of each other (`apdt` and `apdt-no-cost`), so their labels go to different corners."""
+
+
+def _label_targets(ax, drawn: list[tuple[list[tuple[float, float, float]], str]]) -> None:
+    """Label each row's two end targets, or, for a row whose points huddle in one place, its target
+    range once, at a corner no other huddled row of the panel uses."""
+    (x0, x1), (y0, y1) = ax.get_xlim(), ax.get_ylim()
+    huddled = 0
+    for pts, color in drawn:
+        energy, aoi = [p[1] for p in pts], [p[2] for p in pts]
+        if np.ptp(energy) <= HUDDLE * (x1 - x0) and np.ptp(aoi) <= HUDDLE * (y1 - y0):
+            offset = _HUDDLE_OFFSETS[huddled % len(_HUDDLE_OFFSETS)]
+            huddled += 1
+            ax.annotate(f"{pts[0][0]:g}-{pts[-1][0]:g}", (np.mean(energy), np.mean(aoi)),
+                        textcoords="offset points", xytext=offset, fontsize=7, color=color)
+            continue
+        # the line runs through the targets in order, so its two ends say which way it goes
+        for (target, e, a), offset in zip((pts[0], pts[-1]), ((-14, -10), (4, 4)), strict=True):
+            ax.annotate(f"{target:g}", (e, a), textcoords="offset points", xytext=offset,
+                        fontsize=7, color=color)
+
+
 def figure_frontier(results: Results, density: float, budget_kj: float, color_of=lambda a: None,
                     heuristics: tuple[str, ...] = ("hover-oldest", "fly-oldest", "paced-oldest", "random")):
-    """Final energy against final AoI, one point per target per row (its two end targets labelled), the
-    heuristics as single points, the budget as a vertical line. A row whose cost token steers spreads
-    along the energy axis; its control without the token should stay in one place."""
+    """Final energy against final AoI, one point per target per row (its two end targets labelled, or
+    its target range once where its points huddle in one place), the heuristics as single points, the
+    budget as a vertical line. A row whose cost token steers spreads along the energy axis; its control
+    without the token should stay in one place."""
     import matplotlib.pyplot as plt
 
     panels = [(knob, frontier_rows(results, density, knob)) for knob in FRONTIER_KNOBS]
@@ -85,16 +114,13 @@ def figure_frontier(results: Results, density: float, budget_kj: float, color_of
     fig, axes = plt.subplots(1, len(panels), figsize=(11, 6), sharey=True, squeeze=False)
     for ax, (knob, rows) in zip(axes[0], panels, strict=True):
         spec = FRONTIER_KNOBS[knob]
+        drawn = []
         for row in rows:
             pts = points(results, row, density, knob)
             (line,) = ax.plot([p[1] for p in pts], [p[2] for p in pts], marker="o", color=color_of(row),
                               label=f"{row} at {spec.target} = {', '.join(f'{p[0]:g}' for p in pts)} "
                                     f"{spec.unit}")
-            # the line runs through the targets in order; labelling its two ends keeps points that sit
-            # on top of each other (a token that steers nothing) readable
-            for (target, energy, aoi), offset in zip((pts[0], pts[-1]), ((-14, -10), (4, 4)), strict=True):
-                ax.annotate(f"{target:g}", (energy, aoi), textcoords="offset points", xytext=offset,
-                            fontsize=7, color=line.get_color())
+            drawn.append((pts, line.get_color()))
         for name in heuristics:
             runs = results.select(name, density)
             if runs:
@@ -102,6 +128,7 @@ def figure_frontier(results: Results, density: float, budget_kj: float, color_of
                         np.mean([r.summary["final_aoi"] for r in runs]),
                         marker="s", linestyle="none", color=color_of(name) or "gray", label=name)
         ax.axvline(budget_kj, color="red", linestyle="--", linewidth=1.0, label=f"budget {budget_kj:g} kJ")
+        _label_targets(ax, drawn)
         ax.set(xlabel="final energy per episode (kJ, last 10 %, mean over seeds)", title=spec.panel)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, frameon=False, loc="best")
@@ -110,8 +137,9 @@ def figure_frontier(results: Results, density: float, budget_kj: float, color_of
     from reports.style import captioned
 
     captioned(fig, results, [
-        "Read: a row whose cost token steers moves right as its target C(1) (its ends labelled, x budget) "
-        "grows, and stays left of the budget (red) when asked to;",
-        "apdt-no-cost (no token) should not move; DT (right panel) aims only at a return. C9: the rank "
-        "correlation of target and final energy."], 0.08)
+        "Read: a row whose cost token steers moves right as its target C(1) (x budget) grows, and stays left "
+        "of the budget (red) when asked to;",
+        "apdt-no-cost (no token) should not move; DT (right panel) aims only at a return. Each row's end "
+        "targets are labelled, or its range where it stays in one place.",
+        "C9: the rank correlation of target and final energy."], 0.1)
     return fig

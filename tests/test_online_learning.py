@@ -300,6 +300,31 @@ def test_c9_a_row_that_hovers_or_steers_backwards_does_not_hold_though_hovering_
     assert "met within 5%: 2 of 3" in backwards.note
 
 
+def test_the_frontier_figure_labels_a_steering_row_at_its_ends_and_a_row_that_stays_put_once():
+    """apdt spends 20 + 25 t kJ, 40.0 to 47.5 over targets 0.8-1.1, a line across the panel: its end
+    targets are labelled "0.8" and "1.1". apdt-no-cost spends 41 kJ at every target, its four points in
+    one place (0 of the panel's width and height): one label, "0.8-1.1"."""
+    import dataclasses
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from reports.data import Results
+    from reports.frontier import figure_frontier
+
+    targets = _frontier_results(lambda row, t, s: 41.0 if row == "apdt-no-cost" else 20.0 + 25 * t)
+    # the rows themselves, at their default target, as a sweep runs them beside their targets
+    rows = [dataclasses.replace(r, algorithm=r.algorithm.removesuffix("-c1"), run_id=f"{r.run_id}-row")
+            for r in targets.runs if r.algorithm.endswith("-c1")]
+    results = Results("frontier", [*targets.runs, *rows])
+    fig = figure_frontier(results, 20.0, 46.75, lambda a: {"apdt": "C0", "apdt-no-cost": "C1"}.get(a))
+    labels = sorted(text.get_text() for text in fig.axes[0].texts)
+    plt.close(fig)
+    assert labels == ["0.8", "0.8-1.1", "1.1"]
+
+
 def test_a_method_that_beats_its_control_but_whose_runs_do_not_improve_has_no_speed():
     """APDT beats its frozen control by 2 at every seed, but none of its runs improves (convergence 0,
     `improved` 0): its 0 is not "settled at once", so C1 and C4 are not testable (the ratio would read
