@@ -76,13 +76,15 @@ HUDDLE = 0.02
 its targets get one label ("0.8-1.2") instead of one at each end."""
 
 _HUDDLE_OFFSETS = ((6, 6), (6, -12), (-34, 6), (-34, -12))
-"""Where the label of the 1st, 2nd, ... huddled row sits (points from its mean): rows that steer nothing
-often sit on top of each other (`apdt` and `apdt-no-cost`), so their labels go to different corners."""
+"""Where the label of the 1st, 2nd, ... huddled row of a panel sits (points from its mean; a 5th takes
+the 1st's again): rows that steer nothing often sit on top of each other (`apdt` and `apdt-no-cost`), so
+their labels go to different corners."""
 
 
 def _label_targets(ax, drawn: list[tuple[list[tuple[float, float, float]], str]]) -> None:
     """Label each row's two end targets, or, for a row whose points huddle in one place, its target
-    range once, at a corner no other huddled row of the panel uses."""
+    range once, at the next of the _HUDDLE_OFFSETS corners. Called once every panel is drawn: the panels
+    share the AoI axis, so its range is final only then."""
     (x0, x1), (y0, y1) = ax.get_xlim(), ax.get_ylim()
     huddled = 0
     for pts, color in drawn:
@@ -112,6 +114,7 @@ def figure_frontier(results: Results, density: float, budget_kj: float, color_of
     if not panels:
         return None
     fig, axes = plt.subplots(1, len(panels), figsize=(11, 6), sharey=True, squeeze=False)
+    labelled = []
     for ax, (knob, rows) in zip(axes[0], panels, strict=True):
         spec = FRONTIER_KNOBS[knob]
         drawn = []
@@ -128,10 +131,12 @@ def figure_frontier(results: Results, density: float, budget_kj: float, color_of
                         np.mean([r.summary["final_aoi"] for r in runs]),
                         marker="s", linestyle="none", color=color_of(name) or "gray", label=name)
         ax.axvline(budget_kj, color="red", linestyle="--", linewidth=1.0, label=f"budget {budget_kj:g} kJ")
-        _label_targets(ax, drawn)
+        labelled.append((ax, drawn))
         ax.set(xlabel="final energy per episode (kJ, last 10 %, mean over seeds)", title=spec.panel)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, frameon=False, loc="best")
+    for ax, drawn in labelled:
+        _label_targets(ax, drawn)
     axes[0][0].set_ylabel("final AoI")
     fig.suptitle(f"Reward-cost frontier at rho = {density:g}: one pre-trained model per row, several targets")
     from reports.style import captioned

@@ -303,7 +303,8 @@ def test_c9_a_row_that_hovers_or_steers_backwards_does_not_hold_though_hovering_
 def test_the_frontier_figure_labels_a_steering_row_at_its_ends_and_a_row_that_stays_put_once():
     """apdt spends 20 + 25 t kJ, 40.0 to 47.5 over targets 0.8-1.1, a line across the panel: its end
     targets are labelled "0.8" and "1.1". apdt-no-cost spends 41 kJ at every target, its four points in
-    one place (0 of the panel's width and height): one label, "0.8-1.1"."""
+    one place (0 of the panel's width and height): one label, "0.8-1.1". With both rows at 41 kJ, each
+    gets one label, at a different offset from the other's."""
     import dataclasses
 
     import matplotlib
@@ -323,6 +324,14 @@ def test_the_frontier_figure_labels_a_steering_row_at_its_ends_and_a_row_that_st
     labels = sorted(text.get_text() for text in fig.axes[0].texts)
     plt.close(fig)
     assert labels == ["0.8", "0.8-1.1", "1.1"]
+    # both rows at 41 kJ, on top of each other: one label each, at different corners
+    both = Results("frontier", [dataclasses.replace(r, curves={**r.curves, "energy_kj": np.full(10, 41.0)})
+                                for r in results.runs])
+    fig = figure_frontier(both, 20.0, 46.75, lambda a: None)
+    texts = fig.axes[0].texts
+    plt.close(fig)
+    assert [t.get_text() for t in texts] == ["0.8-1.1", "0.8-1.1"]
+    assert texts[0].xyann != texts[1].xyann
 
 
 def test_a_method_that_beats_its_control_but_whose_runs_do_not_improve_has_no_speed():
