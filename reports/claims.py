@@ -467,7 +467,7 @@ def _span(head: str, pts: list[tuple[float, float, float]], tail: str) -> str:
     """'<head> t1, t2, ... <tail>: final energy lo-hi kJ, AoI lo-hi' over a row's (target, energy, AoI)."""
     energy, aoi = [p[1] for p in pts], [p[2] for p in pts]
     return (f"{head} {', '.join(f'{p[0]:g}' for p in pts)} {tail}: final energy "
-            f"{min(energy):.1f}-{max(energy):.1f} kJ, AoI {min(aoi):.2f}-{max(aoi):.2f}")
+            f"{min(energy):.2f}-{max(energy):.2f} kJ, AoI {min(aoi):.2f}-{max(aoi):.2f}")
 
 
 def _frontier_claim(results: Results, d: float) -> Claim:

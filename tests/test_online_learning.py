@@ -268,7 +268,7 @@ def test_c9_reads_the_rank_correlation_of_target_and_final_energy_by_hand():
     c9 = {c.id: c for c in claims(results, 20.0)}["C9"]
     assert (c9.value, c9.low, c9.high, c9.verdict) == (1.0, 1.0, 1.0, "holds")
     assert "met within 5%: 3 of 3" in c9.note
-    assert ("apdt at C(1) x 0.8, 0.9, 1, 1.1 of the budget: final energy 40.2-47.7 kJ, AoI 30.00-30.00"
+    assert ("apdt at C(1) x 0.8, 0.9, 1, 1.1 of the budget: final energy 40.20-47.70 kJ, AoI 30.00-30.00"
             in c9.note)
     assert "apdt-no-cost (control: no cost token): 0.000 [0.000, 0.000], 5 seeds" in c9.note
     flat = _frontier_results(lambda row, t, s: 41.0 + 0.1 * ((s + int(10 * t)) % 3))  # no order in t
@@ -283,7 +283,7 @@ def test_c9_a_row_that_hovers_or_steers_backwards_does_not_hold_though_hovering_
     """Rows that cannot steer, fed to C9's rule. One that hovers at every target (40 kJ, as hover-oldest
     and a frozen model that ignores C(1) do): spread 0 < 7.0 kJ, correlation 0 at every seed: does not
     hold, while the note's met count, which hovering passes, reads 3 of 3 (40 <= 44.18, 49.09, 54.0): so
-    the verdict rests on the correlation, and the note says where the energy sits (40.0-40.0 kJ). One
+    the verdict rests on the correlation, and the note says where the energy sits (40.00-40.00 kJ). One
     built to fail, spending 70 - 25 t + 0.1 seed kJ (7.5 kJ over the targets, backwards): correlation -1
     at every seed, CI [-1, -1] below 0.8: does not hold; met: 45.2 and 42.7 kJ at 1.0 and 1.1, not 47.7
     at 0.9 (> 44.18): 2 of 3."""
@@ -292,7 +292,7 @@ def test_c9_a_row_that_hovers_or_steers_backwards_does_not_hold_though_hovering_
     hovers = {c.id: c for c in claims(_frontier_results(lambda row, t, s: 40.0), 20.0)}["C9"]
     assert (hovers.value, hovers.low, hovers.high, hovers.verdict) == (0.0, 0.0, 0.0, "does not hold")
     assert "met within 5%: 3 of 3" in hovers.note
-    assert "final energy 40.0-40.0 kJ" in hovers.note
+    assert "final energy 40.00-40.00 kJ" in hovers.note
     backwards = {c.id: c for c in claims(_frontier_results(lambda row, t, s: 70.0 - 25 * t + 0.1 * s),
                                          20.0)}["C9"]
     assert (backwards.value, backwards.low, backwards.high) == pytest.approx((-1.0, -1.0, -1.0))
