@@ -102,6 +102,9 @@ class Sweep:
     target_returns: tuple[float, ...] = ()
     """The same for DT's return-to-go R(1), as multiples of its rule's value: every row with a
     `target_return` setting (DT and its variants) also runs as `<row>-r<target>`."""
+    runs_after: tuple[str, ...] = ()
+    """Sweep files of the same profile (names in `sweeps/`) that `apdt reproduce` runs before this one:
+    in one results folder it reuses their data and models, so its stage clocks hold only its own work."""
     source: str = ""
     """The file this came from."""
 
@@ -158,17 +161,38 @@ def sweep_names() -> list[str]:
 
 def profile_sweeps(profile: str, strict: bool = True) -> list[str]:
     """The sweep files of a profile, by name: the one named like the profile first (`quick`, `paper`),
-    then the others in file-name order (`quick-contested`, `paper-contested`). A file in `sweeps/` that
-    cannot be read is a SweepError, or with `strict=False` (the CLI's help) left out."""
-    found = []
+    then the others in file-name order (`quick-contested`, `paper-contested`), each moved after the files
+    its `runs_after` names. A file in `sweeps/` that cannot be read, or a `runs_after` naming no file of
+    the profile, is a SweepError; with `strict=False` (the CLI's help) such a file is left out."""
+    after: dict[str, list[str]] = {}
     for stem in sweep_names():
         try:
-            if read_table(SWEEPS_DIR / f"{stem}.toml").get("profile") == profile:
-                found.append(stem)
+            table = read_table(SWEEPS_DIR / f"{stem}.toml")
+            if table.get("profile") == profile:
+                after[stem] = list(table.get("runs_after", []))
         except SweepError:
             if strict:
                 raise
-    return sorted(found, key=lambda stem: (stem != profile, stem))
+    for stem, names in after.items():
+        for name in names:
+            if name not in after and strict:
+                raise SweepError(f"{SWEEPS_DIR / stem}.toml: runs_after: {name!r} is no sweep file of "
+                                 f"profile {profile!r} ({', '.join(after)})")
+    order: list[str] = []
+    for stem in sorted(after, key=lambda stem: (stem != profile, stem)):
+        _place(stem, after, order, ())
+    return order
+
+
+def _place(stem: str, after: dict[str, list[str]], order: list[str], path: tuple[str, ...]) -> None:
+    """Append `stem` to `order` once, after the files it runs after (depth first; a cycle is refused)."""
+    if stem in order or stem not in after:
+        return
+    if stem in path:
+        raise SweepError(f"{SWEEPS_DIR / stem}.toml: runs_after: a cycle ({' -> '.join((*path, stem))})")
+    for name in after[stem]:
+        _place(name, after, order, (*path, stem))
+    order.append(stem)
 
 
 def resolve(name_or_path: str | Path) -> Path:
@@ -332,6 +356,10 @@ def _parse(raw: dict[str, Any], source: str) -> Sweep:
                                      if "densities" in variants.get(row, {}) else {})}
                 registry.register_variant(name, row, {knob: target})
                 algorithms += (name,)
+    runs_after = tuple(_typed(raw, "runs_after", list, where, []))
+    if not all(isinstance(name, str) and re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]*", name)
+               for name in runs_after) or len(set(runs_after)) != len(runs_after):
+        raise SweepError(f"{where}.runs_after={list(runs_after)!r}: expected distinct sweep-file names")
     fig3 = float(_typed(raw, "fig3_density", (int, float), where, 20.0))
     if fig3 not in densities:
         raise SweepError(f"{where}.fig3_density={fig3:g}: must be one of the densities {list(densities)}")
@@ -342,7 +370,8 @@ def _parse(raw: dict[str, Any], source: str) -> Sweep:
         checkpoint_every=_typed(raw, "checkpoint_every", int, where, 10),
         max_failures=_typed(raw, "max_failures", int, where, 2), plugins=plugins, variants=variants,
         eval_episodes=eval_episodes, pretrain_episodes=budget, tuned_at=tuned_at, source=source,
-        target_costs=frontiers["target_cost"], target_returns=frontiers["target_return"])
+        target_costs=frontiers["target_cost"], target_returns=frontiers["target_return"],
+        runs_after=runs_after)
     _check_mixture(data, f"{where}.data")
     needed = {*registry.with_helpers(algorithms), data.expert, *data.mixture, *config}
     for name in sorted(needed):  # every config builds, or the sweep does not start

@@ -132,6 +132,9 @@ def test_sqlite_with_a_remote_cluster_is_refused_naming_where_the_uri_came_from(
     ({"variants": {"apdt-pointer": {"algorithm": "dt"}}}, "variants.apdt-pointer: variant 'apdt-pointer': "
                                                           "already defined"),
     ({"variants": {"v": {"algorithm": "apdt", "densities": [15.0]}}}, "variants.v.densities: must be among"),
+    ({"runs_after": "frontier"}, "runs_after='frontier': expected list"),
+    ({"runs_after": ["a", "a"]}, "runs_after=\\['a', 'a'\\]: expected distinct sweep-file names"),
+    ({"runs_after": ["../x"]}, "runs_after=\\['../x'\\]: expected distinct sweep-file names"),
 ])
 def test_bad_sweep_fields_are_named(change, message):
     raw = {"experiment": "x", "profile": "smoke", "preset": "binding", "algorithms": ["td3-lag"],
@@ -514,6 +517,29 @@ def test_the_help_lists_the_sweep_files_and_a_file_that_is_not_one_breaks_only_t
     assert "notes, smoke;" in parser._subparsers._group_actions[0].choices["sweep"].description
     with pytest.raises(SweepError, match="notes.toml: not valid TOML"):
         profile_sweeps("smoke")
+
+
+def test_a_profile_runs_each_file_after_those_its_runs_after_names(tmp_path, monkeypatch):
+    """File-name order, the profile's namesake first, except that a file runs after those it reuses
+    (`ablation-contested` after `frontier`, whose data and 4 of its 10 models per seed it takes); a name
+    that is no file of the profile, or a cycle, stops `reproduce` with the file named."""
+    from sweeps.spec import SweepError, profile_sweeps
+
+    assert profile_sweeps("ablation") == ["ablation", "ablation-apdt", "frontier", "ablation-contested"]
+
+    def write(stem: str, after: list[str]) -> None:
+        (tmp_path / f"{stem}.toml").write_text(f'profile = "quick"\nruns_after = {after!r}\n')
+    monkeypatch.setattr("sweeps.spec.SWEEPS_DIR", tmp_path)
+    for stem, after in (("quick", []), ("a", ["c"]), ("b", []), ("c", ["b"])):
+        write(stem, after)
+    assert profile_sweeps("quick") == ["quick", "b", "c", "a"]
+    write("b", ["a"])
+    with pytest.raises(SweepError, match=r"a.toml: runs_after: a cycle \(a -> c -> b -> a\)"):
+        profile_sweeps("quick")
+    write("b", ["paper"])
+    with pytest.raises(SweepError, match=r"b.toml: runs_after: 'paper' is no sweep file of profile 'quick'"):
+        profile_sweeps("quick")
+    assert profile_sweeps("quick", strict=False) == ["quick", "b", "c", "a"]  # the CLI's help
 
 
 def test_two_copies_of_a_results_folder_rebuild_the_same_report_with_every_page(tmp_path):
