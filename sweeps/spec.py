@@ -162,25 +162,39 @@ def sweep_names() -> list[str]:
 def profile_sweeps(profile: str, strict: bool = True) -> list[str]:
     """The sweep files of a profile, by name: the one named like the profile first (`quick`, `paper`),
     then the others in file-name order (`quick-contested`, `paper-contested`), each moved after the files
-    its `runs_after` names. A file in `sweeps/` that cannot be read, or a `runs_after` naming no file of
-    the profile, is a SweepError; with `strict=False` (the CLI's help) such a file is left out."""
+    its `runs_after` names. A file in `sweeps/` that cannot be read, a `runs_after` that is not a list of
+    the profile's file names, or a cycle of them is a SweepError; with `strict=False` (the CLI's help) an
+    unreadable file is left out and the order is kept as far as it can be."""
     after: dict[str, list[str]] = {}
     for stem in sweep_names():
         try:
             table = read_table(SWEEPS_DIR / f"{stem}.toml")
-            if table.get("profile") == profile:
-                after[stem] = list(table.get("runs_after", []))
         except SweepError:
             if strict:
                 raise
+            continue
+        if table.get("profile") == profile:
+            names = table.get("runs_after", [])
+            if not isinstance(names, list) or not all(isinstance(name, str) for name in names):
+                if strict:
+                    raise SweepError(f"{SWEEPS_DIR / stem}.toml: runs_after={names!r}: expected a list of "
+                                     "sweep-file names")
+                names = []
+            after[stem] = names
     for stem, names in after.items():
         for name in names:
             if name not in after and strict:
                 raise SweepError(f"{SWEEPS_DIR / stem}.toml: runs_after: {name!r} is no sweep file of "
                                  f"profile {profile!r} ({', '.join(after)})")
+    base = sorted(after, key=lambda stem: (stem != profile, stem))
     order: list[str] = []
-    for stem in sorted(after, key=lambda stem: (stem != profile, stem)):
-        _place(stem, after, order, ())
+    try:
+        for stem in base:
+            _place(stem, after, order, ())
+    except SweepError:
+        if strict:
+            raise
+        return base
     return order
 
 

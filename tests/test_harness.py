@@ -522,7 +522,8 @@ def test_the_help_lists_the_sweep_files_and_a_file_that_is_not_one_breaks_only_t
 def test_a_profile_runs_each_file_after_those_its_runs_after_names(tmp_path, monkeypatch):
     """File-name order, the profile's namesake first, except that a file runs after those it reuses
     (`ablation-contested` after `frontier`, whose data and 4 of its 10 models per seed it takes); a name
-    that is no file of the profile, or a cycle, stops `reproduce` with the file named."""
+    that is no file of the profile, a value that is no list of names, or a cycle stops `reproduce` with the
+    file named; the CLI's help then keeps what order it can."""
     from sweeps.spec import SweepError, profile_sweeps
 
     assert profile_sweeps("ablation") == ["ablation", "ablation-apdt", "frontier", "ablation-contested"]
@@ -534,12 +535,17 @@ def test_a_profile_runs_each_file_after_those_its_runs_after_names(tmp_path, mon
         write(stem, after)
     assert profile_sweeps("quick") == ["quick", "b", "c", "a"]
     write("b", ["a"])
-    with pytest.raises(SweepError, match=r"a.toml: runs_after: a cycle \(a -> c -> b -> a\)"):
+    with pytest.raises(SweepError, match=r"a\.toml: runs_after: a cycle \(a -> c -> b -> a\)"):
         profile_sweeps("quick")
+    assert profile_sweeps("quick", strict=False) == ["quick", "a", "b", "c"]  # the CLI's help: file order
     write("b", ["paper"])
-    with pytest.raises(SweepError, match=r"b.toml: runs_after: 'paper' is no sweep file of profile 'quick'"):
+    with pytest.raises(SweepError, match=r"b\.toml: runs_after: 'paper' is no sweep file of profile 'quick'"):
         profile_sweeps("quick")
-    assert profile_sweeps("quick", strict=False) == ["quick", "b", "c", "a"]  # the CLI's help
+    assert profile_sweeps("quick", strict=False) == ["quick", "b", "c", "a"]
+    (tmp_path / "b.toml").write_text('profile = "quick"\nruns_after = "c"\n')
+    with pytest.raises(SweepError, match=r"b\.toml: runs_after='c': expected a list of sweep-file names"):
+        profile_sweeps("quick")
+    assert profile_sweeps("quick", strict=False) == ["quick", "b", "c", "a"]
 
 
 def test_two_copies_of_a_results_folder_rebuild_the_same_report_with_every_page(tmp_path):
