@@ -38,6 +38,8 @@ MAX_EXPERT_STEPS = 10_000_000
 """The most slots of expert data per training scenario (the paper's: 100 000)."""
 MAX_FILE_BYTES = 1 << 20
 """A sweep file larger than this is refused before it is parsed."""
+NAME = r"[A-Za-z0-9][A-Za-z0-9_.-]*"
+"""What an experiment name (and so a report folder) and a sweep file's name may be."""
 
 
 @dataclass(frozen=True)
@@ -280,7 +282,7 @@ def _parse(raw: dict[str, Any], source: str) -> Sweep:
         if key not in known:
             raise SweepError(f"{where}: unknown field {key!r}")
     experiment = _typed(raw, "experiment", str, where)
-    if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]*", experiment):
+    if not re.fullmatch(NAME, experiment):
         raise SweepError(f"{where}.experiment={experiment!r}: use letters, digits, '_', '.', '-' only")
     plugins = {str(k): str(v) for k, v in _typed(raw, "plugins", dict, where, {}).items()}
     for name, target in plugins.items():  # importable before anything is registered
@@ -371,7 +373,7 @@ def _parse(raw: dict[str, Any], source: str) -> Sweep:
                 registry.register_variant(name, row, {knob: target})
                 algorithms += (name,)
     runs_after = tuple(_typed(raw, "runs_after", list, where, []))
-    if not all(isinstance(name, str) and re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]*", name)
+    if not all(isinstance(name, str) and re.fullmatch(NAME, name)
                for name in runs_after) or len(set(runs_after)) != len(runs_after):
         raise SweepError(f"{where}.runs_after={list(runs_after)!r}: expected distinct sweep-file names")
     fig3 = float(_typed(raw, "fig3_density", (int, float), where, 20.0))
