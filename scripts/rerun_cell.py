@@ -10,8 +10,9 @@ published one cut down to that one cell (same budgets, data, tuned values and va
 data, pre-training and online run: nothing is taken from the published run); then prints both final
 AoIs. Exit 0 when they agree to 1e-9 (relative), 1 when they differ, 2 on bad input. The same seed and
 config give the same numbers on one machine; on another CPU they may differ in the last digits or more
-(docs/harness.md). Several hours for a sequence model at the paper's budgets (it needs the expert data
-and its pre-training); TD3-Lag about a quarter of an hour on 2 cores. A cell whose row learns from no
+(docs/harness.md). A sequence model needs its data and its pre-training first: `ablation-contested`'s
+`apdt-no-prompt` took 21 min on 2 cores, beside a sweep (the `binding` expert data's cells are not timed);
+TD3-Lag about a quarter of an hour. A cell whose row learns from no
 dataset (a heuristic, a `-scratch` row) collects none at a commit that skips the data trial for such a
 sweep (code from 5bb5eaf on): minutes; code published before that collects the expert data anyway.
 """
