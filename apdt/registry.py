@@ -390,11 +390,17 @@ def build_config(cls: type[Algorithm], config: Any = None) -> Any:
 def make(name: str, config: Any = None, *, scenario: Scenario, seed: int = 0) -> Algorithm:
     """Instantiate a registered algorithm or variant for the scenario it will be deployed in; a dict
     `config` overrides the variant's own overrides, a config instance is taken as it is."""
+    return algorithm_class(name)(resolve_config(name, config), scenario, seed)
+
+
+def resolve_config(name: str, config: Any = None) -> Any:
+    """The config dataclass `make(name, config)` builds, without building the algorithm (its networks):
+    the variant's overrides under a dict `config`; a config instance as it is."""
     cls = algorithm_class(name)
     overrides = variant_overrides(name)
     if overrides and (config is None or isinstance(config, dict)):
         config = {**overrides, **(config or {})}
-    return cls(build_config(cls, config), scenario, seed)
+    return build_config(cls, config)
 
 
 _BUILTIN = tuple(names())

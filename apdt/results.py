@@ -165,6 +165,7 @@ def flatten_params(config: Mapping[str, Any], prefix: str = "") -> dict[str, str
     return out
 
 
+@functools.cache
 def git_sha() -> str:
     """The commit of the code that produced a run ('unknown' outside a git checkout)."""
     import subprocess
@@ -177,15 +178,35 @@ def git_sha() -> str:
         return "unknown"
 
 
-def git_dirty() -> str:
-    """'1' when tracked files differ from that commit (the run's code is not the sha's alone), '0' when
-    not, 'unknown' outside a git checkout: the tag `git_dirty`, which provenance reports."""
+SOURCE_SUFFIXES = (".py", ".toml")
+"""Untracked files with these suffixes are code a run may have used (a plugin, a sweep file)."""
+
+
+@functools.cache
+def git_dirty(extra: tuple[str, ...] = (), checkout: str | None = None) -> str:
+    """'1' when the run's code is not the commit's alone: tracked files differ from it, an untracked,
+    not ignored source file (SOURCE_SUFFIXES) lies in the checkout, or a file of `extra` (the modules a
+    sweep file's `[plugins]` loaded) is untracked or outside the checkout; '0' when none is; 'unknown'
+    outside a git checkout. The tag `git_dirty`, which provenance reports. `checkout`: a folder of the
+    checkout to ask (default: this package's)."""
     import subprocess
 
+    here = Path(checkout) if checkout else Path(__file__).resolve().parent
     try:
-        out = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
-                             text=True, timeout=10, cwd=Path(__file__).resolve().parent)
-        return "unknown" if out.returncode else ("1" if out.stdout.strip() else "0")
+        def git(*args: str) -> subprocess.CompletedProcess:
+            return subprocess.run(["git", "--no-optional-locks", *args], capture_output=True, text=True,
+                                  timeout=10, cwd=here)
+
+        top = git("rev-parse", "--show-toplevel")
+        tracked = git("status", "--porcelain", "--untracked-files=no")
+        untracked = git("ls-files", "--others", "--exclude-standard", "--full-name", ":/")
+        if top.returncode or tracked.returncode or untracked.returncode:
+            return "unknown"
+        root = Path(top.stdout.strip()).resolve()
+        loose = {root / line for line in untracked.stdout.splitlines() if line.endswith(SOURCE_SUFFIXES)}
+        outside = [f for f in (Path(name).resolve() for name in extra)
+                   if not f.is_relative_to(root) or f in loose]
+        return "1" if tracked.stdout.strip() or loose or outside else "0"
     except (OSError, subprocess.SubprocessError):
         return "unknown"
 
@@ -217,6 +238,7 @@ def machine() -> str:
     return f"{platform.system()} {platform.machine()}, {cpu}, {memory_gib()}"
 
 
+@functools.cache
 def package_versions() -> dict[str, str]:
     from importlib.metadata import PackageNotFoundError, version
 

@@ -16,6 +16,8 @@ from apdt.results import EnvironmentFaultError
 from apdt_bench.lock import FolderBusyError, writer_lock
 
 EXIT_USAGE = 2
+NOTHING_TO_DO = -1
+"""What `_run_sweeps` returns when every run of every file was already FINISHED (no Ray started)."""
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -46,6 +48,10 @@ def _simulate(args: argparse.Namespace) -> int:
         raise UsageError(f"--episodes={args.episodes}: must be >= 1")
     if args.num_envs < 1:
         raise UsageError(f"--num-envs={args.num_envs}: must be >= 1")
+    if args.sweep is not None:  # its [plugins] and [variants] become names --policy knows
+        sweep = _load_sweep(args.sweep)[0]
+        if args.preset is None and args.model is None:
+            args.preset = sweep.preset
     policies = [p for group in args.policy or [] for p in group.split(",") if p]
     model = _model_meta(args.model) if args.model is not None else None
     said, warned = [], []  # printed once the input is known to be good: bad input prints nothing else
@@ -251,7 +257,7 @@ def _run_sweeps(names: list[str], root: Path, resume: bool, verbose: bool = Fals
                 print(f"sweep {sweep.source}: all {count(len(sweep.cells()), 'run')} of experiment "
                       f"{sweep.experiment!r} are FINISHED in {root}; nothing to do", flush=True)
         if not todo:
-            return 0
+            return NOTHING_TO_DO
         stack.callback(shutdown_ray)  # and its temporary files
         with banners(root, verbose):
             init_ray(verbose)  # a cluster that refuses: one line, the folder left as it was
@@ -303,19 +309,49 @@ def _cores() -> int:
 
 
 def _sweep(args: argparse.Namespace) -> int:
-    return _run_sweeps([args.sweep_file], results_dir(args), args.resume, args.verbose, args.seeds)
+    root = results_dir(args)
+    status = _run_sweeps([args.sweep_file], root, args.resume, args.verbose, args.seeds)
+    if status != NOTHING_TO_DO:
+        experiment = _load_sweep(args.sweep_file)[0].experiment
+        where = f"--results {root} " if args.results else ""
+        print(f"the report: apdt {where}report --experiment {experiment}", flush=True)
+    return 0 if status == NOTHING_TO_DO else status
 
 
 def _reproduce(args: argparse.Namespace) -> int:
-    from reports.build import ReportError, build_report
-    from sweeps.spec import SweepError, profile_sweeps
+    from apdt.results import tracking_uri
+    from apdt_bench import stamp
+    from sweeps.spec import SweepError, profile_sweeps, read_table, resolve
 
     root = results_dir(args)
     try:
         names = profile_sweeps(args.profile)
+        files = [resolve(name) for name in names]
+        experiments = [read_table(path)["experiment"] for path in files]
     except SweepError as error:
         raise UsageError(str(error)) from None
+    uri = tracking_uri(root)
+    prints = [stamp.fingerprint(root, path, experiment, uri)
+              for path, experiment in zip(files, experiments, strict=True)]
+    if all(stamp.up_to_date(root, e, f) for e, f in zip(experiments, prints, strict=True)):
+        for path, experiment in zip(files, experiments, strict=True):
+            print(f"sweep {path}: every run of experiment {experiment!r} is FINISHED in {root} and its "
+                  "report is up to date; nothing to do", flush=True)
+            print(f"report: {root / 'reports' / experiment / 'report.pdf'}")
+        return 0
+    return _reproduce_all(args, root, names)
+
+
+def _reproduce_all(args: argparse.Namespace, root: Path, names: list[str]) -> int:
+    """Every sweep of the profile (what is finished is not redone), then each report; an experiment all
+    of whose runs finished, with its report built, is stamped so that the next call can tell at once."""
+    from apdt.results import tracking_uri
+    from apdt_bench import stamp
+    from reports.build import ReportError, build_report
+    from sweeps.spec import resolve
+
     status = _run_sweeps(names, root, resume=True, verbose=args.verbose)
+    status = 0 if status == NOTHING_TO_DO else status
     for name in names:
         sweep, _ = _load_sweep(name)
         try:
@@ -325,6 +361,8 @@ def _reproduce(args: argparse.Namespace) -> int:
             print(f"apdt reproduce: no report for {sweep.experiment}: {error}", file=sys.stderr)
             status = 1
             continue
+        stamp.write(root, sweep.experiment, None if status else
+                    stamp.fingerprint(root, resolve(name), sweep.experiment, tracking_uri(root)))
         print(f"report: {pdf}")
     return status
 
@@ -412,17 +450,19 @@ def _import(args: argparse.Namespace) -> int:
 
 
 def _tune(args: argparse.Namespace) -> int:
-    from apdt import registry
     from apdt.results import check_db, tracking_uri
     from sweeps.launcher import shutdown_ray
     from sweeps.spec import SWEEPS_DIR
-    from sweeps.tuning import SPACES, run_tuning
+    from sweeps.tuning import SPACES, run_tuning, space
 
     sweep, raw = _load_sweep(args.sweep)
     algorithms = [a for a in args.algorithms.split(",") if a]
     for name in algorithms:
-        if registry.base_algorithm(name) not in SPACES:
-            raise UsageError(f"--algorithms: {name!r} has no search space (tunable: {', '.join(SPACES)})")
+        try:
+            space(name)
+        except (KeyError, ValueError):
+            raise UsageError(f"--algorithms: {name!r} has no search space (tunable: {', '.join(SPACES)}, "
+                             "or a class with a `search_space`)") from None
     if args.trials < 1:
         raise UsageError(f"--trials={args.trials}: must be >= 1")
     output = Path(args.output) if args.output else SWEEPS_DIR / "tuned" / f"{sweep.preset}.toml"
@@ -527,6 +567,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="a pre-trained model (.npz from <results>/models/ or a run's checkpoint) to "
                           "deploy, learning off, as its own algorithm (or the one --policy); dt and apdt "
                           "need one")
+    sim.add_argument("--sweep", metavar="FILE",
+                     help="a sweep file whose [plugins] and [variants] --policy may name (its preset is "
+                          "the default --preset)")
     sim.set_defaults(run=_simulate, policy=None)
 
     col = verb("collect", help="train the expert and collect the offline datasets",

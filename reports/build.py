@@ -393,6 +393,17 @@ def left_out_line(results: Results) -> list[str]:
             + ", ".join(f"{row} ({count} runs)" for row, count in results.left_out.items())]
 
 
+def dirty_line(results) -> str:
+    """Whether any run came from a tree with uncommitted changes (its `git_dirty` tag)."""
+    flags = [r.tags.get("git_dirty") for r in results.runs]
+    dirty = sum(flag == "1" for flag in flags)
+    if dirty:
+        return f"{dirty} of {len(flags)} runs were made from a tree with uncommitted changes"
+    if any(flag is None or flag == "unknown" for flag in flags):
+        return "not recorded for every run (runs made before the tag existed)"
+    return "none"
+
+
 def provenance(results: Results, uri: str) -> list[str]:
     """A few lines: what ran, from which code, on which data."""
     tags = results.runs[0].tags
@@ -400,11 +411,14 @@ def provenance(results: Results, uri: str) -> list[str]:
     lines = [f"experiment {results.experiment}: {len(results.runs)} FINISHED runs "
              f"(failed, killed and running runs are left out); profile {tags.get('profile')}, preset "
              f"{tags.get('preset')}, sweep file {tags.get('sweep_file')}",
-             f"git sha(s): {', '.join(sorted({r.git_sha for r in results.runs}))}; results DB: {uri}",
+             f"git sha(s): {', '.join(sorted({r.git_sha for r in results.runs}))}; uncommitted changes: "
+             f"{dirty_line(results)}; results DB: {uri}",
              *left_out_line(results),
-             f"expert data: {data.get('expert', '?')}, {data.get('expert_steps', '?')} slots per training "
-             f"scenario, users {data.get('users', '?')}; datasets " + ", ".join(
-                 f"{k[15:]} {v[:12]}" for k, v in sorted(tags.items()) if k.startswith("dataset_sha256.")),
+             (f"expert data: {data.get('expert', '?')}, {data.get('expert_steps', '?')} slots per training "
+              f"scenario, users {data.get('users', '?')}; datasets " + ", ".join(
+                  f"{k[15:]} {v[:12]}" for k, v in sorted(tags.items()) if k.startswith("dataset_sha256."))
+              if any(r.tags.get("expert_sha256", "none") != "none" for r in results.runs)
+              else "expert data: none (no row learns from datasets)"),
              f"tuned values: {tags.get('tuned', 'not recorded')}",
              "versions: " + ", ".join(f"{k[8:]} {v}" for k, v in sorted(tags.items())
                                       if k.startswith("version."))]

@@ -16,7 +16,7 @@ from pathlib import Path
 from apdt.results import PROTOCOL, ResultsDB, machine, stage_times
 from apdt.transfer import export_runs
 from apdt.wording import count
-from reports.build import build_report, left_out_line
+from reports.build import build_report, dirty_line, left_out_line
 from reports.data import ReportError, load
 
 PUBLISHED = ("claims.md", "per_density.md", "online_effect.md", "fig3.png", "learning.png", "energy.png",
@@ -77,40 +77,6 @@ def readme_table(dest: Path) -> str:
     return "\n".join(out) + "\n"
 
 
-CLAIM_SOURCES = {"C0": ("paper", "paper-contested", "paper-scratch"), "C1": ("paper", "paper-scratch"),
-                 "C2": ("paper", "paper-contested"), "C3": ("paper", "paper-contested"),
-                 "C4": ("paper", "paper-scratch"), "C5a": ("frontier",), "C5b": ("frontier",),
-                 "C6": ("paper", "paper-contested"), "C7": ("ablation-apdt", "ablation-contested"),
-                 "C8": ("ablation-apdt", "ablation-contested"), "C9": ("frontier",)}
-"""Which published experiments read each claim (docs/results/<experiment>), first the one that
-decides it: the paper's setting (`binding`, the paper's methods) for C1-C4 and C6; the calibrated
-deployment where learning online pays (`paper-scratch`) as the second reading of C0, C1 and C4; C5 and
-C9 where the budget can discriminate (`frontier`: `contested` on the behaviour mixture); the ablations
-under both presets for C7 and C8 (under `binding` from `ablation-apdt`, the part of `ablation` that
-decides them: its runs of `apdt`, `apdt-flat` and `apdt-no-prompt` are those `ablation` would make)."""
-
-
-def claims_overview(results_dir: Path) -> str:
-    """The README's table of every claim at paper scale: one row per claim and experiment that reads
-    it (C0: one per method), from the published claims.md files; an experiment not yet published says
-    so. A test holds the README to it."""
-    out = ["| id | from | claim | value | 95 % CI | verdict |", "|---|---|---|---|---|---|"]
-    for cid, experiments in CLAIM_SOURCES.items():
-        for experiment in experiments:
-            folder = Path(results_dir) / experiment
-            rows = [r for r in claim_rows(folder) if r["id"] == cid or r["id"].startswith(f"{cid}-")] \
-                if (folder / "claims.md").is_file() else []
-            if not rows:
-                why = "its claims.md predates this claim" if (folder / "claims.md").is_file() \
-                    else "not published yet"
-                out.append(f"| {cid} | {experiment} | {why} | | | |")
-            for row in rows:
-                out.append(f"| {row['id']} | [{experiment}](docs/results/{experiment}/claims.md) | "
-                           f"{row['claim']} | {row['value']} | [{row['low']}, {row['high']}] | "
-                           f"{row['verdict']} |")
-    return "\n".join(out) + "\n"
-
-
 def code_line(results) -> str:
     """The commit(s) the runs came from. A sweep made in parts or resumed across commits names each commit
     with the seeds it made; they all follow one protocol (publish refuses others), and a commit that
@@ -124,17 +90,6 @@ def code_line(results) -> str:
         seeds_of.items(), key=lambda item: (min(item[1]), item[0]))]
     return (f"- code: git {'; '.join(parts)}: one protocol ({PROTOCOL}), which rises with every commit that "
             "changes a number, so no commit between them changed one")
-
-
-def dirty_line(results) -> str:
-    """Whether any run came from a tree with uncommitted changes (its `git_dirty` tag)."""
-    flags = [r.tags.get("git_dirty") for r in results.runs]
-    dirty = sum(flag == "1" for flag in flags)
-    if dirty:
-        return f"{dirty} of {len(flags)} runs were made from a tree with uncommitted changes"
-    if any(flag is None or flag == "unknown" for flag in flags):
-        return "not recorded for every run (runs made before the tag existed)"
-    return "none"
 
 
 def publish(root: Path, experiment: str, dest: Path, log: Callable[[str], None] = print,
@@ -183,5 +138,8 @@ def publish(root: Path, experiment: str, dest: Path, log: Callable[[str], None] 
     return dest
 
 
-if __name__ == "__main__":  # python -m reports.publish: the README's table of every claim, to paste
-    print(claims_overview(Path(__file__).resolve().parents[1] / "docs" / "results"), end="")
+if __name__ == "__main__":  # python -m reports.publish: the README's generated parts, from docs/results
+    from reports import readme
+
+    for written in readme.write(Path(__file__).resolve().parents[1]):
+        print(f"wrote {written}")

@@ -80,8 +80,9 @@ def coinciding(curves: dict[str, np.ndarray]) -> list[list[str]]:
     return groups
 
 
-SMOKE_NOTE = ("SMOKE PROFILE: a pipeline check with toy budgets and one seed; its numbers mean nothing "
-              "about the paper's claims.")
+SMOKE_NOTE = ("SMOKE PROFILE: a pipeline check with toy budgets; its numbers mean nothing about the paper's "
+              "claims.")
+"""How many seeds and episodes ran is said by the report's first line (`reports.summary`), from the runs."""
 
 
 def joined(names: Sequence[str], per_line: int = 2) -> str:

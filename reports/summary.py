@@ -37,6 +37,15 @@ def _grouped(claims: Sequence, verdict_of) -> list[str]:
     return parts
 
 
+def _budget(runs: Sequence) -> str:
+    """", N online episodes per run" (a range where the rows differ), or nothing where not recorded."""
+    episodes = sorted({int(r.config["online_episodes"]) for r in runs if "online_episodes" in r.config})
+    if not episodes:
+        return ""
+    span = f"{episodes[0]}" if len(episodes) == 1 else f"{episodes[0]}-{episodes[-1]}"
+    return f", {span} online episodes per run"
+
+
 def verdict_summary(results: Results, table: Sequence) -> list[str]:
     """At most MAX_LINES lines: the experiment, one line per verdict with the claims that read it (for
     `not testable` and `inconclusive` with the rule that said so), and one line for the `preliminary`
@@ -47,7 +56,7 @@ def verdict_summary(results: Results, table: Sequence) -> list[str]:
     tags = runs[0].tags if runs else {}
     lines = [f"What ran: {count(len(runs), 'run')} of {count(len(results.algorithms()), 'row')} under "
              f"`{tags.get('preset', '?')}` (profile {tags.get('profile', '?')}), rho "
-             f"{', '.join(f'{d:g}' for d in densities)}, {count(len(seeds), 'seed')}."]
+             f"{', '.join(f'{d:g}' for d in densities)}, {count(len(seeds), 'seed')}{_budget(runs)}."]
     final = [c for c in table if c.verdict != "preliminary"]
     lines += [f"{part[0].upper()}{part[1:]}." for part in _grouped(final, lambda c: c.verdict)]
     early = [c for c in table if c.verdict == "preliminary"]

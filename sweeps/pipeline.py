@@ -41,7 +41,7 @@ from apdt.results import (
 )
 from apdt.rollout import run_episodes
 from apdt.seeding import seed_everything
-from sweeps.spec import Sweep
+from sweeps.spec import Sweep, plugin_files
 
 Log = Callable[[str], None]
 
@@ -175,7 +175,8 @@ def run_identity(sweep: Sweep, cell: Cell, root: Path, known: dict[str, str] | N
     paths = paths if have else {}
     digests = {k: v for k, v in known.items() if k in paths} if known is not None else dataset_digests(paths)
     pre_key = model_spec(sweep, cell.algorithm, cell.seed, root, known).key
-    algo_config = dataclasses.asdict(_build(sweep, cell.algorithm, cell.seed).config)
+    resolved = registry.resolve_config(cell.algorithm, sweep.algorithm_config(cell.algorithm) or None)
+    algo_config = dataclasses.asdict(resolved)  # what `make` would build, without building it
     config = {"experiment": sweep.experiment, "profile": sweep.profile, "preset": sweep.preset,
               "algorithm": cell.algorithm, "density": cell.density, "seed": cell.seed,
               "online_episodes": sweep.online_episodes, "eval_episodes": sweep.eval_episodes,
@@ -189,7 +190,8 @@ def run_identity(sweep: Sweep, cell: Cell, root: Path, known: dict[str, str] | N
     key = config_hash(config)
     tags = {"algorithm": cell.algorithm, "base_algorithm": registry.base_algorithm(cell.algorithm),
             "density": f"{cell.density:g}", "seed": str(cell.seed),
-            "profile": sweep.profile, "git_sha": git_sha(), "git_dirty": git_dirty(), "config_hash": key,
+            "profile": sweep.profile, "git_sha": git_sha(), "git_dirty": git_dirty(plugin_files(sweep)),
+            "config_hash": key,
             "machine": machine(),
             "dataset_sha256": config_hash(digests), "preset": sweep.preset, "pretrain_key": pre_key,
             "expert_sha256": expert_sha256(paths), "protocol": PROTOCOL,
@@ -326,6 +328,9 @@ def online_run(sweep: Sweep, cell: Cell, root: Path, db: ResultsDB, *,
         log(f"{cell.name}: final aoi {summary['final_aoi']:.3f}, violation rate "
             f"{summary['final_violation_rate']:.2f}")
         return summary
+    except (KeyboardInterrupt, SystemExit):
+        db.finish(run_id, "KILLED")  # stopped from outside (Ctrl-C: Tune ends its trials by SystemExit)
+        raise
     except BaseException:
         db.finish(run_id, "FAILED")  # never a result; a retry reopens it from its checkpoint
         raise

@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import importlib
 import re
+import sys
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -156,6 +157,13 @@ def register_plugins(plugins: dict[str, str]) -> None:
         registry.register(name, target)
 
 
+def plugin_files(sweep: Sweep) -> tuple[str, ...]:
+    """The source files of the modules a sweep file's `[plugins]` loads: code the commit may not hold."""
+    files = (getattr(importlib.import_module(t.partition(":")[0]), "__file__", None)
+             for t in sweep.plugins.values())
+    return tuple(sorted({f for f in files if f}))
+
+
 def sweep_names() -> list[str]:
     """The names of the sweep files in `sweeps/`, in file-name order."""
     return sorted(path.stem for path in SWEEPS_DIR.glob("*.toml"))
@@ -285,6 +293,9 @@ def _parse(raw: dict[str, Any], source: str) -> Sweep:
     if not re.fullmatch(NAME, experiment):
         raise SweepError(f"{where}.experiment={experiment!r}: use letters, digits, '_', '.', '-' only")
     plugins = {str(k): str(v) for k, v in _typed(raw, "plugins", dict, where, {}).items()}
+    beside = Path(source).resolve().parent
+    if plugins and Path(source).is_file() and str(beside) not in sys.path:
+        sys.path.append(str(beside))  # a plugin module beside its sweep file; Ray's workers get sys.path
     for name, target in plugins.items():  # importable before anything is registered
         module, _, attr = target.partition(":")
         try:

@@ -41,8 +41,15 @@ SPACES: dict[str, dict[str, tuple[str, float, float]]] = {
 
 
 def space(name: str) -> dict[str, tuple[str, float, float]]:
-    """The search space of an algorithm or of a variant (its base algorithm's)."""
-    return SPACES[registry.base_algorithm(name)]
+    """The search space of an algorithm or of a variant (its base algorithm's): SPACES for the built-in
+    ones, else the class's own `search_space` (a plugin's), in the same form; KeyError for neither."""
+    base = registry.base_algorithm(name)
+    if base in SPACES:
+        return SPACES[base]
+    own = getattr(registry.algorithm_class(base), "search_space", None)
+    if not own:
+        raise KeyError(name)
+    return dict(own)
 
 
 def objective(summary: dict[str, float]) -> float:

@@ -1,28 +1,87 @@
-"""The README's paper-scale claims tables are the published ones: for each docs/results/*/claims.md, its
-id, claim, claimed, value, CI and verdict as `reports.publish.readme_table` writes them."""
+"""The README and docs/results/README.md show what is published: the README's verdict table, sweep list and
+figure data are what `python -m reports.publish` makes from docs/results, and each published claims.md
+appears in docs/results/README.md as `reports.publish.readme_table` writes it."""
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import pytest
 
-from reports.publish import claims_overview, readme_table
+from reports import readme
+from reports.publish import readme_table
 
 ROOT = Path(__file__).resolve().parents[1]
-PUBLISHED = sorted(path.parent for path in (ROOT / "docs" / "results").glob("*/claims.md"))
+RESULTS = ROOT / "docs" / "results"
+PUBLISHED = sorted(path.parent for path in RESULTS.glob("*/claims.md"))
+README = (ROOT / "README.md").read_text()
+REGENERATE = "run `python -m reports.publish` and commit what it wrote"
 
 
 @pytest.mark.parametrize("folder", PUBLISHED, ids=[p.name for p in PUBLISHED])
-def test_the_readme_shows_each_published_claims_table_as_published(folder):
-    assert readme_table(folder) in (ROOT / "README.md").read_text(), (
-        f"README.md: the claims table of {folder.relative_to(ROOT)} differs from its claims.md; paste the "
-        "table `apdt report --publish` printed")
+def test_the_results_readme_shows_each_published_claims_table_as_published(folder):
+    assert readme_table(folder) in (RESULTS / "README.md").read_text(), (
+        f"docs/results/README.md: the claims table of {folder.relative_to(ROOT)} differs from its claims.md; "
+        "paste the table `apdt report --publish` printed")
 
 
-def test_the_readme_has_every_claim_from_the_experiment_that_reads_it():
-    """One table of C0-C9 at paper scale, each row from the published experiment that reads it
-    (`reports.publish.CLAIM_SOURCES`), as `python -m reports.publish` prints it."""
-    assert claims_overview(ROOT / "docs" / "results") in (ROOT / "README.md").read_text(), (
-        "README.md: the table of every claim differs from the published claims.md files; paste what "
-        "`python -m reports.publish` prints")
+def test_the_readme_verdict_table_is_the_generated_one():
+    assert readme.block(README, "verdicts") == readme.verdict_table(RESULTS), f"README.md: {REGENERATE}"
+
+
+def test_the_readme_sweep_list_is_the_generated_one():
+    assert readme.block(README, "sweeps") == readme.sweep_lines(RESULTS), f"README.md: {REGENERATE}"
+
+
+def test_the_figure_data_is_what_docs_results_holds():
+    points = readme.summary_points(RESULTS)
+    assert (RESULTS / readme.SUMMARY_FILE).read_text() == readme.summary_csv(points), (
+        f"docs/results/summary.csv: {REGENERATE}")
+    assert (RESULTS / readme.FIGURE_FILE).is_file()
+    presets = {p["preset"] for p in points}
+    assert presets == {"binding", "contested"}
+
+
+def test_every_claim_has_a_row_and_every_row_a_linked_experiment():
+    table = readme.verdict_table(RESULTS)
+    for cid in readme.CLAIM_SOURCES:
+        assert re.search(rf"^\| {cid}[-:]", table, re.M), f"no row for {cid}"
+    for experiment in re.findall(r"\]\(docs/results/([\w-]+)/claims\.md\)", table):
+        assert (RESULTS / experiment / "claims.md").is_file()
+
+
+def test_a_block_is_replaced_whole_and_only_it():
+    text = f"a\n{readme.BEGIN.format(name='x')}\nold\n{readme.END.format(name='x')}\nb\n"
+    new = readme.replace_block(text, "x", "new\n")
+    assert new == f"a\n{readme.BEGIN.format(name='x')}\nnew\n{readme.END.format(name='x')}\nb\n"
+    assert readme.block(new, "x") == "new\n"
+    with pytest.raises(ValueError, match="no block 'y'"):
+        readme.replace_block(text, "y", "")
+
+
+def test_the_readme_is_short_and_keeps_the_two_commands():
+    words = len(README.split())
+    assert words <= 2500, f"README.md has {words} words; the history belongs in docs/results/README.md"
+    assert "```bash\napdt reproduce\n```" in README and "```bash\npytest\n```" in README
+
+
+def test_every_link_in_the_readme_and_docs_resolves():
+    """Relative links (files, and the anchors of docs/results/README.md's sections) point at something."""
+    pages = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md")), RESULTS / "README.md"]
+    for page in pages:
+        for target in re.findall(r"\]\(([^)#\s]+)(?:#[^)]*)?\)", page.read_text()):
+            if "://" in target:
+                continue
+            assert (page.parent / target).exists(), f"{page.relative_to(ROOT)}: link to {target} is broken"
+    anchors = {line[3:].strip() for line in (RESULTS / "README.md").read_text().splitlines()
+               if line.startswith("## ")}
+    for anchor in re.findall(r"docs/results/README\.md#([\w-]+)", README):
+        assert anchor in anchors, f"README.md: no section '## {anchor}' in docs/results/README.md"
+
+
+def test_each_doc_says_what_it_is_for_and_who_reads_it():
+    pages = [*sorted((ROOT / "docs").glob("*.md")), RESULTS / "README.md", ROOT / "benchmarks" / "README.md"]
+    for page in pages:
+        opening = page.read_text().split("\n\n")[1]
+        assert "For " in opening or "for " in opening, f"{page.relative_to(ROOT)}: no opening on its reader"

@@ -111,6 +111,11 @@ def test_the_first_page_says_in_ten_lines_what_holds_what_does_not_and_why_not_t
     lines = verdict_summary(Results("e", runs), table)
     assert len(lines) <= MAX_LINES
     assert lines[0] == "What ran: 2 runs of 1 row under `contested` (profile quick), rho 20, 2 seeds."
+    smoke = [Run(f"r{s}", "apdt", 20.0, s, "k", "sha", {}, {}, {"online_episodes": 4},
+                 {"preset": "binding", "profile": "smoke"}) for s in range(2)]
+    assert verdict_summary(Results("e", smoke), table)[0] == (
+        "What ran: 2 runs of 1 row under `binding` (profile smoke), rho 20, 2 seeds, "
+        "4 online episodes per run.")
     assert "Does not hold: C0-apdt." in lines and not any(line.startswith("Holds") for line in lines)
     assert any(line.startswith("Not testable: C1 (a compared method does not learn online")
                and "C5a (the budget is met by hovering" in line for line in lines)

@@ -88,6 +88,7 @@ def test_an_interrupted_sweep_resumes_with_no_run_lost_or_duplicated(tmp_path):
     db = ResultsDB.at(root)
     before = finished_steps(db, "tiny")
     assert 0 < len(before) < 6, f"the interruption came too late or too early: {len(before)} finished"
+    assert not db.runs("tiny", "FAILED") and db.runs("tiny", "KILLED")  # interrupted, not failed
     second = subprocess.run([*command, "--resume"], env=env, capture_output=True, text=True, timeout=300)
     assert second.returncode == 0, second.stdout[-2000:] + second.stderr[-2000:]
     after = finished_steps(db, "tiny")
