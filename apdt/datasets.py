@@ -46,6 +46,18 @@ class Dataset:
         arrays = {k: np.concatenate([getattr(d, k) for d in parts]) for k in cls.ARRAYS if k != "prompts"}
         return cls(**arrays, prompts=np.zeros((0, 2), np.int64) if prompts is None else prompts, meta={})
 
+    def episodes(self, index: np.ndarray) -> Dataset:
+        """The episodes at `index` (sorted), with the prompts that fall in them renumbered (each kept
+        episode's first segment where none does) and the metadata: a holdout's two parts."""
+        index = np.asarray(index, dtype=np.int64)
+        new = np.full(self.num_episodes, -1, np.int64)
+        new[index] = np.arange(len(index))
+        kept = self.prompts[new[self.prompts[:, 0]] >= 0] if len(self.prompts) else self.prompts
+        prompts = np.stack([new[kept[:, 0]], kept[:, 1]], axis=1) if len(kept) else \
+            np.stack([np.arange(len(index)), np.zeros(len(index), np.int64)], axis=1)
+        return Dataset(**{k: getattr(self, k)[index] for k in self.ARRAYS if k != "prompts"},
+                       prompts=prompts.astype(np.int64), meta=self.meta)
+
     def split(self) -> list[Dataset]:
         """One Dataset per episode (no prompts, no metadata)."""
         empty = np.zeros((0, 2), np.int64)

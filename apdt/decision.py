@@ -9,6 +9,7 @@ come from (`sample_batch`, `prompt_batch`).
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -30,6 +31,34 @@ from apdt.transformer import TransformerConfig
 from apdt.windows import Window, sample_windows
 
 POINTER_ACTS = ("argmax", "expectation")
+LR_DECAYS = ("none", "cosine")
+LR_FLOOR = 0.1
+"""The cosine schedule's last learning rate, as a share of lr."""
+HELDOUT_WINDOWS = 64
+"""Held-out windows per training scenario, drawn once: the same ones at every measurement."""
+
+
+def lr_factor(step: int, c: SequenceConfig) -> float:
+    """The learning rate of pre-training step `step` (from 0) as a share of `c.lr`."""
+    if step < c.warmup_steps:
+        return (step + 1) / c.warmup_steps
+    if c.lr_decay == "cosine":
+        done = min(1.0, (step - c.warmup_steps) / max(1, c.pretrain_steps - c.warmup_steps))
+        return LR_FLOOR + (1.0 - LR_FLOOR) * 0.5 * (1.0 + math.cos(math.pi * done))
+    return 1.0
+
+
+def holdout_split(data: Dataset, share: float, rng: np.random.Generator) -> tuple[Dataset, Dataset | None]:
+    """(training episodes, held-out episodes) of `data`: round(share x episodes) of them, at least one, drawn
+    by `rng`, never all; `data` itself and None when share is 0."""
+    if share <= 0:
+        return data, None
+    count = min(data.num_episodes - 1, max(1, round(share * data.num_episodes)))
+    if count < 1:
+        raise ValueError(f"holdout={share}: a dataset of {data.num_episodes} episode(s) cannot hold one out")
+    held = np.zeros(data.num_episodes, dtype=bool)
+    held[rng.permutation(data.num_episodes)[:count]] = True
+    return data.episodes(np.flatnonzero(~held)), data.episodes(np.flatnonzero(held))
 
 
 @dataclass(frozen=True)
@@ -74,7 +103,19 @@ class SequenceConfig:
     online_learning: bool = True
     """False: the frozen control online (`<method>-frozen`): no fine-tuning, and APDT's prompt buffer
     keeps only its pre-training prompts."""
+    holdout: float = 0.0
+    """Share of each training dataset's episodes held out of pre-training; the action loss on a fixed
+    set of their windows is measured every `eval_every` steps, the curve a budget is read from (0: every
+    episode trains and nothing is measured, as in protocol 6)."""
+    eval_every: int = 100
+    """Steps between two measurements of the held-out loss (and of the training loss since the last)."""
+    warmup_steps: int = 0
+    """Pre-training steps of linear learning-rate warm-up, from lr / warmup_steps to lr (0: none)."""
+    lr_decay: str = "none"
+    """'none' (a constant lr) or 'cosine': after the warm-up the lr falls along a half cosine to
+    LR_FLOOR x lr at pretrain_steps. Online fine-tuning steps at lr."""
     online_only: ClassVar[tuple[str, ...]] = ("online_learning",)
+    may_be_zero: ClassVar[tuple[str, ...]] = ("warmup_steps",)
 
 
 def action_mse(predicted: torch.Tensor, batch: Window, groups: int = 1) -> torch.Tensor:
@@ -97,13 +138,16 @@ class DecisionAgent(Algorithm):
     uses_prompt = False
 
     #: config fields that take one of a few values: field -> the values
-    choices: dict[str, tuple[str, ...]] = {"user_head": USER_HEADS, "pointer_act": POINTER_ACTS}
+    choices: dict[str, tuple[str, ...]] = {"user_head": USER_HEADS, "pointer_act": POINTER_ACTS,
+                                           "lr_decay": LR_DECAYS}
 
     def __init__(self, config: SequenceConfig, scenario: Scenario, seed: int) -> None:
         for field, allowed in self.choices.items():
             if getattr(config, field) not in allowed:
                 raise ValueError(f"{self.name}.config.{field}={getattr(config, field)!r}: must be one of "
                                  f"{', '.join(map(repr, allowed))}")
+        if not 0.0 <= config.holdout < 1.0:
+            raise ValueError(f"{self.name}.config.holdout={config.holdout!r}: must be in [0, 1)")
         super().__init__(config, scenario, seed)
         torch.set_num_threads(config.torch_threads)
         self.rng = np.random.default_rng(derive_seed(seed, f"sample:{self.name}"))
@@ -117,7 +161,7 @@ class DecisionAgent(Algorithm):
             self.model = self.build_model().eval()
         self.optimizer = torch.optim.AdamW(self.model.parameters(), lr=config.lr,
                                            weight_decay=config.weight_decay, foreach=True)
-        self.progress: dict[str, Any] = {"step": 0, "losses": []}
+        self.progress: dict[str, Any] = {"step": 0, "losses": [], "curves": {"train": [], "heldout": []}}
         self.targets = {"return_per_user": -1.0, "cost_j": scenario.energy_budget_j}
         self.context = Window.empty(0, config.context, scenario.max_users)
         self.finetune_seconds = 0.0
@@ -139,26 +183,83 @@ class DecisionAgent(Algorithm):
         data = {name: Dataset.load(path) for name, path in setup.datasets.items()}
         scenarios = {name: d.scenario() for name, d in data.items()}
         self.set_targets(list(data.values()))
+        c = self.config
+        split = {name: holdout_split(d, c.holdout, self.holdout_rng(name))
+                 for name, d in data.items()}
+        train = {name: part for name, (part, _) in split.items()}
+        probe = self.heldout_probe({name: held for name, (_, held) in split.items()}, scenarios)
         checkpoint = self.resume(setup.checkpoint)
         if self.resumed_from:
             setup.log(f"{self.name}: resumed at step {self.progress['step']} from {checkpoint}")
-        c = self.config
+        curves = self.progress.setdefault("curves", {"train": [], "heldout": []})
+        scheduled = c.warmup_steps > 0 or c.lr_decay != "none"
         start = time.perf_counter()
         while self.progress["step"] < c.pretrain_steps:
-            loss = self.gradient_step(*self.training_batch(data, scenarios), groups=len(data))
+            if scheduled:
+                self.set_lr(c.lr * lr_factor(self.progress["step"], c))
+            loss = self.gradient_step(*self.training_batch(train, scenarios), groups=len(train))
             self.progress["step"] += 1
             self.progress["losses"].append(loss)
             step = self.progress["step"]
+            if probe is not None and (step % c.eval_every == 0 or step == c.pretrain_steps):
+                since = curves["train"][-1][0] if curves["train"] else 0
+                curves["train"].append([step, float(np.mean(self.progress["losses"][since - step:]))])
+                curves["heldout"].append([step, self.heldout_loss(*probe)])
             if step % 100 == 0 or step == c.pretrain_steps:
+                measured = probe is not None and curves["heldout"] and curves["heldout"][-1][0] == step
+                held = f", held-out {curves['heldout'][-1][1]:.5f}" if measured else ""
                 setup.log(f"{self.name} pretrain step {step:>6}/{c.pretrain_steps} "
-                          f"loss {np.mean(self.progress['losses'][-100:]):.5f}")
+                          f"loss {np.mean(self.progress['losses'][-100:]):.5f}{held}")
             if checkpoint is not None and step % c.checkpoint_every == 0:
                 self.save(checkpoint)
+        if scheduled:
+            self.set_lr(c.lr)  # online fine-tuning steps at lr
         if checkpoint is not None:
             self.save(checkpoint)
-        return {"pretrain_steps": float(self.progress["step"]),
-                "pretrain_loss": float(np.mean(self.progress["losses"][-100:])),
-                "pretrain_wall_s": time.perf_counter() - start}
+        summary = {"pretrain_steps": float(self.progress["step"]),
+                   "pretrain_loss": float(np.mean(self.progress["losses"][-100:])),
+                   "pretrain_wall_s": time.perf_counter() - start}
+        if curves["heldout"]:
+            summary["pretrain_heldout_loss"] = float(curves["heldout"][-1][1])
+        return summary
+
+    def holdout_rng(self, dataset: str) -> np.random.Generator:
+        return np.random.default_rng(derive_seed(self.seed, f"holdout:{dataset}"))
+
+    def set_lr(self, lr: float) -> None:
+        for group in self.optimizer.param_groups:
+            group["lr"] = lr
+
+    def heldout_probe(self, heldout: dict[str, Dataset | None], scenarios: dict[str, Scenario]
+                      ) -> tuple[Window, Window | None, int] | None:
+        """The fixed held-out windows (and prompts) of every training scenario, drawn once from a stream of
+        their own, so that measuring never moves the training's random draws; None without a holdout."""
+        if any(d is None for d in heldout.values()):
+            return None
+        saved, self.rng = self.rng, np.random.default_rng(derive_seed(self.seed, f"heldout:{self.name}"))
+        try:
+            parts = [self.sample_batch(d, scenarios[name], HELDOUT_WINDOWS) for name, d in heldout.items()]
+        finally:
+            self.rng = saved
+        prompt = None if parts[0][1] is None else Window.cat([p for _, p in parts])
+        return Window.cat([w for w, _ in parts]), prompt, len(parts)
+
+    def heldout_loss(self, batch: Window, prompt: Window | None, groups: int) -> float:
+        """The action MSE on the held-out windows, without dropout and without a gradient."""
+        training = self.model.training
+        self.model.eval()
+        try:
+            with torch.no_grad():
+                return float(self.loss(batch, prompt, groups).item())
+        finally:
+            self.model.train(training)
+
+    def pretrain_curves(self) -> dict[str, list[tuple[int, float]]]:
+        """The pre-training's measured curves, (step, action MSE) each: `pretrain_curve_train` (the mean
+        of the steps since the previous measurement) and `pretrain_curve_heldout`; none without a holdout."""
+        curves = self.progress.get("curves", {})
+        return {f"pretrain_curve_{name}": [(int(s), float(v)) for s, v in points]
+                for name, points in curves.items() if points}
 
     def training_batch(self, data: dict[str, Dataset], scenarios: dict[str, Scenario]
                        ) -> tuple[Window, Window | None]:

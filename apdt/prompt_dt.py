@@ -31,7 +31,7 @@ FINETUNE_EPISODES = 20
 
 @dataclass(frozen=True)
 class APDTConfig(SequenceConfig):
-    may_be_zero: ClassVar[tuple[str, ...]] = ("online_finetune_steps",)
+    may_be_zero: ClassVar[tuple[str, ...]] = (*SequenceConfig.may_be_zero, "online_finetune_steps")
     prompt: bool = True
     """Prepend a K-slot prompt (the paper); False is the no-prompt ablation (K = 0)."""
     cost_token: bool = True

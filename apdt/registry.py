@@ -115,6 +115,11 @@ class Algorithm(abc.ABC):
         run's density and seed, which a method may take in place of playing them itself (DT's helper);
         the default ignores them."""
 
+    def pretrain_curves(self) -> dict[str, list[tuple[int, float]]]:
+        """Metric histories of the pre-training, (step, value) by name, which every run deploying the
+        model logs beside its episodes (DT and APDT: training and held-out loss); none by default."""
+        return {}
+
     def artifacts(self, folder: Path) -> list[Path]:
         """Extra files a finished run keeps beside its checkpoint (e.g. APDT's attention weights)."""
         return []

@@ -22,7 +22,7 @@ from apdt.scenario import Scenario
 
 @dataclass(frozen=True)
 class DTConfig(SequenceConfig):
-    may_be_zero: ClassVar[tuple[str, ...]] = ("finetune_steps",)
+    may_be_zero: ClassVar[tuple[str, ...]] = (*SequenceConfig.may_be_zero, "finetune_steps")
     finetune_steps: int = 20
     """Gradient steps on the TD3-Lag episodes after each online episode (0: no fine-tuning)."""
     finetune_episodes: int = 20

@@ -31,6 +31,7 @@ from reports.learning import (  # noqa: E402
     figure_online_effect,
     online_effect_rows,
 )
+from reports.pretraining import PLATEAU_HEADER, figure_pretraining, plateau_rows  # noqa: E402
 from reports.stats import bootstrap_ci, iqm, mean_band, paired_ci  # noqa: E402
 from reports.style import (  # noqa: E402
     SMOKE_NOTE,
@@ -456,7 +457,7 @@ SENSITIVITY_WIDTHS = [28, 10, 24, 12, 9, 13, 6]
 HEURISTIC_EXPERTS = ("hover-oldest", "fly-oldest", "paced-oldest", "random")
 
 
-FIGURES = ("fig3", "learning", "energy", "data", "frontier", "fig4", "attention")
+FIGURES = ("fig3", "learning", "pretraining", "energy", "data", "frontier", "fig4", "attention")
 """The figure pages also written as PNG (and published)."""
 ONLINE_EFFECT_WIDTHS = [5, 14, 6, 10, 10, 26, 18]
 
@@ -495,6 +496,17 @@ def build_report(root: Path, experiment: str, log: Callable[[str], None] = print
     frontier = figure_frontier(results, d3, results.budget_kj(), lambda a: style(a, results)["color"])
     pages += [("fig3", [figure_fig3(results, d3)])]
     pages += [("learning", [learning])] if learning is not None else []
+    pretraining = figure_pretraining(results, d3)
+    if pretraining is not None:
+        plateaus = plateau_rows(results, d3)
+        _csv(out / "pretraining.csv", PLATEAU_HEADER, plateaus)
+        (out / "pretraining.md").write_text(_markdown(PLATEAU_HEADER, plateaus))
+        pages += [("pretraining", [pretraining]), ("pretraining_table", table_pages(
+            "Pre-training: where each model's held-out loss reaches its plateau", PLATEAU_HEADER, plateaus,
+            [14, 5, 7, 10, 12, 12, 14]))]
+    else:
+        for stale in ("pretraining.csv", "pretraining.md"):
+            (out / stale).unlink(missing_ok=True)
     pages += [("energy", [figure_energy(results, d3, results.budget_kj())])]
     with tempfile.TemporaryDirectory() as scratch:
         data = dataset_episodes(db, results, d3, Path(scratch))

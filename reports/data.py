@@ -16,11 +16,13 @@ from apdt.results import ResultsDB, newest_per_cell
 CURVES = ("aoi", "energy_kj", "oldest_first_aoi", "lower_bound_aoi", "violation", "oldest_choice_fraction",
           "repeat_choice_fraction", "lambda")
 """Per-episode metrics the report reads (`lambda`: the DRL rows' Lagrange multiplier; empty elsewhere)."""
+PRETRAIN_CURVES = ("pretrain_curve_train", "pretrain_curve_heldout")
+"""Pre-training histories (step = pre-training step) of the runs whose model measured them."""
 ORDER = ("apdt", "apdt-pointer", "dt", "dt-pointer", "sac-lag", "td3-lag", "ipo", "hover-oldest",
          "fly-oldest", "paced-oldest", "random")
 SUMMARIES = ("final_aoi", "final_violation_rate", "improved", "improvement", "improvement_low",
              "improvement_high", "convergence_episode", "eval_aoi", "eval_violation_rate", "eval_energy_kj",
-             "run_wall_s", "pretrain_wall_s")
+             "run_wall_s", "pretrain_wall_s", "pretrain_loss", "pretrain_heldout_loss")
 
 
 class ReportError(ValueError):
@@ -39,6 +41,8 @@ class Run:
     curves: dict[str, np.ndarray]
     config: dict
     tags: dict[str, str]
+    pretrain: dict[str, np.ndarray] = field(default_factory=dict)
+    """The pre-training curves of the model the run deployed, (steps, 2) of (step, loss) by name."""
 
 
 @dataclass
@@ -101,9 +105,11 @@ def load(db: ResultsDB, experiment: str, rows: Sequence[str] | None = None) -> R
         key = tags["config_hash"]
         curves = {k: np.array([v for _, v in db.history(run.info.run_id, k)]) for k in CURVES}
         summary = {k: float(metrics[k]) for k in SUMMARIES if k in metrics}
+        pretrain = {k: np.array(db.history(run.info.run_id, k), dtype=float).reshape(-1, 2)
+                    for k in PRETRAIN_CURVES if k in metrics}
         out.append(Run(run.info.run_id, tags["algorithm"], float(tags["density"]), int(tags["seed"]), key,
                        tags.get("git_sha", "unknown"), summary, curves,
-                       json.loads(run.data.params["config_full"]), dict(tags)))
+                       json.loads(run.data.params["config_full"]), dict(tags), pretrain))
     if not out:
         raise ReportError(f"experiment {experiment!r}: no FINISHED runs of its sweep file's rows "
                           f"({', '.join(rows or ())}) in {db.uri}")

@@ -274,6 +274,7 @@ def online_run(sweep: Sweep, cell: Cell, root: Path, db: ResultsDB, *,
     seed_everything(cell.seed)
     algo = _build(sweep, cell.algorithm, cell.seed, cell.density)
     algo.load(model)  # a resumed run too: its checkpoint holds only what the online phase added to it
+    curves = algo.pretrain_curves()  # logged with the summary: the model's, not the online phase's
     algo.begin_online()
     if checkpoint_in is not None and (checkpoint_in / "progress.json").exists():
         progress = Progress.load(checkpoint_in, algo)
@@ -324,7 +325,7 @@ def online_run(sweep: Sweep, cell: Cell, root: Path, db: ResultsDB, *,
                          num_envs=side_by_side)
         if keep:
             Dataset.concat(recorded(player)).save(recording_path(sweep, cell, root))
-        summary = _finish(db, run_id, sweep, cell, progress.rows, pre_summary, algo, root)
+        summary = _finish(db, run_id, sweep, cell, progress.rows, pre_summary, algo, root, curves)
         log(f"{cell.name}: final aoi {summary['final_aoi']:.3f}, violation rate "
             f"{summary['final_violation_rate']:.2f}")
         return summary
@@ -388,7 +389,8 @@ def clock_sums(rows: list[dict[str, float]]) -> dict[str, float]:
 
 
 def _finish(db: ResultsDB, run_id: str, sweep: Sweep, cell: Cell, rows: list[dict[str, float]],
-            pre_summary: dict[str, float], algo: Algorithm, root: Path) -> dict[str, float]:
+            pre_summary: dict[str, float], algo: Algorithm, root: Path,
+            curves: dict[str, list[tuple[int, float]]] | None = None) -> dict[str, float]:
     def column(key: str) -> np.ndarray:
         return np.array([r[key] for r in rows])
 
@@ -412,6 +414,11 @@ def _finish(db: ResultsDB, run_id: str, sweep: Sweep, cell: Cell, rows: list[dic
     summary.update(evaluate(sweep, cell, algo))
     check_finite(summary, f"{cell.name} summary")
     db.log_summary(run_id, summary)
+    steps: dict[int, dict[str, float]] = {}
+    for name, points in (curves or {}).items():
+        for step, value in points:
+            steps.setdefault(step, {})[name] = value
+    db.log_rows(run_id, sorted(steps.items()))  # the pre-training's curves, step = pre-training step
     db.log_artifacts(run_id, files)
     db.finish(run_id, "FINISHED")
     shutil.rmtree(folder, ignore_errors=True)

@@ -1,0 +1,101 @@
+"""Pre-training to a measured plateau: the learning-rate schedule, the holdout split, a held-out loss that
+never moves the training's draws, the curves a run logs, and the plateau read from them."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from apdt import registry
+from apdt.datasets import Dataset
+from apdt.decision import SequenceConfig, holdout_split, lr_factor
+from apdt.registry import PretrainSetup
+from reports.pretraining import steps_to_plateau
+from tests.test_sequence_models import TARGET, TINY, TRAIN, datasets  # noqa: F401  (the fixture)
+
+
+def test_the_schedule_warms_up_linearly_then_falls_along_a_half_cosine_to_a_tenth():
+    c = dataclasses.replace(SequenceConfig(), pretrain_steps=100, warmup_steps=10, lr_decay="cosine")
+    assert lr_factor(0, c) == pytest.approx(0.1)   # 1 / 10
+    assert lr_factor(9, c) == pytest.approx(1.0)
+    assert lr_factor(10, c) == pytest.approx(1.0)  # the decay starts at the top
+    assert lr_factor(55, c) == pytest.approx(0.55)  # half-way: 0.1 + 0.9 x 0.5
+    assert lr_factor(100, c) == pytest.approx(0.1)
+    assert lr_factor(50, SequenceConfig()) == 1.0  # the default: a constant lr
+
+
+def _dataset(episodes: int, prompts: list[tuple[int, int]]) -> Dataset:
+    n, t = episodes, 4
+    return Dataset(uav=np.arange(n * t * 2, dtype=np.float32).reshape(n, t, 2),
+                   users=np.zeros((n, t, 2, 3), np.float32), mask=np.zeros((n, t, 2), bool),
+                   actions=np.zeros((n, t, 3), np.float32),
+                   rewards=np.arange(n * t, dtype=np.float32).reshape(n, t),
+                   costs=np.zeros((n, t), np.float32), prompts=np.array(prompts, np.int64).reshape(-1, 2),
+                   meta={"m": 1})
+
+
+def test_a_subset_of_episodes_renumbers_its_prompts():
+    data = _dataset(4, [(0, 3), (2, 1), (3, 0)])
+    part = data.episodes(np.array([2, 3]))
+    assert part.num_episodes == 2 and part.rewards[0, 0] == 8.0 and part.meta == {"m": 1}
+    assert part.prompts.tolist() == [[0, 1], [1, 0]]
+    # no prompt falls in episode 1: its first segment stands in
+    assert data.episodes(np.array([1])).prompts.tolist() == [[0, 0]]
+
+
+def test_the_holdout_is_a_disjoint_share_of_episodes_and_nothing_at_zero():
+    data = _dataset(10, [(i, 0) for i in range(10)])
+    train, held = holdout_split(data, 0.2, np.random.default_rng(0))
+    assert held.num_episodes == 2 and train.num_episodes == 8
+    starts = {float(e[0]) for e in (*train.rewards, *held.rewards)}
+    assert starts == {4.0 * i for i in range(10)}  # every episode once
+    same, none = holdout_split(data, 0.0, np.random.default_rng(0))
+    assert same is data and none is None
+    with pytest.raises(ValueError, match="cannot hold one out"):
+        holdout_split(_dataset(1, [(0, 0)]), 0.5, np.random.default_rng(0))
+
+
+@pytest.mark.parametrize("name", ["dt", "apdt"])
+def test_measuring_the_held_out_loss_never_moves_the_training(name, datasets):  # noqa: F811
+    def losses(**overrides):
+        algo = registry.make(name, {**TINY, "pretrain_steps": 20, **overrides}, scenario=TARGET, seed=0)
+        models = {b: _td3() for b in algo.builds_on}
+        algo.pretrain(PretrainSetup(TRAIN, seed=0, datasets=datasets, models=models, log=lambda _: None))
+        return algo.progress["losses"], algo.pretrain_curves()
+
+    often, curves = losses(holdout=0.2, eval_every=5)
+    rarely, few = losses(holdout=0.2, eval_every=1000)
+    assert often == rarely
+    assert [s for s, _ in curves["pretrain_curve_heldout"]] == [5, 10, 15, 20]
+    assert [s for s, _ in few["pretrain_curve_heldout"]] == [20]
+    assert curves["pretrain_curve_heldout"][-1] == few["pretrain_curve_heldout"][-1]
+    # the training curve is the mean of the steps since the last measurement
+    assert curves["pretrain_curve_train"][0][1] == pytest.approx(np.mean(often[:5]))
+    whole, nothing = losses()
+    assert nothing == {} and whole != often  # the holdout trains on fewer episodes
+
+
+def _td3():
+    from tests.test_sequence_models import td3_model
+
+    return td3_model(0)
+
+
+def test_a_schedule_changes_the_steps_and_leaves_lr_for_fine_tuning(datasets):  # noqa: F811
+    algo = registry.make("apdt", {**TINY, "pretrain_steps": 10, "warmup_steps": 4, "lr_decay": "cosine"},
+                         scenario=TARGET, seed=0)
+    algo.pretrain(PretrainSetup(TRAIN, seed=0, datasets=datasets, log=lambda _: None))
+    assert algo.optimizer.param_groups[0]["lr"] == algo.config.lr
+    with pytest.raises(ValueError, match="lr_decay"):
+        registry.make("dt", {"lr_decay": "linear"}, scenario=TARGET, seed=0)
+    with pytest.raises(ValueError, match="holdout"):
+        registry.make("dt", {"holdout": 1.0}, scenario=TARGET, seed=0)
+
+
+def test_the_plateau_is_the_first_measurement_within_two_percent_of_the_lowest():
+    curve = np.array([[100, 1.0], [200, 0.5], [300, 0.405], [400, 0.40], [500, 0.406]])
+    assert steps_to_plateau(curve) == (300, True)  # 0.405 <= 0.40 x 1.02 = 0.408; 300 <= 0.75 x 500
+    falling = np.array([[100, 1.0], [200, 0.8], [300, 0.6], [400, 0.5]])
+    assert steps_to_plateau(falling) == (400, False)
