@@ -48,15 +48,18 @@ class Dataset:
 
     def episodes(self, index: np.ndarray) -> Dataset:
         """The episodes at `index` (sorted), with the prompts that fall in them renumbered (each kept
-        episode's first segment where none does) and the metadata: a holdout's two parts."""
+        episode's first segment where none does) and the metadata, its per-episode columns (`episode_*`)
+        cut to them: a holdout's two parts, or one behaviour of a mixture."""
         index = np.asarray(index, dtype=np.int64)
         new = np.full(self.num_episodes, -1, np.int64)
         new[index] = np.arange(len(index))
         kept = self.prompts[new[self.prompts[:, 0]] >= 0] if len(self.prompts) else self.prompts
         prompts = np.stack([new[kept[:, 0]], kept[:, 1]], axis=1) if len(kept) else \
             np.stack([np.arange(len(index)), np.zeros(len(index), np.int64)], axis=1)
+        meta = {k: [v[i] for i in index] if k.startswith("episode_") and isinstance(v, list)
+                    and len(v) == self.num_episodes else v for k, v in self.meta.items()}
         return Dataset(**{k: getattr(self, k)[index] for k in self.ARRAYS if k != "prompts"},
-                       prompts=prompts.astype(np.int64), meta=self.meta)
+                       prompts=prompts.astype(np.int64), meta=meta)
 
     def split(self) -> list[Dataset]:
         """One Dataset per episode (no prompts, no metadata)."""

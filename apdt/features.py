@@ -4,6 +4,8 @@ and rewards and costs in units of order one.
 - State: UAV (x, y) / half width, then K_max rows of (x / half width, y / half width, AoI / AOI_UNIT),
   absent users' rows zero (the paper's zero-padding), flattened to 2 + 3 K_max.
 - Reward: the env's -mean AoI divided by AOI_UNIT.
+- The extension's view (`user_set_features`, this suite's, not the paper's): per user, its position
+  relative to the UAV, scale-free AoI and its row, for an encoder with weights shared across users.
 - Cost: the slot's energy above the hovering minimum, as a fraction of the most a slot can add
   (0 = hover all slot, 1 = fly d_max). The minimum is paid every slot whatever the policy does, so
   subtracting it changes no decision; the budget is expressed in the same units.
@@ -35,6 +37,46 @@ def flatten(obs: dict[str, np.ndarray], scenario: Scenario) -> np.ndarray:
     users = normalised_users(obs["users"], obs["mask"], scenario)
     flat = np.concatenate([obs["uav"] / scenario.half_width_m, users.reshape(len(users), -1)], axis=1)
     return flat.astype(np.float32)
+
+
+USER_FEATURES = 7
+"""Per user in the extension's view: (dx, dy) from the UAV and the distance (all / half width), AoI over
+the present users' mean and over their largest (scale-free: the same at any AoI level), and the row as a
+share of K_max and of the users present (where the paper's a3 bins a user: a list-position policy)."""
+GLOBAL_FEATURES = 3
+"""The UAV's own: (x, y) / half width and the share of the rows present."""
+
+
+def user_set_features(uav: np.ndarray, users: np.ndarray, mask: np.ndarray, scenario: Scenario
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """This suite's extension of what a learner sees (the paper's is `flatten`): per user row, relative
+    position, scale-free AoI and the row index (the oldest-first rule breaks AoI ties by arrival, which
+    the row order is), absent rows zero, for an encoder with weights shared across users; and the UAV's
+    own features. Shapes (E, K_max, USER_FEATURES) and (E, GLOBAL_FEATURES), float32."""
+    half, k = scenario.half_width_m, users.shape[-2]
+    delta = (users[..., :2] - uav[..., None, :]) / half
+    aoi = np.where(mask, users[..., 2], 0.0)
+    count = mask.sum(axis=-1, keepdims=True)
+    mean = aoi.sum(axis=-1, keepdims=True) / np.maximum(count, 1)
+    top = aoi.max(axis=-1, keepdims=True)
+    rows = np.broadcast_to(np.arange(k, dtype=np.float64), aoi.shape)
+    per = np.stack([delta[..., 0], delta[..., 1], np.hypot(delta[..., 0], delta[..., 1]),
+                    aoi / np.maximum(mean, 1e-6), aoi / np.maximum(top, 1e-6), rows / k,
+                    (rows + 0.5) / np.maximum(count, 1)], axis=-1)
+    per = np.where(mask[..., None], per, 0.0).astype(np.float32)
+    glob = np.concatenate([uav / half, count / k], axis=-1).astype(np.float32)
+    return per, glob
+
+
+PROGRESS_FEATURES = 2
+
+
+def progress_features(slot: np.ndarray, spent_j: np.ndarray, scenario: Scenario) -> np.ndarray:
+    """Where the episode stands: the slot over the horizon and the energy spent before it over the budget
+    (what DT's timestep and APDT's cost-to-go carry), (E, 2) float32."""
+    slot = np.broadcast_to(np.asarray(slot, np.float64), np.shape(spent_j))
+    return np.stack([slot / scenario.horizon, np.asarray(spent_j) / scenario.energy_budget_j],
+                    axis=-1).astype(np.float32)
 
 
 def return_to_go_units(rtg: np.ndarray, scenario: Scenario) -> np.ndarray:

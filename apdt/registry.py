@@ -193,6 +193,7 @@ _REGISTRY: dict[str, str] = {
     "ipo": "baselines.ipo:IPO",
     "dt": "baselines.dt:DT",
     "apdt": "apdt.prompt_dt:APDT",
+    "bc": "apdt.imitation:BehaviourCloning",
 }
 
 
@@ -202,6 +203,12 @@ _REGISTRY: dict[str, str] = {
 _VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "apdt-pointer": ("apdt", {"user_head": "pointer"}),
     "dt-pointer": ("dt", {"user_head": "pointer"}),
+    # positive controls (docs/sequence_models.md): a cloner of one behaviour, in this suite's stack and
+    # in the paper's, each read against its teacher
+    "bc-paced": ("bc", {"behaviour": "paced-oldest", "teacher": "paced-oldest"}),
+    "bc-paced-paper": ("bc", {"behaviour": "paced-oldest", "teacher": "paced-oldest", "stack": "paper"}),
+    "bc-expert": ("bc", {"behaviour": "td3-lag", "teacher": "td3-lag"}),
+    "bc-expert-paper": ("bc", {"behaviour": "td3-lag", "teacher": "td3-lag", "stack": "paper"}),
 }
 LEARNED = ("td3-lag", "sac-lag", "ipo", "dt", "apdt")
 """The paper's learned methods (each has a frozen control)."""

@@ -22,6 +22,8 @@ from matplotlib.backends.backend_pdf import PdfPages  # noqa: E402
 from apdt.results import ResultsDB  # noqa: E402
 from apdt.wording import count  # noqa: E402
 from reports.claims import COLUMNS, Claim, claims  # noqa: E402
+from reports.controls import CONTROL_TOLERANCE, controls  # noqa: E402
+from reports.controls import HEADER as CONTROL_HEADER  # noqa: E402
 from reports.data import ReportError, Results, attention, dataset_episodes, load  # noqa: E402
 from reports.data_page import figure_datasets  # noqa: E402
 from reports.frontier import figure_frontier  # noqa: E402
@@ -496,6 +498,19 @@ def build_report(root: Path, experiment: str, log: Callable[[str], None] = print
     frontier = figure_frontier(results, d3, results.budget_kj(), lambda a: style(a, results)["color"])
     pages += [("fig3", [figure_fig3(results, d3)])]
     pages += [("learning", [learning])] if learning is not None else []
+    found = controls(results, d3)
+    if found:
+        cells = [c.cells() for c in found]
+        _csv(out / "controls.csv", CONTROL_HEADER, cells)
+        (out / "controls.md").write_text(_markdown(CONTROL_HEADER, cells))
+        pages += [("controls", table_pages(
+            f"Positive controls: each cloner against its teacher, rho = {d3:g} (evaluation episodes, mean "
+            "over the seeds both ran)", CONTROL_HEADER, cells, [16, 9, 12, 5, 8, 8, 6, 8, 8, 6, 6],
+            legend=[f"A control passes when its AoI and energy are both within {CONTROL_TOLERANCE:.0%} of "
+                    "its teacher's. A claim that reads DT or APDT names each failing control in its note."]))]
+    else:
+        for stale in ("controls.csv", "controls.md"):
+            (out / stale).unlink(missing_ok=True)
     pretraining = figure_pretraining(results, d3)
     if pretraining is not None:
         plateaus = plateau_rows(results, d3)

@@ -43,6 +43,7 @@ import numpy as np
 from apdt import registry
 from apdt.metrics import VIOLATION_RATE_OK
 from apdt.wording import count
+from reports.controls import controls, with_control_notes
 from reports.data import Results
 from reports.frontier import final_energy, frontier_rows, points, rank_correlations
 from reports.learning import improving_share
@@ -460,7 +461,7 @@ def claims(results: Results, fig3_density: float) -> list[Claim]:
                 if pointer and results.select(pointer_ablated, r.d) else "")
         out.append(_claim(cid, text, measured, claimed, reading, one_sided(0.0, True)(reading), 0.0, note))
     out.append(_frontier_claim(results, r.d))
-    return out
+    return with_control_notes(out, controls(results, r.d))  # a failing positive control says so
 
 
 def _span(head: str, pts: list[tuple[float, float, float]], tail: str) -> str:

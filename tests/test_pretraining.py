@@ -33,13 +33,14 @@ def _dataset(episodes: int, prompts: list[tuple[int, int]]) -> Dataset:
                    actions=np.zeros((n, t, 3), np.float32),
                    rewards=np.arange(n * t, dtype=np.float32).reshape(n, t),
                    costs=np.zeros((n, t), np.float32), prompts=np.array(prompts, np.int64).reshape(-1, 2),
-                   meta={"m": 1})
+                   meta={"m": 1, "episode_policy": [f"p{i}" for i in range(n)]})
 
 
 def test_a_subset_of_episodes_renumbers_its_prompts():
     data = _dataset(4, [(0, 3), (2, 1), (3, 0)])
     part = data.episodes(np.array([2, 3]))
-    assert part.num_episodes == 2 and part.rewards[0, 0] == 8.0 and part.meta == {"m": 1}
+    assert part.num_episodes == 2 and part.rewards[0, 0] == 8.0
+    assert part.meta == {"m": 1, "episode_policy": ["p2", "p3"]}
     assert part.prompts.tolist() == [[0, 1], [1, 0]]
     # no prompt falls in episode 1: its first segment stands in
     assert data.episodes(np.array([1])).prompts.tolist() == [[0, 0]]

@@ -1,0 +1,281 @@
+"""Behaviour cloning, the positive control beside every verdict that reads a sequence model: a policy
+trained to reproduce one behaviour of the datasets, slot by slot, and deployed frozen. If it cannot end
+near its teacher, a model that learns from the same data through the same representation is not shown
+able to either, and a verdict read on that model is about the representation, not the paper's mechanism.
+
+Two stacks (`stack`), so that the method and the representation are read apart:
+- `paper`: the state as DT reads it (the zero-padded flat features of apdt/features.py) and the 3-d action
+  trained by MSE, as DT and APDT train theirs;
+- `extension` (this suite's): a per-user encoder with shared weights over `user_set_features` (positions
+  relative to the UAV, scale-free AoI, the row index), a pointer over the present users trained by
+  cross-entropy on the teacher's row, and the move read relative to the user it points at: the distance,
+  and the heading as the direction to that user turned by a (cos, sin), so that it never wraps at 0 / 2 pi.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from apdt.datasets import Dataset
+from apdt.decision import holdout_split
+from apdt.env.actions import encode_action, user_row
+from apdt.features import (
+    GLOBAL_FEATURES,
+    PROGRESS_FEATURES,
+    USER_FEATURES,
+    flat_dim,
+    flatten,
+    progress_features,
+    user_set_features,
+)
+from apdt.registry import Algorithm, Observation, PretrainSetup, Transition
+from apdt.scenario import Scenario
+from apdt.seeding import derive_seed
+from apdt.torch_state import load_parts_state, parts_state
+
+STACKS = ("paper", "extension")
+HELDOUT_SLOTS = 4096
+"""Held-out slots measured at each evaluation (the same ones every time)."""
+FLYING = -0.99
+"""a1 above this: the teacher flew in that slot, so its heading is a label (hovering has none)."""
+
+
+@dataclass(frozen=True)
+class BCConfig:
+    """Behaviour cloning (sources: docs/sequence_models.md, section "Positive controls")."""
+
+    behaviour: str = ""
+    """Clone only the episodes of this behaviour of a mixture (its `episode_policy`); '' every episode."""
+    teacher: str = ""
+    """The row whose final AoI and energy the control must come within 10 % of (the report's controls
+    table); '' none."""
+    stack: str = "extension"
+    """'paper' (DT's flat state, the 3-d action by MSE) or 'extension' (per-user encoder and pointer)."""
+    hidden: int = 64
+    """Width of every hidden layer."""
+    steps: int = 3000
+    """Gradient steps."""
+    batch_size: int = 256
+    """Slots per step."""
+    lr: float = 1e-3
+    """Adam step size, decayed along a half cosine to a tenth at `steps`."""
+    holdout: float = 0.1
+    """Share of the cloned episodes held out; their loss is measured every `eval_every` steps."""
+    eval_every: int = 250
+    """Steps between two measurements."""
+
+
+class FlatPolicy(nn.Module):
+    """The paper's stack: an MLP from the flat state to the tanh action."""
+
+    def __init__(self, inputs: int, hidden: int) -> None:
+        super().__init__()
+        self.net = nn.Sequential(nn.Linear(inputs, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(),
+                                 nn.Linear(hidden, 3))
+
+    def forward(self, flat: torch.Tensor) -> torch.Tensor:
+        return torch.tanh(self.net(flat))
+
+
+class SetPolicy(nn.Module):
+    """The extension's stack: each present user encoded by the same MLP, their mean pooled with the UAV's
+    own features; a score per present user (its key against the pooled query, scaled dot product) picks
+    the user to serve, and the move is read relative to that user: a distance in [-1, 1] and a heading as
+    the direction to it turned by a learned (cos, sin)."""
+
+    def __init__(self, hidden: int) -> None:
+        super().__init__()
+        own = GLOBAL_FEATURES + PROGRESS_FEATURES
+        self.user = nn.Sequential(nn.Linear(USER_FEATURES + own, hidden), nn.ReLU(),
+                                  nn.Linear(hidden, hidden), nn.ReLU())
+        self.glob = nn.Sequential(nn.Linear(own + hidden, hidden), nn.ReLU(),
+                                  nn.Linear(hidden, hidden), nn.ReLU())
+        self.key, self.query = nn.Linear(hidden, hidden), nn.Linear(hidden, hidden)
+        self.move = nn.Sequential(nn.Linear(2 * hidden, hidden), nn.ReLU(), nn.Linear(hidden, 3))
+
+    def forward(self, users: torch.Tensor, glob: torch.Tensor, mask: torch.Tensor,
+                rows: torch.Tensor | None = None) -> tuple[torch.Tensor, ...]:
+        """(scores over the rows, the rows the move is read for: `rows` (the teacher's, in training) or
+        the best scored, distance, the turn from the direction to that row's user as (cos, sin), that
+        direction in radians)."""
+        k = users.shape[1]
+        per = self.user(torch.cat([users, glob[:, None, :].expand(-1, k, -1)], dim=-1))
+        weight = mask.float()[..., None]
+        pooled = (per * weight).sum(1) / weight.sum(1).clamp(min=1.0)
+        g = self.glob(torch.cat([glob, pooled], dim=-1))
+        scores = ((self.key(per) * self.query(g)[:, None, :]).sum(-1) / math.sqrt(per.shape[-1])
+                  ).masked_fill(~mask, -1e9)
+        chosen = scores.argmax(dim=1) if rows is None else rows.clamp(min=0)
+        pick = torch.arange(len(chosen))
+        move = self.move(torch.cat([g, per[pick, chosen]], dim=-1))
+        toward = torch.atan2(users[pick, chosen, 1], users[pick, chosen, 0])
+        return scores, chosen, torch.tanh(move[:, 0]), F.normalize(move[:, 1:], dim=-1), toward
+
+
+class BehaviourCloning(Algorithm):
+    """Clone one behaviour of the expert datasets, then act frozen (no online learning)."""
+
+    name = "bc"
+    config_cls = BCConfig
+    uses_datasets = True
+    choices: ClassVar[dict[str, tuple[str, ...]]] = {"stack": STACKS}
+
+    def __init__(self, config: BCConfig, scenario: Scenario, seed: int) -> None:
+        if config.stack not in STACKS:
+            raise ValueError(f"bc.config.stack={config.stack!r}: must be one of {', '.join(STACKS)}")
+        if not 0.0 <= config.holdout < 1.0:
+            raise ValueError(f"bc.config.holdout={config.holdout!r}: must be in [0, 1)")
+        super().__init__(config, scenario, seed)
+        self.torch_rng = torch.Generator().manual_seed(derive_seed(seed, "torch:bc"))
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(derive_seed(seed, "torch-init:bc"))
+            self.model = (FlatPolicy(flat_dim(scenario) + PROGRESS_FEATURES, config.hidden)
+                          if config.stack == "paper" else SetPolicy(config.hidden))
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.lr)
+        self.progress: dict[str, Any] = {"step": 0, "curves": {"train": [], "heldout": []}}
+
+    # ------------------------------------------------------------------ data
+    def slots(self, data: Dataset) -> dict[str, np.ndarray]:
+        """Every slot of `data` with someone present, as the model reads it, with its action labels."""
+        mask = data.mask.reshape(-1, data.mask.shape[-1])
+        keep = mask.any(axis=1)
+        obs = {"uav": data.uav.reshape(-1, 2)[keep], "mask": mask[keep],
+               "users": data.users.reshape(-1, *data.users.shape[2:])[keep]}
+        actions = data.actions.reshape(-1, 3)[keep]
+        slot = np.broadcast_to(np.arange(data.costs.shape[1]), data.costs.shape).reshape(-1)[keep]
+        spent = (np.cumsum(data.costs, axis=1) - data.costs).reshape(-1)[keep]
+        out = self.features(obs, progress_features(slot, spent, data.scenario()))
+        out["actions"] = actions.astype(np.float32)
+        out["rows"] = user_row(actions[:, 2].astype(np.float64), obs["mask"].sum(axis=1)).astype(np.int64)
+        return out
+
+    def features(self, obs: Observation, progress: np.ndarray) -> dict[str, np.ndarray]:
+        """What the model reads: the stack's view of the slot and where the episode stands (`progress`)."""
+        if self.config.stack == "paper":
+            return {"flat": np.concatenate([flatten(obs, self.scenario), progress], axis=1)}
+        users, glob = user_set_features(obs["uav"], obs["users"], obs["mask"], self.scenario)
+        return {"users": users, "glob": np.concatenate([glob, progress], axis=1), "mask": obs["mask"]}
+
+    def cloned(self, data: Dataset) -> Dataset:
+        """The episodes of `behaviour` (every episode with none set)."""
+        if not self.config.behaviour:
+            return data
+        labels = data.meta.get("episode_policy", [])
+        index = np.flatnonzero(np.array(labels) == self.config.behaviour) if labels else np.array([], int)
+        if not len(index):
+            raise ValueError(f"bc.config.behaviour={self.config.behaviour!r}: no such episodes in the "
+                             f"datasets (behaviours: {', '.join(sorted(set(labels))) or 'none recorded'})")
+        return data.episodes(index)
+
+    # ------------------------------------------------------------------ training
+    def loss(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        target = batch["actions"]
+        if self.config.stack == "paper":
+            return F.mse_loss(self.model(batch["flat"]), target)
+        scores, _, distance, turn, toward = self.model(batch["users"], batch["glob"], batch["mask"],
+                                                       batch["rows"])
+        angle = math.pi * (target[:, 1] + 1.0) - toward  # the teacher's turn from the served user's direction
+        flying = (target[:, 0] > FLYING).float()
+        turn_error = ((turn - torch.stack([torch.cos(angle), torch.sin(angle)], -1)) ** 2).sum(-1)
+        turn_loss = (turn_error * flying).sum() / flying.sum().clamp(min=1.0)
+        return F.mse_loss(distance, target[:, 0]) + turn_loss + F.cross_entropy(scores, batch["rows"])
+
+    def pretrain(self, setup: PretrainSetup) -> dict[str, float]:
+        if not setup.datasets:
+            raise ValueError("bc: pre-training needs the expert datasets (apdt collect)")
+        c = self.config
+        train, held = [], []
+        for name, path in setup.datasets.items():
+            part, out = holdout_split(self.cloned(Dataset.load(path)), c.holdout,
+                                      np.random.default_rng(derive_seed(self.seed, f"holdout:{name}")))
+            train.append(self.slots(part))
+            if out is not None:
+                held.append(self.slots(out))
+        slots = {k: np.concatenate([s[k] for s in train]) for k in train[0]}
+        probe = None
+        if held:
+            every = {k: np.concatenate([s[k] for s in held]) for k in held[0]}
+            pick = np.random.default_rng(derive_seed(self.seed, "heldout:bc")).permutation(
+                len(every["actions"]))[:HELDOUT_SLOTS]
+            probe = {k: torch.as_tensor(v[pick]) for k, v in every.items()}
+        draw = np.random.default_rng(derive_seed(self.seed, "sample:bc"))
+        curves, since, start = self.progress["curves"], [], time.perf_counter()
+        self.model.train()
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(derive_seed(self.seed, "torch-train:bc"))
+            while self.progress["step"] < c.steps:
+                step = self.progress["step"]
+                for group in self.optimizer.param_groups:
+                    group["lr"] = c.lr * (0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * step / c.steps)))
+                index = draw.integers(0, len(slots["actions"]), c.batch_size)
+                loss = self.loss({k: torch.as_tensor(v[index]) for k, v in slots.items()})
+                self.optimizer.zero_grad()
+                loss.backward()
+                self.optimizer.step()
+                since.append(float(loss.item()))
+                self.progress["step"] = step = step + 1
+                if probe is not None and (step % c.eval_every == 0 or step == c.steps):
+                    curves["train"].append([step, float(np.mean(since))])
+                    curves["heldout"].append([step, self.measure(probe)])
+                    since = []
+                    setup.log(f"bc pretrain step {step:>6}/{c.steps} loss {curves['train'][-1][1]:.5f}, "
+                              f"held-out {curves['heldout'][-1][1]:.5f}")
+        self.model.eval()
+        summary = {"pretrain_steps": float(self.progress["step"]),
+                   "pretrain_slots": float(len(slots["actions"])),
+                   "pretrain_wall_s": time.perf_counter() - start}
+        if curves["heldout"]:
+            summary["pretrain_heldout_loss"] = float(curves["heldout"][-1][1])
+        return summary
+
+    def measure(self, probe: dict[str, torch.Tensor]) -> float:
+        self.model.eval()
+        try:
+            with torch.no_grad():
+                return float(self.loss(probe).item())
+        finally:
+            self.model.train()
+
+    def pretrain_curves(self) -> dict[str, list[tuple[int, float]]]:
+        return {f"pretrain_curve_{name}": [(int(s), float(v)) for s, v in points]
+                for name, points in self.progress["curves"].items() if points}
+
+    # ------------------------------------------------------------------ acting
+    def begin_episode(self, obs: Observation) -> None:
+        self.slot, self.spent = 0, np.zeros(len(obs["uav"]))
+
+    def observe(self, transition: Transition) -> None:
+        self.slot += 1
+        self.spent = self.spent + np.asarray(transition.cost, np.float64)
+
+    def act(self, obs: Observation) -> np.ndarray:
+        progress = progress_features(self.slot, self.spent, self.scenario)
+        inputs = {k: torch.as_tensor(v) for k, v in self.features(obs, progress).items()}
+        with torch.no_grad():
+            if self.config.stack == "paper":
+                return self.model(inputs["flat"]).numpy().astype(np.float64)
+            _, rows, distance, turn, toward = self.model(inputs["users"], inputs["glob"], inputs["mask"])
+        count = obs["mask"].sum(axis=1)
+        angle = toward.numpy() + np.arctan2(turn[:, 1].numpy(), turn[:, 0].numpy())
+        metres = (distance.numpy().astype(np.float64) + 1.0) / 2.0 * self.scenario.d_max_m
+        rows = np.where(count > 0, rows.numpy(), 0)
+        return encode_action(metres, angle, rows, count, self.scenario.d_max_m)
+
+    # ------------------------------------------------------------------ persistence
+    def state(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        arrays, optimizers = parts_state({"model": self.model, "opt": self.optimizer}, self.torch_rng)
+        return arrays, {"optimizers": optimizers, "progress": self.progress}
+
+    def restore(self, arrays: dict[str, np.ndarray], values: dict[str, Any]) -> None:
+        load_parts_state({"model": self.model, "opt": self.optimizer}, self.torch_rng, arrays,
+                         values["optimizers"])
+        self.progress = values["progress"]
+        self.model.eval()

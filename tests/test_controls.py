@@ -1,0 +1,111 @@
+"""Positive controls: the extension's view of the users worked out by hand, behaviour cloning of one behaviour
+of a mixture (it learns a rule it can represent, and refuses a behaviour the data do not hold), and the
+report's reading of a control against its teacher, with the note every sequence-model claim then carries."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from apdt import registry
+from apdt.datasets import collect_mixture
+from apdt.env.actions import user_row
+from apdt.features import progress_features, user_set_features
+from apdt.registry import PretrainSetup
+from apdt.rollout import run_episodes
+from apdt.scenario import Scenario
+from reports.claims import Claim
+from reports.controls import Control, failing_note, with_control_notes
+
+
+def test_the_extensions_user_features_by_hand():
+    scenario = Scenario.preset("binding", num_users=3, horizon=20)
+    half = scenario.half_width_m
+    uav = np.array([[0.0, 0.0]])
+    users = np.zeros((1, 4, 3))
+    users[0, :3] = [[3.0, 4.0, 2.0], [-6.0, 8.0, 4.0], [0.0, 1.0, 6.0]]
+    mask = np.array([[True, True, True, False]])
+    per, glob = user_set_features(uav, users, mask, scenario)
+    assert per.shape == (1, 4, 7) and glob.shape == (1, 3)
+    # row 1: (dx, dy) = (-6, 8), distance 10, AoI 4 over the mean 4 and over the largest 6, row 1 of 4
+    # rows and the middle of the 3 present (1.5 / 3)
+    np.testing.assert_allclose(per[0, 1], [-6 / half, 8 / half, 10 / half, 1.0, 4 / 6, 0.25, 0.5], rtol=1e-6)
+    assert not per[0, 3].any()  # an absent row is zero
+    np.testing.assert_allclose(glob[0], [0.0, 0.0, 0.75])
+    np.testing.assert_allclose(progress_features(np.array([5]), np.array([scenario.energy_budget_j / 2]),
+                                                 scenario)[0], [5 / 20, 0.5])
+
+
+def test_a_control_passes_within_ten_percent_of_aoi_and_energy_and_says_so_in_the_notes():
+    good = Control("bc-paced", "extension", "paced-oldest", 2, 35.0, 33.0, 46.0, 46.3)
+    bad = Control("bc-paced-paper", "paper", "paced-oldest", 2, 51.2, 33.6, 41.9, 46.3)
+    assert good.passes and not bad.passes  # 35 / 33 = 1.06; 51.2 / 33.6 = 1.52
+    assert good.cells()[-1] == "yes" and bad.cells()[6] == "1.524"
+    assert failing_note([good]) == ""
+    note = failing_note([good, bad])
+    assert note.startswith("positive control fails: bc-paced-paper (paper stack) 51.20 against "
+                           "paced-oldest's 33.60") and "bc-paced (" not in note
+
+    def claim(cid, text=""):
+        return Claim(cid, "c", "m", "x", 0.0, 0.0, 0.0, "n/a", "holds", 5, "threshold", text)
+
+    table = with_control_notes([claim("C0-td3-lag"), claim("C3", "DT 20.8"), claim("C9")], [good, bad])
+    assert table[0].note == ""  # C0 of a DRL method reads no sequence model
+    assert table[1].note == f"DT 20.8; {note}" and table[2].note == note
+
+
+@pytest.fixture(scope="module")
+def mixture(tmp_path_factory):
+    """A two-behaviour mixture per scenario: hovering and serving the oldest user, or a random policy."""
+    root, paths = tmp_path_factory.mktemp("mixture"), {}
+    for n in (4, 5):
+        scenario = Scenario.preset("binding", num_users=n, horizon=20)
+        behaviours = {"hover-oldest": registry.make("hover-oldest", scenario=scenario),
+                      "random": registry.make("random", scenario=scenario, seed=n)}
+        paths[f"u{n}"] = root / f"u{n}.npz"
+        collect_mixture(behaviours, scenario, 40 * 20, seed=n, noise_std=0.0).save(paths[f"u{n}"])
+    return paths
+
+
+TRAIN = tuple(Scenario.preset("binding", num_users=n, horizon=20) for n in (4, 5))
+
+
+@pytest.mark.parametrize("stack", ["extension", "paper"])
+def test_a_cloner_of_one_behaviour_learns_the_oldest_first_rule_where_its_stack_can(stack, mixture):
+    target = Scenario.preset("binding", num_users=5, horizon=20)
+    algo = registry.make("bc", {"behaviour": "hover-oldest", "teacher": "hover-oldest", "stack": stack,
+                                "steps": 400, "eval_every": 100, "holdout": 0.2}, scenario=target, seed=0)
+    summary = algo.pretrain(PretrainSetup(TRAIN, seed=0, datasets=mixture, log=lambda _: None))
+    held = algo.pretrain_curves()["pretrain_curve_heldout"]
+    assert [s for s, _ in held] == [100, 200, 300, 400] and held[-1][1] < held[0][1]
+    assert summary["pretrain_slots"] == 2 * 16 * 20  # 20 of each scenario's 40 episodes, 4 held out
+    clone = run_episodes(target, algo, 4, seed=7, num_envs=4)
+    teacher = run_episodes(target, registry.make("hover-oldest", scenario=target), 4, seed=7, num_envs=4)
+    aoi, want = np.mean([r["aoi"] for r in clone]), np.mean([r["aoi"] for r in teacher])
+    if stack == "extension":  # a pointer over users with a scale-free AoI: the rule in 400 steps
+        assert aoi == pytest.approx(want, rel=0.10)
+    assert np.mean([r["energy_kj"] for r in clone]) == pytest.approx(
+        np.mean([r["energy_kj"] for r in teacher]), rel=0.10)  # both hover
+
+
+def test_a_cloner_refuses_a_behaviour_the_data_do_not_hold_and_is_deterministic(mixture, tmp_path):
+    target = Scenario.preset("binding", num_users=5, horizon=20)
+    algo = registry.make("bc", {"behaviour": "paced-oldest", "steps": 10}, scenario=target, seed=0)
+    refused = r"behaviour='paced-oldest': no such episodes .*hover-oldest, random"
+    with pytest.raises(ValueError, match=refused):
+        algo.pretrain(PretrainSetup(TRAIN, seed=0, datasets=mixture, log=lambda _: None))
+
+    def actions(seed):
+        bc = registry.make("bc", {"behaviour": "random", "steps": 20, "eval_every": 10}, scenario=target,
+                           seed=seed)
+        bc.pretrain(PretrainSetup(TRAIN, seed=seed, datasets=mixture, log=lambda _: None))
+        bc.save(tmp_path / f"bc-{seed}.npz")
+        again = registry.make("bc", {"behaviour": "random", "steps": 20, "eval_every": 10}, scenario=target,
+                              seed=seed)
+        again.load(tmp_path / f"bc-{seed}.npz")
+        rows = [run_episodes(target, a, 2, seed=3, num_envs=2) for a in (bc, again)]
+        assert rows[0] == rows[1]  # a checkpoint deploys the same policy
+        return rows[0]
+
+    assert actions(0) == actions(0)
+    assert user_row(np.array([0.0]), np.array([5]))[0] == 2  # (a3 + 1) / 2 x 5 = 2.5: row 2
