@@ -8,6 +8,7 @@ from __future__ import annotations
 import matplotlib.pyplot as plt
 import numpy as np
 
+from apdt.registry import FROZEN_SUFFIX
 from reports.data import Results
 from reports.style import captioned, style
 
@@ -26,11 +27,16 @@ def steps_to_plateau(curve: np.ndarray, tol: float = PLATEAU_TOL) -> tuple[int, 
     return first, bool(first <= REACHED_SHARE * steps[-1])
 
 
+def _trained_rows(results: Results) -> list[str]:
+    """The rows that trained a model of their own: a frozen control deploys its method's."""
+    return [a for a in results.algorithms() if not a.endswith(FROZEN_SUFFIX)]
+
+
 def plateau_rows(results: Results, density: float) -> list[list[str]]:
     """Per row and seed with a held-out curve: steps, final training and held-out loss, the step within
     2 % of the plateau and whether the budget reached it."""
     out = []
-    for algorithm in results.algorithms():
+    for algorithm in _trained_rows(results):
         for run in results.select(algorithm, density):
             held = run.pretrain.get("pretrain_curve_heldout")
             train = run.pretrain.get("pretrain_curve_train")
@@ -49,7 +55,7 @@ PLATEAU_HEADER = ["row", "seed", "steps", "train loss", "held-out loss", "within
 def figure_pretraining(results: Results, density: float):
     """A panel per row whose runs logged pre-training curves (the model of each seed, read at the Fig. 3
     density: the same model serves every density); None when no run did."""
-    rows = [a for a in results.algorithms()
+    rows = [a for a in _trained_rows(results)
             if any("pretrain_curve_heldout" in r.pretrain for r in results.select(a, density))]
     if not rows:
         return None
@@ -76,7 +82,7 @@ def figure_pretraining(results: Results, density: float):
         "Read: a held-out curve (dashed) that still falls at the last step means the budget ended before "
         "the model learned what its data hold; a verdict read on it is about the budget, not the method.",
         "Held-out: a fixed set of windows from episodes kept out of training; the plateau is reached when "
-        "the last quarter of the steps moves it by less than 2 %."], 0.1 / lines)
+        "the last quarter of the steps moves it by less than 2 %."], 1.0 / (0.8 + 4.2 * lines))
     return fig
 
 
