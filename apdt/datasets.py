@@ -47,9 +47,10 @@ class Dataset:
         return cls(**arrays, prompts=np.zeros((0, 2), np.int64) if prompts is None else prompts, meta={})
 
     def episodes(self, index: np.ndarray) -> Dataset:
-        """The episodes at `index` (sorted), with the prompts that fall in them renumbered (each kept
-        episode's first segment where none does) and the metadata, its per-episode columns (`episode_*`)
-        cut to them: a holdout's two parts, or one behaviour of a mixture."""
+        """The episodes at `index` (sorted), with the prompts that fall in them renumbered (where none
+        does, one prompt at the first slot of each kept episode) and the metadata, its per-episode
+        columns (`episode_*`) cut to them, its totals left as they were: a holdout's two parts, or one
+        behaviour of a mixture."""
         index = np.asarray(index, dtype=np.int64)
         new = np.full(self.num_episodes, -1, np.int64)
         new[index] = np.arange(len(index))

@@ -38,14 +38,28 @@ HELDOUT_WINDOWS = 64
 """Held-out windows per training scenario, drawn once: the same ones at every measurement."""
 
 
-def lr_factor(step: int, c: SequenceConfig) -> float:
-    """The learning rate of pre-training step `step` (from 0) as a share of `c.lr`."""
-    if step < c.warmup_steps:
-        return (step + 1) / c.warmup_steps
-    if c.lr_decay == "cosine":
-        done = min(1.0, (step - c.warmup_steps) / max(1, c.pretrain_steps - c.warmup_steps))
+def schedule(step: int, steps: int, warmup: int = 0, decay: str = "cosine") -> float:
+    """The learning rate of step `step` (from 0) of `steps` as a share of the configured one: a linear
+    warm-up over `warmup` steps, then constant (`none`) or a half cosine down to LR_FLOOR (`cosine`)."""
+    if step < warmup:
+        return (step + 1) / warmup
+    if decay == "cosine":
+        done = min(1.0, (step - warmup) / max(1, steps - warmup))
         return LR_FLOOR + (1.0 - LR_FLOOR) * 0.5 * (1.0 + math.cos(math.pi * done))
     return 1.0
+
+
+def lr_factor(step: int, c: SequenceConfig) -> float:
+    """DT's and APDT's pre-training schedule (`schedule` with their config)."""
+    return schedule(step, c.pretrain_steps, c.warmup_steps, c.lr_decay)
+
+
+def check_choices(name: str, config: Any, choices: dict[str, tuple[str, ...]]) -> None:
+    """Each field of `choices` holds one of its values (ValueError naming the field otherwise)."""
+    for field, allowed in choices.items():
+        if getattr(config, field) not in allowed:
+            raise ValueError(f"{name}.config.{field}={getattr(config, field)!r}: must be one of "
+                             f"{', '.join(map(repr, allowed))}")
 
 
 def holdout_split(data: Dataset, share: float, rng: np.random.Generator) -> tuple[Dataset, Dataset | None]:
@@ -116,6 +130,8 @@ class SequenceConfig:
     LR_FLOOR x lr at pretrain_steps. Online fine-tuning steps at lr."""
     online_only: ClassVar[tuple[str, ...]] = ("online_learning",)
     may_be_zero: ClassVar[tuple[str, ...]] = ("warmup_steps",)
+    added_later: ClassVar[tuple[str, ...]] = ("holdout", "eval_every", "warmup_steps", "lr_decay")
+    """Left out of the run's and the model's identity while at their defaults (protocol 6's numbers)."""
 
 
 def action_mse(predicted: torch.Tensor, batch: Window, groups: int = 1) -> torch.Tensor:
@@ -141,13 +157,14 @@ class DecisionAgent(Algorithm):
     choices: dict[str, tuple[str, ...]] = {"user_head": USER_HEADS, "pointer_act": POINTER_ACTS,
                                            "lr_decay": LR_DECAYS}
 
-    def __init__(self, config: SequenceConfig, scenario: Scenario, seed: int) -> None:
-        for field, allowed in self.choices.items():
-            if getattr(config, field) not in allowed:
-                raise ValueError(f"{self.name}.config.{field}={getattr(config, field)!r}: must be one of "
-                                 f"{', '.join(map(repr, allowed))}")
+    @classmethod
+    def check_config(cls, config: SequenceConfig) -> None:
+        check_choices(cls.name, config, cls.choices)
         if not 0.0 <= config.holdout < 1.0:
-            raise ValueError(f"{self.name}.config.holdout={config.holdout!r}: must be in [0, 1)")
+            raise ValueError(f"{cls.name}.config.holdout={config.holdout!r}: must be in [0, 1)")
+
+    def __init__(self, config: SequenceConfig, scenario: Scenario, seed: int) -> None:
+        self.check_config(config)
         super().__init__(config, scenario, seed)
         torch.set_num_threads(config.torch_threads)
         self.rng = np.random.default_rng(derive_seed(seed, f"sample:{self.name}"))
@@ -253,13 +270,6 @@ class DecisionAgent(Algorithm):
                 return float(self.loss(batch, prompt, groups).item())
         finally:
             self.model.train(training)
-
-    def pretrain_curves(self) -> dict[str, list[tuple[int, float]]]:
-        """The pre-training's measured curves, (step, action MSE) each: `pretrain_curve_train` (the mean
-        of the steps since the previous measurement) and `pretrain_curve_heldout`; none without a holdout."""
-        curves = self.progress.get("curves", {})
-        return {f"pretrain_curve_{name}": [(int(s), float(v)) for s, v in points]
-                for name, points in curves.items() if points}
 
     def training_batch(self, data: dict[str, Dataset], scenarios: dict[str, Scenario]
                        ) -> tuple[Window, Window | None]:

@@ -25,7 +25,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from apdt.datasets import Dataset
-from apdt.decision import holdout_split
+from apdt.decision import check_choices, holdout_split, schedule
 from apdt.env.actions import encode_action, user_row
 from apdt.features import (
     GLOBAL_FEATURES,
@@ -71,6 +71,7 @@ class BCConfig:
     """Share of the cloned episodes held out; their loss is measured every `eval_every` steps."""
     eval_every: int = 250
     """Steps between two measurements."""
+    online_only: ClassVar[tuple[str, ...]] = ("teacher",)
 
 
 class FlatPolicy(nn.Module):
@@ -128,11 +129,14 @@ class BehaviourCloning(Algorithm):
     uses_datasets = True
     choices: ClassVar[dict[str, tuple[str, ...]]] = {"stack": STACKS}
 
-    def __init__(self, config: BCConfig, scenario: Scenario, seed: int) -> None:
-        if config.stack not in STACKS:
-            raise ValueError(f"bc.config.stack={config.stack!r}: must be one of {', '.join(STACKS)}")
+    @classmethod
+    def check_config(cls, config: BCConfig) -> None:
+        check_choices(cls.name, config, cls.choices)
         if not 0.0 <= config.holdout < 1.0:
             raise ValueError(f"bc.config.holdout={config.holdout!r}: must be in [0, 1)")
+
+    def __init__(self, config: BCConfig, scenario: Scenario, seed: int) -> None:
+        self.check_config(config)
         super().__init__(config, scenario, seed)
         self.torch_rng = torch.Generator().manual_seed(derive_seed(seed, "torch:bc"))
         with torch.random.fork_rng(devices=[]):
@@ -214,7 +218,7 @@ class BehaviourCloning(Algorithm):
             while self.progress["step"] < c.steps:
                 step = self.progress["step"]
                 for group in self.optimizer.param_groups:
-                    group["lr"] = c.lr * (0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * step / c.steps)))
+                    group["lr"] = c.lr * schedule(step, c.steps)
                 index = draw.integers(0, len(slots["actions"]), c.batch_size)
                 loss = self.loss({k: torch.as_tensor(v[index]) for k, v in slots.items()})
                 self.optimizer.zero_grad()
@@ -243,10 +247,6 @@ class BehaviourCloning(Algorithm):
                 return float(self.loss(probe).item())
         finally:
             self.model.train()
-
-    def pretrain_curves(self) -> dict[str, list[tuple[int, float]]]:
-        return {f"pretrain_curve_{name}": [(int(s), float(v)) for s, v in points]
-                for name, points in self.progress["curves"].items() if points}
 
     # ------------------------------------------------------------------ acting
     def begin_episode(self, obs: Observation) -> None:

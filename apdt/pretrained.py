@@ -49,12 +49,10 @@ class ModelSpec:
         """The target density is not part of it: one model serves every density; nor are the config
         fields that act only online (`online_only`: the frozen switch, APDT's cost target), so adding one
         never retrains a model."""
-        cls = registry.algorithm_class(self.algorithm).config_cls
         online = registry.online_only(self.algorithm)
-        when_set = {f.name: f.default for f in dataclasses.fields(cls)
-                    if f.name in getattr(cls, "keyed_when_set", ())}
-        config = {k: v for k, v in self.full_config().items()
-                  if k not in online and not (k in when_set and v == when_set[k])}
+        config = registry.identity_fields(registry.algorithm_class(self.algorithm), self.full_config(),
+                                          "keyed_when_set", "added_later")
+        config = {k: v for k, v in config.items() if k not in online}
         return config_hash({"algorithm": self.algorithm, "config": config, "seed": self.seed,
                             "training": [s.config_hash() for s in self.training],
                             "datasets": self.datasets, "builds_on": self.builds_on})

@@ -115,10 +115,20 @@ class Algorithm(abc.ABC):
         run's density and seed, which a method may take in place of playing them itself (DT's helper);
         the default ignores them."""
 
+    @classmethod
+    def check_config(cls, config: Any) -> None:
+        """Refuse (ValueError, naming the field) a config whose values are of the right type but not
+        allowed together or not among the field's choices: called by `build_config`, so a sweep file's
+        typo stops the sweep before any trial runs."""
+
     def pretrain_curves(self) -> dict[str, list[tuple[int, float]]]:
         """Metric histories of the pre-training, (step, value) by name, which every run deploying the
-        model logs beside its episodes (DT and APDT: training and held-out loss); none by default."""
-        return {}
+        model logs beside its episodes: `pretrain_curve_<name>` for each (step, value) list under
+        `self.progress["curves"]` (DT, APDT, BC: training and held-out loss); none by default."""
+        progress = getattr(self, "progress", None)
+        curves = progress.get("curves", {}) if isinstance(progress, dict) else {}
+        return {f"pretrain_curve_{name}": [(int(s), float(v)) for s, v in points]
+                for name, points in curves.items() if points}
 
     def artifacts(self, folder: Path) -> list[Path]:
         """Extra files a finished run keeps beside its checkpoint (e.g. APDT's attention weights)."""
@@ -207,8 +217,8 @@ _VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     # in the paper's, each read against its teacher
     "bc-paced": ("bc", {"behaviour": "paced-oldest", "teacher": "paced-oldest"}),
     "bc-paced-paper": ("bc", {"behaviour": "paced-oldest", "teacher": "paced-oldest", "stack": "paper"}),
-    "bc-expert": ("bc", {"behaviour": "td3-lag", "teacher": "td3-lag"}),
-    "bc-expert-paper": ("bc", {"behaviour": "td3-lag", "teacher": "td3-lag", "stack": "paper"}),
+    "bc-expert": ("bc", {"behaviour": "td3-lag", "teacher": "td3-lag-frozen"}),
+    "bc-expert-paper": ("bc", {"behaviour": "td3-lag", "teacher": "td3-lag-frozen", "stack": "paper"}),
 }
 LEARNED = ("td3-lag", "sac-lag", "ipo", "dt", "apdt")
 """The paper's learned methods (each has a frozen control)."""
@@ -379,6 +389,15 @@ def check_setting(where: str, value: Any, hint: Any, may_be_zero: bool, may_be_n
         raise ValueError(f"{where}={value!r}: expected {expected}")
 
 
+def identity_fields(cls: type[Algorithm], config: dict[str, Any], *attributes: str) -> dict[str, Any]:
+    """`config` (a config as a dict) without the fields that the config class names under any of
+    `attributes` and that hold their default: `added_later` (fields added after runs were published, so
+    that adding one changes no run's or model's identity) and, for the model key, `keyed_when_set`."""
+    names = {n for a in attributes for n in getattr(cls.config_cls, a, ())}
+    defaults = {f.name: f.default for f in dataclasses.fields(cls.config_cls) if f.name in names}
+    return {k: v for k, v in config.items() if not (k in defaults and v == defaults[k])}
+
+
 def build_config(cls: type[Algorithm], config: Any = None) -> Any:
     """A config dataclass from None (defaults), a dict of overrides (each checked against its field's
     type and range), or an instance. A config class may name `may_be_zero` and `may_be_negative` fields."""
@@ -396,7 +415,9 @@ def build_config(cls: type[Algorithm], config: Any = None) -> Any:
         if key not in known:
             raise ValueError(f"{cls.name}.config.{key}: unknown field")
         check_setting(f"{cls.name}.config.{key}", value, hints[key], key in zero, key in negative)
-    return cls.config_cls(**config)
+    built = cls.config_cls(**config)
+    cls.check_config(built)
+    return built
 
 
 def make(name: str, config: Any = None, *, scenario: Scenario, seed: int = 0) -> Algorithm:

@@ -186,9 +186,10 @@ SOURCE_SUFFIXES = (".py", ".toml")
 def git_dirty(extra: tuple[str, ...] = (), checkout: str | None = None) -> str:
     """'1' when the run's code is not the commit's alone: tracked files differ from it, an untracked,
     not ignored source file (SOURCE_SUFFIXES) lies in the checkout, or a file of `extra` (the modules a
-    sweep file's `[plugins]` loaded) is untracked or outside the checkout; '0' when none is; 'unknown'
-    outside a git checkout. The tag `git_dirty`, which provenance reports. `checkout`: a folder of the
-    checkout to ask (default: this package's)."""
+    sweep file's `[plugins]` loaded) is not tracked (outside the checkout, untracked, or in an ignored
+    folder); '0' when none is; 'unknown' outside a git checkout. The tag `git_dirty`, which provenance
+    reports. `checkout`: a folder of the checkout to ask (default: this package's). Asked once per process
+    and arguments: a sweep's code is taken as it was when its first run started."""
     import subprocess
 
     here = Path(checkout) if checkout else Path(__file__).resolve().parent
@@ -198,15 +199,16 @@ def git_dirty(extra: tuple[str, ...] = (), checkout: str | None = None) -> str:
                                   timeout=10, cwd=here)
 
         top = git("rev-parse", "--show-toplevel")
-        tracked = git("status", "--porcelain", "--untracked-files=no")
-        untracked = git("ls-files", "--others", "--exclude-standard", "--full-name", ":/")
-        if top.returncode or tracked.returncode or untracked.returncode:
+        changed = git("status", "--porcelain", "--untracked-files=no")
+        untracked = git("ls-files", "-z", "--others", "--exclude-standard", "--full-name", ":/")
+        tracked = git("ls-files", "-z", "--full-name", ":/")
+        if top.returncode or changed.returncode or untracked.returncode or tracked.returncode:
             return "unknown"
         root = Path(top.stdout.strip()).resolve()
-        loose = {root / line for line in untracked.stdout.splitlines() if line.endswith(SOURCE_SUFFIXES)}
-        outside = [f for f in (Path(name).resolve() for name in extra)
-                   if not f.is_relative_to(root) or f in loose]
-        return "1" if tracked.stdout.strip() or loose or outside else "0"
+        loose = [n for n in untracked.stdout.split("\0") if n.endswith(SOURCE_SUFFIXES)]
+        held = {root / n for n in tracked.stdout.split("\0") if n}
+        uncommitted = [f for f in (Path(name).resolve() for name in extra) if f not in held]
+        return "1" if changed.stdout.strip() or loose or uncommitted else "0"
     except (OSError, subprocess.SubprocessError):
         return "unknown"
 

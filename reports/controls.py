@@ -16,7 +16,16 @@ from reports.data import Results
 
 CONTROL_TOLERANCE = 0.10
 READS_SEQUENCE_MODELS = ("C1", "C2", "C3", "C4", "C5a", "C5b", "C6", "C7", "C8", "C9")
-"""The claims that read DT or APDT: their notes name the controls that fail."""
+"""The claims that read DT or APDT (with C0 of DT, APDT and their variants): their notes name the controls
+that fail."""
+SEQUENCE_MODELS = ("dt", "apdt")
+
+
+def reads_sequence_models(cid: str) -> bool:
+    if cid in READS_SEQUENCE_MODELS:
+        return True
+    row = cid.removeprefix("C0-")
+    return cid.startswith("C0-") and any(row == m or row.startswith(f"{m}-") for m in SEQUENCE_MODELS)
 HEADER = ["control", "stack", "teacher", "seeds", "eval AoI", "teacher eval AoI", "AoI ratio",
           "eval energy kJ", "teacher energy kJ", "energy ratio", "passes"]
 
@@ -55,6 +64,8 @@ def controls(results: Results, density: float) -> list[Control]:
         mine = {r.seed: r.summary for r in runs}
         theirs = {r.seed: r.summary for r in results.select(teacher, density)}
         seeds = sorted(set(mine) & set(theirs))
+        if not seeds:
+            continue
 
         def mean(summaries: dict, key: str, seeds: list[int] = seeds) -> float:
             return float(np.mean([summaries[s].get(key, np.nan) for s in seeds]))
@@ -83,4 +94,4 @@ def with_control_notes(table: list, found: list[Control]) -> list:
     if not note:
         return table
     return [dataclasses.replace(c, note=f"{c.note}; {note}" if c.note else note)
-            if c.id in READS_SEQUENCE_MODELS else c for c in table]
+            if reads_sequence_models(c.id) else c for c in table]

@@ -28,8 +28,16 @@ def steps_to_plateau(curve: np.ndarray, tol: float = PLATEAU_TOL) -> tuple[int, 
 
 
 def _trained_rows(results: Results) -> list[str]:
-    """The rows that trained a model of their own: a frozen control deploys its method's."""
-    return [a for a in results.algorithms() if not a.endswith(FROZEN_SUFFIX)]
+    """The rows that trained a model of their own, the first of each group that shares one (by its
+    `pretrain_key`: a frozen control deploys its method's, a frontier row its base row's)."""
+    seen, out = set(), []
+    for a in results.algorithms():
+        keys = {r.tags.get("pretrain_key") for r in results.runs if r.algorithm == a}
+        if a.endswith(FROZEN_SUFFIX) or (keys and keys <= seen and None not in keys):
+            continue
+        seen |= keys
+        out.append(a)
+    return out
 
 
 def plateau_rows(results: Results, density: float) -> list[list[str]]:

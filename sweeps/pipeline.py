@@ -176,7 +176,8 @@ def run_identity(sweep: Sweep, cell: Cell, root: Path, known: dict[str, str] | N
     digests = {k: v for k, v in known.items() if k in paths} if known is not None else dataset_digests(paths)
     pre_key = model_spec(sweep, cell.algorithm, cell.seed, root, known).key
     resolved = registry.resolve_config(cell.algorithm, sweep.algorithm_config(cell.algorithm) or None)
-    algo_config = dataclasses.asdict(resolved)  # what `make` would build, without building it
+    algo_config = registry.identity_fields(  # what `make` would build, without building it
+        registry.algorithm_class(cell.algorithm), dataclasses.asdict(resolved), "added_later")
     config = {"experiment": sweep.experiment, "profile": sweep.profile, "preset": sweep.preset,
               "algorithm": cell.algorithm, "density": cell.density, "seed": cell.seed,
               "online_episodes": sweep.online_episodes, "eval_episodes": sweep.eval_episodes,

@@ -49,9 +49,11 @@ def test_a_control_passes_within_ten_percent_of_aoi_and_energy_and_says_so_in_th
     def claim(cid, text=""):
         return Claim(cid, "c", "m", "x", 0.0, 0.0, 0.0, "n/a", "holds", 5, "threshold", text)
 
-    table = with_control_notes([claim("C0-td3-lag"), claim("C3", "DT 20.8"), claim("C9")], [good, bad])
+    table = with_control_notes([claim("C0-td3-lag"), claim("C3", "DT 20.8"), claim("C9"), claim("C0-dt"),
+                                claim("C0-apdt-pointer")], [good, bad])
     assert table[0].note == ""  # C0 of a DRL method reads no sequence model
     assert table[1].note == f"DT 20.8; {note}" and table[2].note == note
+    assert table[3].note == note and table[4].note == note
 
 
 @pytest.fixture(scope="module")

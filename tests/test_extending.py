@@ -101,6 +101,7 @@ def test_git_dirty_counts_untracked_sources_but_not_ignored_or_other_files(tmp_p
     (checkout / "results").mkdir()
     (checkout / "results" / "made.py").write_text("ignored\n")
     assert dirty((), str(checkout / "pkg")) == "0"
+    assert dirty((str(checkout / "results" / "made.py"),), str(checkout / "pkg")) == "1"  # ignored, loaded
     outside = tmp_path / "plugin.py"
     outside.write_text("y = 2\n")
     assert dirty((str(outside),), str(checkout / "pkg")) == "1"  # a plugin no commit holds

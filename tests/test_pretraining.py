@@ -4,6 +4,7 @@ never moves the training's draws, the curves a run logs, and the plateau read fr
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -100,3 +101,38 @@ def test_the_plateau_is_the_first_measurement_within_two_percent_of_the_lowest()
     assert steps_to_plateau(curve) == (300, True)  # 0.405 <= 0.40 x 1.02 = 0.408; 300 <= 0.75 x 500
     falling = np.array([[100, 1.0], [200, 0.8], [300, 0.6], [400, 0.5]])
     assert steps_to_plateau(falling) == (400, False)
+
+
+def test_adding_the_pretraining_fields_changed_no_published_run_identity(monkeypatch, tmp_path):
+    """The fields added after protocol 6's sweeps (`added_later`) stay out of the hashes at their defaults:
+    every row of the published `ablation` record (DT, APDT and their variants among them) has, with
+    today's code and sweep file, the config hash and model key it was published with."""
+    import json
+
+    from sweeps import pipeline
+    from sweeps.spec import load
+
+    monkeypatch.setattr(pipeline, "expert_sha256", lambda paths: "not read")  # a tag, not in the hash
+    record = np.load(Path(__file__).resolve().parents[1] / "docs" / "results" / "ablation" / "runs.npz")
+    runs = json.loads(record["runs.json"].tobytes())["runs"]
+    sweep, checked = load("ablation"), set()
+    for run in runs:
+        tags = run["tags"]
+        if tags["seed"] != "0" or tags["algorithm"] in checked:
+            continue
+        checked.add(tags["algorithm"])
+        digests = {k.removeprefix("dataset_sha256."): v for k, v in tags.items()
+                   if k.startswith("dataset_sha256.")}
+        cell = pipeline.Cell(tags["algorithm"], float(tags["density"]), 0)
+        key, now, _ = pipeline.run_identity(sweep, cell, tmp_path, digests)
+        assert (key, now["pretrain_key"]) == (tags["config_hash"], tags["pretrain_key"]), tags["algorithm"]
+    assert {"apdt", "dt", "apdt-pointer", "dt-pointer"} <= checked
+
+
+def test_a_sweep_file_with_an_unknown_schedule_is_refused_before_anything_runs():
+    from sweeps.spec import SweepError, parse, read_table, resolve
+
+    raw = read_table(resolve("smoke"))
+    raw["config"] = {**raw["config"], "dt": {**raw["config"]["dt"], "lr_decay": "linear"}}
+    with pytest.raises(SweepError, match=r"lr_decay='linear': must be one of 'none', 'cosine'"):
+        parse(raw, "smoke.toml")
