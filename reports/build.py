@@ -492,7 +492,8 @@ def build_report(root: Path, experiment: str, log: Callable[[str], None] = print
     title = f"apdt-bench report: {experiment}" + (" (a pipeline check: its numbers mean nothing)" if smoke
                                                    else "")
     pages = [("summary", table_pages(title, SUMMARY_HEADER, summary, SUMMARY_WIDTHS,
-                                     intro=([SMOKE_NOTE] if smoke else []) + verdict_summary(results, table),
+                                     intro=([SMOKE_NOTE] if smoke else [])
+                                     + verdict_summary(results, table, controls(results, d3)),
                                      footer=provenance(results, shown_uri)))]
     learning = figure_online_effect(results, d3, lambda a: style(a, results)["color"])
     frontier = figure_frontier(results, d3, results.budget_kj(), lambda a: style(a, results)["color"])
@@ -504,10 +505,11 @@ def build_report(root: Path, experiment: str, log: Callable[[str], None] = print
         _csv(out / "controls.csv", CONTROL_HEADER, cells)
         (out / "controls.md").write_text(_markdown(CONTROL_HEADER, cells))
         pages += [("controls", table_pages(
-            f"Positive controls: each cloner against its teacher, rho = {d3:g} (evaluation episodes, mean "
-            "over the seeds both ran)", CONTROL_HEADER, cells, [16, 9, 12, 5, 8, 8, 6, 8, 8, 6, 6],
-            legend=[f"A control passes when its AoI and energy are both within {CONTROL_TOLERANCE:.0%} of "
-                    "its teacher's. A claim that reads DT or APDT names each failing control in its note."]))]
+            f"Positive controls: each cloner against its teacher, rho = {d3:g}", CONTROL_HEADER, cells,
+            [16, 9, 12, 5, 8, 8, 6, 8, 8, 6, 6],
+            legend=["Evaluation episodes, mean over the seeds both ran. A control passes when its AoI and "
+                    f"energy are both within {CONTROL_TOLERANCE:.0%} of its teacher's; a claim that reads DT "
+                    "or APDT names each failing control in its note."]))]
     else:
         for stale in ("controls.csv", "controls.md"):
             (out / stale).unlink(missing_ok=True)

@@ -46,10 +46,11 @@ def _budget(runs: Sequence) -> str:
     return f", {span} online episodes per run"
 
 
-def verdict_summary(results: Results, table: Sequence) -> list[str]:
+def verdict_summary(results: Results, table: Sequence, found: Sequence = ()) -> list[str]:
     """At most MAX_LINES lines: the experiment, one line per verdict with the claims that read it (for
-    `not testable` and `inconclusive` with the rule that said so), and one line for the `preliminary`
-    claims (fewer than 5 seeds) with what their rules would read."""
+    `not testable` and `inconclusive` with the rule that said so), one line for the `preliminary`
+    claims (fewer than 5 seeds) with what their rules would read, and one for the positive controls
+    (`found`, reports.controls) where they ran."""
     runs = results.runs
     densities = sorted({r.density for r in runs})
     seeds = sorted({r.seed for r in runs})
@@ -65,5 +66,11 @@ def verdict_summary(results: Results, table: Sequence) -> list[str]:
         lines.append(f"Preliminary ({count(len(early), 'claim')} on fewer than 5 seeds, down to {fewest}), "
                      "what the rules would read: " + "; ".join(_grouped(early, lambda c: c.would_read))
                      + ". A first look, not the paper-scale verdict.")
+    if found:  # the positive controls (reports.controls), one line: which pass, which fail
+        said = [f"{c.row} {'passes' if c.passes else 'fails'} ({c.aoi:.2f} against {c.teacher} "
+                f"{c.teacher_aoi:.2f})" for c in found]
+        failing = any(not c.passes for c in found)
+        lines.append("Positive controls: " + "; ".join(said)
+                     + ("; the claims that read DT or APDT say so in their notes." if failing else "."))
     lines.append("Each claim's value, CI and note: the claims page; the rules: docs/protocol.md §5.2.")
     return lines[:MAX_LINES]

@@ -16,6 +16,7 @@ from apdt.rollout import run_episodes
 from apdt.scenario import Scenario
 from reports.claims import Claim
 from reports.controls import Control, failing_note, with_control_notes
+from reports.data import Results
 
 
 def test_the_extensions_user_features_by_hand():
@@ -49,6 +50,12 @@ def test_a_control_passes_within_ten_percent_of_aoi_and_energy_and_says_so_in_th
     def claim(cid, text=""):
         return Claim(cid, "c", "m", "x", 0.0, 0.0, 0.0, "n/a", "holds", 5, "threshold", text)
 
+    from reports.summary import verdict_summary
+
+    lines = verdict_summary(Results("e", []), [], [good, bad])
+    assert lines[-2] == ("Positive controls: bc-paced passes (35.00 against paced-oldest 33.00); bc-paced-paper "
+                         "fails (51.20 against paced-oldest 33.60); the claims that read DT or APDT say so in "
+                         "their notes.")
     table = with_control_notes([claim("C0-td3-lag"), claim("C3", "DT 20.8"), claim("C9"), claim("C0-dt"),
                                 claim("C0-apdt-pointer")], [good, bad])
     assert table[0].note == ""  # C0 of a DRL method reads no sequence model
