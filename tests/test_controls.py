@@ -53,9 +53,9 @@ def test_a_control_passes_within_ten_percent_of_aoi_and_energy_and_says_so_in_th
     from reports.summary import verdict_summary
 
     lines = verdict_summary(Results("e", []), [], [good, bad])
-    assert lines[-2] == ("Positive controls: bc-paced passes (35.00 against paced-oldest 33.00); bc-paced-paper "
-                         "fails (51.20 against paced-oldest 33.60); the claims that read DT or APDT say so in "
-                         "their notes.")
+    assert lines[-2] == ("Positive controls: bc-paced passes (35.00 against paced-oldest 33.00); "
+                         "bc-paced-paper fails (51.20 against paced-oldest 33.60); the claims that read DT "
+                         "or APDT say so in their notes.")
     table = with_control_notes([claim("C0-td3-lag"), claim("C3", "DT 20.8"), claim("C9"), claim("C0-dt"),
                                 claim("C0-apdt-pointer")], [good, bad])
     assert table[0].note == ""  # C0 of a DRL method reads no sequence model
