@@ -54,14 +54,6 @@ def lr_factor(step: int, c: SequenceConfig) -> float:
     return schedule(step, c.pretrain_steps, c.warmup_steps, c.lr_decay)
 
 
-def check_choices(name: str, config: Any, choices: dict[str, tuple[str, ...]]) -> None:
-    """Each field of `choices` holds one of its values (ValueError naming the field otherwise)."""
-    for field, allowed in choices.items():
-        if getattr(config, field) not in allowed:
-            raise ValueError(f"{name}.config.{field}={getattr(config, field)!r}: must be one of "
-                             f"{', '.join(map(repr, allowed))}")
-
-
 def holdout_split(data: Dataset, share: float, rng: np.random.Generator) -> tuple[Dataset, Dataset | None]:
     """(training episodes, held-out episodes) of `data`: round(share x episodes) of them, at least one, drawn
     by `rng`, never all; `data` itself and None when share is 0."""
@@ -153,18 +145,11 @@ class DecisionAgent(Algorithm):
     cost_token = False
     uses_prompt = False
 
-    #: config fields that take one of a few values: field -> the values
-    choices: dict[str, tuple[str, ...]] = {"user_head": USER_HEADS, "pointer_act": POINTER_ACTS,
-                                           "lr_decay": LR_DECAYS}
-
-    @classmethod
-    def check_config(cls, config: SequenceConfig) -> None:
-        check_choices(cls.name, config, cls.choices)
-        if not 0.0 <= config.holdout < 1.0:
-            raise ValueError(f"{cls.name}.config.holdout={config.holdout!r}: must be in [0, 1)")
+    choices: ClassVar[dict[str, tuple[str, ...]]] = {"user_head": USER_HEADS, "pointer_act": POINTER_ACTS,
+                                                     "lr_decay": LR_DECAYS}
+    shares: ClassVar[tuple[str, ...]] = ("holdout",)
 
     def __init__(self, config: SequenceConfig, scenario: Scenario, seed: int) -> None:
-        self.check_config(config)
         super().__init__(config, scenario, seed)
         torch.set_num_threads(config.torch_threads)
         self.rng = np.random.default_rng(derive_seed(seed, f"sample:{self.name}"))

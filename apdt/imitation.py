@@ -25,7 +25,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from apdt.datasets import Dataset
-from apdt.decision import check_choices, holdout_split, schedule
+from apdt.decision import holdout_split, schedule
 from apdt.env.actions import encode_action, user_row
 from apdt.features import (
     GLOBAL_FEATURES,
@@ -128,15 +128,9 @@ class BehaviourCloning(Algorithm):
     config_cls = BCConfig
     uses_datasets = True
     choices: ClassVar[dict[str, tuple[str, ...]]] = {"stack": STACKS}
-
-    @classmethod
-    def check_config(cls, config: BCConfig) -> None:
-        check_choices(cls.name, config, cls.choices)
-        if not 0.0 <= config.holdout < 1.0:
-            raise ValueError(f"bc.config.holdout={config.holdout!r}: must be in [0, 1)")
+    shares: ClassVar[tuple[str, ...]] = ("holdout",)
 
     def __init__(self, config: BCConfig, scenario: Scenario, seed: int) -> None:
-        self.check_config(config)
         super().__init__(config, scenario, seed)
         self.torch_rng = torch.Generator().manual_seed(derive_seed(seed, "torch:bc"))
         with torch.random.fork_rng(devices=[]):

@@ -87,7 +87,13 @@ class Algorithm(abc.ABC):
     """The frozen control (config `online_learning = False`, set by `begin_online`): deployed as it was
     pre-trained, acting as its learning row acts online, but nothing it meets online changes it."""
 
+    choices: ClassVar[dict[str, tuple[str, ...]]] = {}
+    """Config fields that take one of a few values: field -> the values (`check_config`)."""
+    shares: ClassVar[tuple[str, ...]] = ()
+    """Config fields that are a share of something, in [0, 1) (`check_config`)."""
+
     def __init__(self, config: Any, scenario: Scenario, seed: int) -> None:
+        self.check_config(config)  # a config instance given directly is checked too
         self.config = config
         self.scenario = scenario
         self.seed = seed
@@ -118,8 +124,15 @@ class Algorithm(abc.ABC):
     @classmethod
     def check_config(cls, config: Any) -> None:
         """Refuse (ValueError, naming the field) a config whose values are of the right type but not
-        allowed together or not among the field's choices: called by `build_config`, so a sweep file's
-        typo stops the sweep before any trial runs."""
+        among the field's `choices` or not a share in [0, 1) (`shares`): called by `build_config`, so a
+        sweep file's typo stops the sweep before any trial runs. A class may refuse more."""
+        for name, allowed in cls.choices.items():
+            if getattr(config, name) not in allowed:
+                raise ValueError(f"{cls.name}.config.{name}={getattr(config, name)!r}: must be one of "
+                                 f"{', '.join(map(repr, allowed))}")
+        for name in cls.shares:
+            if not 0.0 <= getattr(config, name) < 1.0:
+                raise ValueError(f"{cls.name}.config.{name}={getattr(config, name)!r}: must be in [0, 1)")
 
     def pretrain_curves(self) -> dict[str, list[tuple[int, float]]]:
         """Metric histories of the pre-training, (step, value) by name, which every run deploying the

@@ -12,6 +12,7 @@ fingerprint, and every call takes the full path.
 from __future__ import annotations
 
 import contextlib
+import functools
 import hashlib
 import json
 import sqlite3
@@ -22,7 +23,9 @@ PACKAGES = ("apdt", "baselines", "sweeps", "reports", "apdt_bench")
 """The suite's own packages, whose code and tuned values decide run identities and the report."""
 
 
+@functools.cache
 def _code_digest() -> str:
+    """Read once per process: `apdt reproduce` fingerprints every sweep of a profile with it."""
     root = Path(__file__).resolve().parents[1]
     digest = hashlib.sha256()
     for package in PACKAGES:
