@@ -194,6 +194,8 @@ class DecisionAgent(Algorithm):
         if self.resumed_from:
             setup.log(f"{self.name}: resumed at step {self.progress['step']} from {checkpoint}")
         curves = self.progress.setdefault("curves", {"train": [], "heldout": []})
+        if probe is not None and not curves["heldout"]:  # where the untrained model starts
+            curves["heldout"].append([0, self.heldout_loss(*probe)])
         scheduled = c.warmup_steps > 0 or c.lr_decay != "none"
         start = time.perf_counter()
         while self.progress["step"] < c.pretrain_steps:

@@ -206,6 +206,8 @@ class BehaviourCloning(Algorithm):
             probe = {k: torch.as_tensor(v[pick]) for k, v in every.items()}
         draw = np.random.default_rng(derive_seed(self.seed, "sample:bc"))
         curves, since, start = self.progress["curves"], [], time.perf_counter()
+        if probe is not None and not curves["heldout"]:  # where the untrained model starts
+            curves["heldout"].append([0, self.measure(probe)])
         self.model.train()
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(derive_seed(self.seed, "torch-train:bc"))

@@ -15,16 +15,20 @@ from reports.style import captioned, style
 PLATEAU_TOL = 0.02
 """A curve is within its plateau from the first measurement at most 2 % above its lowest value."""
 REACHED_SHARE = 0.75
-"""A budget reached the plateau when that first measurement comes within its first 75 % of steps: the
-last quarter of the steps then moved the held-out loss by less than PLATEAU_TOL."""
+"""A budget reached the plateau when the loss fell from its start and that first measurement comes within
+its first 75 % of steps: the last quarter of the steps then moved the held-out loss by less than
+PLATEAU_TOL."""
 
 
 def steps_to_plateau(curve: np.ndarray, tol: float = PLATEAU_TOL) -> tuple[int, bool]:
-    """(the first step whose loss is within `tol` of the curve's lowest, whether that is inside the first
-    REACHED_SHARE of the steps) for a (n, 2) curve of (step, loss)."""
+    """(the first step whose loss is within `tol` of the curve's lowest, whether the plateau was reached)
+    for a (n, 2) curve of (step, loss) that starts with the untrained model's loss (step 0). Reached: the
+    loss fell more than `tol` below where it started (a model that learns nothing has a flat curve, which
+    is no plateau of learning) and that first step lies inside the first REACHED_SHARE of the steps."""
     steps, losses = curve[:, 0], curve[:, 1]
     first = int(steps[np.flatnonzero(losses <= losses.min() * (1.0 + tol))[0]])
-    return first, bool(first <= REACHED_SHARE * steps[-1])
+    learned = losses.min() < losses[0] * (1.0 - tol)
+    return first, bool(learned and first <= REACHED_SHARE * steps[-1])
 
 
 def _trained_rows(results: Results) -> list[str]:
@@ -89,8 +93,9 @@ def figure_pretraining(results: Results, density: float):
     captioned(fig, results, [
         "Read: a held-out curve (dashed) that still falls at the last step means the budget ended before "
         "the model learned what its data hold; a verdict read on it is about the budget, not the method.",
-        "Held-out: a fixed set of windows from episodes kept out of training; the plateau is reached when "
-        "the last quarter of the steps moves it by less than 2 %."], 1.0 / (0.8 + 4.2 * lines))
+        "Held-out: fixed windows of episodes kept out of training, from step 0 (untrained); the plateau is "
+        "reached when it fell by over 2 % and the last quarter of the steps moved it by less."],
+        1.0 / (0.8 + 4.2 * lines))
     return fig
 
 

@@ -86,7 +86,7 @@ def test_a_cloner_of_one_behaviour_learns_the_oldest_first_rule_where_its_stack_
                                 "steps": 400, "eval_every": 100, "holdout": 0.2}, scenario=target, seed=0)
     summary = algo.pretrain(PretrainSetup(TRAIN, seed=0, datasets=mixture, log=lambda _: None))
     held = algo.pretrain_curves()["pretrain_curve_heldout"]
-    assert [s for s, _ in held] == [100, 200, 300, 400] and held[-1][1] < held[0][1]
+    assert [s for s, _ in held] == [0, 100, 200, 300, 400] and held[-1][1] < held[0][1]
     assert summary["pretrain_slots"] == 2 * 16 * 20  # 20 of each scenario's 40 episodes, 4 held out
     clone = run_episodes(target, algo, 4, seed=7, num_envs=4)
     teacher = run_episodes(target, registry.make("hover-oldest", scenario=target), 4, seed=7, num_envs=4)
@@ -118,3 +118,26 @@ def test_a_cloner_refuses_a_behaviour_the_data_do_not_hold_and_is_deterministic(
 
     assert actions(0) == actions(0)
     assert user_row(np.array([0.0]), np.array([5]))[0] == 2  # (a3 + 1) / 2 x 5 = 2.5: row 2
+
+
+def test_the_control_rule_fed_rows_that_cannot_learn_passes_a_copy_and_fails_the_rest():
+    """Heuristic and random rows standing in for cloners of `hover-oldest`: an exact copy of the teacher
+    passes, `random` (near its energy but not its AoI) and a row that hovers at twice the AoI fail."""
+    from reports.controls import controls
+    from reports.data import Run
+
+    def run(row, seed, aoi, energy, teacher=""):
+        config = {"config": {"teacher": teacher, "stack": "paper"}} if teacher else {}
+        return Run(f"{row}{seed}", row, 20.0, seed, "k", "sha", {"eval_aoi": aoi, "eval_energy_kj": energy},
+                   {}, config, {})
+
+    runs = [run("hover-oldest", s, 10.0 + s, 40.0) for s in (0, 1)]
+    runs += [run("copy", s, 10.0 + s, 40.0, "hover-oldest") for s in (0, 1)]
+    runs += [run("random", s, 25.0, 43.0, "hover-oldest") for s in (0, 1)]
+    runs += [run("hover-worse", s, 21.0, 40.0, "hover-oldest") for s in (0, 1)]
+    runs += [run("orphan", 5, 10.0, 40.0, "hover-oldest")]  # no seed in common with its teacher
+    found = {c.row: c for c in controls(Results("e", runs), 20.0)}
+    assert set(found) == {"copy", "random", "hover-worse"}
+    assert found["copy"].passes and found["copy"].aoi == 10.5
+    assert not found["random"].passes and abs(found["random"].energy / 40.0 - 1) <= 0.10  # energy alone
+    assert not found["hover-worse"].passes  # within the energy, twice the AoI

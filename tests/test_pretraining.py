@@ -70,8 +70,8 @@ def test_measuring_the_held_out_loss_never_moves_the_training(name, datasets):  
     often, curves = losses(holdout=0.2, eval_every=5)
     rarely, few = losses(holdout=0.2, eval_every=1000)
     assert often == rarely
-    assert [s for s, _ in curves["pretrain_curve_heldout"]] == [5, 10, 15, 20]
-    assert [s for s, _ in few["pretrain_curve_heldout"]] == [20]
+    assert [s for s, _ in curves["pretrain_curve_heldout"]] == [0, 5, 10, 15, 20]  # 0: untrained
+    assert [s for s, _ in few["pretrain_curve_heldout"]] == [0, 20]
     assert curves["pretrain_curve_heldout"][-1] == few["pretrain_curve_heldout"][-1]
     # the training curve is the mean of the steps since the last measurement
     assert curves["pretrain_curve_train"][0][1] == pytest.approx(np.mean(often[:5]))
@@ -101,6 +101,25 @@ def test_the_plateau_is_the_first_measurement_within_two_percent_of_the_lowest()
     assert steps_to_plateau(curve) == (300, True)  # 0.405 <= 0.40 x 1.02 = 0.408; 300 <= 0.75 x 500
     falling = np.array([[100, 1.0], [200, 0.8], [300, 0.6], [400, 0.5]])
     assert steps_to_plateau(falling) == (400, False)
+    flat = np.array([[0, 0.5], [100, 0.5], [200, 0.499], [300, 0.5], [400, 0.5]])
+    assert steps_to_plateau(flat) == (0, False)  # never left its start: no plateau of learning
+
+
+@pytest.mark.parametrize("name", ["dt", "bc"])
+def test_a_model_that_cannot_learn_never_reads_as_at_its_plateau(name, datasets):  # noqa: F811
+    """A row built to fail: a learning rate of 0 leaves the model where it started, and the plateau rule,
+    which passes a learner of the same data, must not pass it."""
+    config = ({**TINY, "pretrain_steps": 160, "holdout": 0.2, "eval_every": 20, "lr_decay": "cosine"}
+              if name == "dt" else {"steps": 120, "eval_every": 20, "holdout": 0.2})
+
+    def held(lr):
+        algo = registry.make(name, {**config, "lr": lr}, scenario=TARGET, seed=0)
+        algo.pretrain(PretrainSetup(TRAIN, seed=0, datasets=datasets, log=lambda _: None))
+        return np.array(algo.pretrain_curves()["pretrain_curve_heldout"])
+
+    still = held(0.0)
+    assert np.allclose(still[:, 1], still[0, 1]) and not steps_to_plateau(still)[1]
+    assert steps_to_plateau(held(3e-3))[1]
 
 
 def test_adding_the_pretraining_fields_changed_no_published_run_identity(monkeypatch, tmp_path):
