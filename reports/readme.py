@@ -13,6 +13,7 @@ import io
 import re
 from pathlib import Path
 
+from reports.controls import reads_sequence_models
 from reports.publish import claim_rows
 
 CLAIM_SOURCES = {"C0": ("paper", "paper-contested", "paper-scratch"), "C1": ("paper", "paper-scratch"),
@@ -42,15 +43,44 @@ def _matching(rows: list[dict[str, str]], cid: str) -> list[dict[str, str]]:
     return [r for r in rows if r["id"] == cid or r["id"].startswith(f"{cid}-")]
 
 
+def _table_rows(path: Path) -> list[dict[str, str]]:
+    """The rows of a Markdown table file, by column name ([] where the file is absent)."""
+    if not path.is_file():
+        return []
+    lines = [line for line in path.read_text().splitlines() if line.startswith("|")]
+    names = [c.strip() for c in lines[0].strip().strip("|").split(" | ")]
+    return [dict(zip(names, (c.strip() for c in line.strip().strip("|").split(" | ")), strict=True))
+            for line in lines[2:]]
+
+
+def models_checked(folder: Path, claim_id: str) -> str:
+    """Whether the DT and APDT models a claim reads were shown able to learn, from the published folder:
+    its positive controls (controls.md: every cloner within 10 % of its teacher) and its pre-training
+    curves (pretraining.md: every model at its held-out plateau). 'yes' only when both ran and all pass."""
+    if not reads_sequence_models(claim_id):
+        return "reads no DT or APDT"
+    controls = _table_rows(folder / "controls.md")
+    curves = _table_rows(folder / "pretraining.md")
+    passing = sum(r["passes"] == "yes" for r in controls)
+    reached = sum(r["plateau reached"] == "yes" for r in curves)
+    parts = [f"controls {passing} of {len(controls)} pass" if controls else "no positive control ran",
+             f"plateau reached by {reached} of {len(curves)} models" if curves
+             else "held-out loss not measured"]
+    passed = controls and curves and passing == len(controls) and reached == len(curves)
+    return ("yes: " if passed else "**no**: ") + ", ".join(parts)
+
+
 def verdict_table(results_dir: Path) -> str:
     """One row per claim id (C0 one per method), read from the first experiment of CLAIM_SOURCES that
-    has it; the other experiments that read the same id follow in the last column with their verdict.
-    An experiment not published yet says so."""
+    has it, with whether the DT and APDT models it reads were shown able to learn there
+    (`models_checked`); the other experiments that read the same id follow in the last column with their
+    verdict. An experiment not published yet says so."""
     results_dir = Path(results_dir)
     published = {name: claim_rows(results_dir / name) for name in {e for v in CLAIM_SOURCES.values()
                                                                     for e in v}
                  if (results_dir / name / "claims.md").is_file()}
-    out = ["| claim | verdict | value [95 % CI] | read from | also read in |", "|---|---|---|---|---|"]
+    out = ["| claim | verdict | value [95 % CI] | read from | DT/APDT shown to learn? | also read in |",
+           "|---|---|---|---|---|---|"]
     for cid, experiments in CLAIM_SOURCES.items():
         ids: list[str] = []
         for experiment in experiments:
@@ -58,7 +88,7 @@ def verdict_table(results_dir: Path) -> str:
                 if row["id"] not in ids:
                     ids.append(row["id"])
         if not ids:
-            out.append(f"| {cid} | not published yet | | {', '.join(experiments)} | |")
+            out.append(f"| {cid} | not published yet | | {', '.join(experiments)} | | |")
         for rid in ids:
             readings = [(e, next(r for r in published[e] if r["id"] == rid)) for e in experiments
                         if any(r["id"] == rid for r in published.get(e, []))]
@@ -67,7 +97,7 @@ def verdict_table(results_dir: Path) -> str:
                              for e, r in others)
             out.append(f"| {rid}: {row['claim']} | **{row['verdict']}** | {row['value']} "
                        f"[{row['low']}, {row['high']}] | [{first}](docs/results/{first}/claims.md) | "
-                       f"{also} |")
+                       f"{models_checked(results_dir / first, rid)} | {also} |")
     return "\n".join(out) + "\n"
 
 

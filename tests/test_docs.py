@@ -85,3 +85,20 @@ def test_each_doc_says_what_it_is_for_and_who_reads_it():
     for page in pages:
         opening = page.read_text().split("\n\n")[1]
         assert "For " in opening or "for " in opening, f"{page.relative_to(ROOT)}: no opening on its reader"
+
+
+def test_a_verdict_reads_as_checked_only_when_its_controls_pass_and_its_models_reached_their_plateau(
+        tmp_path):
+    assert readme.models_checked(tmp_path, "C0-td3-lag") == "reads no DT or APDT"
+    assert readme.models_checked(tmp_path, "C3") == ("**no**: no positive control ran, held-out loss not "
+                                                     "measured")
+    (tmp_path / "controls.md").write_text("| control | passes |\n|---|---|\n| bc-a | yes |\n| bc-b | no |\n")
+    (tmp_path / "pretraining.md").write_text("| row | plateau reached |\n|---|---|\n| dt | yes |\n")
+    assert readme.models_checked(tmp_path, "C0-apdt").startswith("**no**: controls 1 of 2 pass")
+    (tmp_path / "controls.md").write_text("| control | passes |\n|---|---|\n| bc-a | yes |\n")
+    assert readme.models_checked(tmp_path, "C9") == ("yes: controls 1 of 1 pass, plateau reached by 1 of 1 "
+                                                     "models")
+    # every published verdict that reads DT or APDT says it was not checked: none ran its controls yet
+    for line in readme.block(README, "verdicts").splitlines()[2:]:
+        cid = line.split(":", 1)[0].removeprefix("| ")
+        assert ("**no**" in line) == readme.reads_sequence_models(cid), line
