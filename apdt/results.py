@@ -21,7 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-PROTOCOL = "6"
+PROTOCOL = "7"
 """The protocol a run follows, as its `protocol` tag (docs/protocol.md): 3 = the paper's heads and claims as
 written, one TD3-Lag for the expert, the row and DT's helper, one pre-training budget for the DRL methods;
 4 = 3 with runs that say whether they learn (`improved`, `improvement`; `convergence_episode` read on
@@ -30,7 +30,10 @@ other (frozen controls, heuristics, every evaluation) played side by side in bat
 exploring and random policies' noise in another order; 6 = 5 with DT's and APDT's own actions held in their
 context (and in APDT's online prompts) with the user component at the chosen row's centre, as the datasets
 hold it (the same users chosen; before, the context held the head's raw a3, where the datasets hold a3 at bin
-centres whenever someone is present).
+centres whenever someone is present); 7 = 6 with the extension's relative head computing its move only at
+the rows a slot uses (the same function in another float order: the cloners' numbers move, `bc-paced` 37.44
+to 37.98 in `quick`; the paper-stack rows do not), from which the paper profile's DT and APDT pre-train to
+their measured held-out plateau (sweeps/paper.toml).
 `apdt report --publish` publishes only runs of the current protocol."""
 
 

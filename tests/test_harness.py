@@ -176,9 +176,11 @@ def test_ablation_apdt_is_the_part_of_ablation_that_decides_c7_and_c8_with_the_s
     assert all(getattr(part, f) == getattr(whole, f) for f in same)
     digests = {"u11": "a", "u13": "b", "u15": "c"}  # any datasets, the same for both
     for row in ("apdt", "apdt-flat", "apdt-no-prompt"):
-        keys = {pipeline.model_spec(s, row, 0, Path("r"), digests).key for s in (part, whole, load("paper"))
-                if row in s.algorithms}
+        keys = {pipeline.model_spec(s, row, 0, Path("r"), digests).key for s in (part, whole)}
         assert len(keys) == 1, row  # one model file, whichever sweep trains it first
+    # `paper` pre-trains APDT to its measured plateau (protocol 7), so it trains a model of its own
+    assert pipeline.model_spec(load("paper"), "apdt", 0, Path("r"), digests).key != pipeline.model_spec(
+        whole, "apdt", 0, Path("r"), digests).key
     assert registry.parent("apdt-pointer-frozen") == "apdt-pointer" and registry.parent("apdt") == "apdt"
 
 
