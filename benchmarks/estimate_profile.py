@@ -7,11 +7,11 @@ where the core-hours went (per stage: its wall clock from `timings.json`, the tr
 the share of the cores' capacity that idled; per row: its core-seconds), and scales them to another
 sweep file. A trial's fixed part (process start, loading, the evaluation
 episodes, artifacts: its time less the run's clocks) is kept; pre-training scales by the budget fields
-(`pretrain_episodes`, `pretrain_steps`, the larger ratio); the online episodes by their number, and the
-fine-tuning seconds in them also by the ratio of fine-tuning steps per episode; the expert data trial (the
-expert's pre-training at the data seed, then the collection) by the larger of its training and collection
-ratios. Densities between the measured ones are interpolated. The expert's own (algorithm, data seed)
-model is the data trial's, not trained again. The total assumes every core busy.
+(`pretrain_episodes`, `pretrain_steps`, the cloners' `steps`, the largest ratio); the online episodes by
+their number, and the fine-tuning seconds in them also by the ratio of fine-tuning steps per episode; the
+expert data trial (the expert's pre-training at the data seed, then the collection) by the larger of its
+training and collection ratios. Densities between the measured ones are interpolated. The expert's own
+(algorithm, data seed) model is the data trial's, not trained again. The total assumes every core busy.
 With `--against PAPER_RESULTS` each line also shows what the finished trials of a run of the target
 sweep measured. Usage: python benchmarks/estimate_profile.py RESULTS [--sweep quick] [--to paper]
 [--cores 2] [--against RESULTS2]
@@ -28,9 +28,11 @@ import numpy as np
 
 from apdt import registry
 from sweeps import pipeline
+from sweeps.launcher import STAGES
 from sweeps.spec import Sweep, load
 
-BUDGETS = ("pretrain_episodes", "pretrain_steps")
+BUDGETS = ("pretrain_episodes", "pretrain_steps", "steps")
+"""The config fields a pre-training's time scales with (`steps`: the cloners')."""
 
 
 def trial_results(root: Path, experiment: str) -> dict[str, list[dict]]:
@@ -39,16 +41,18 @@ def trial_results(root: Path, experiment: str) -> dict[str, list[dict]]:
     their own (a run finished before, a model taken from the cache: their clocks are the first trial's)
     and failed runs (`non_finite`)."""
     out: dict[str, list[dict]] = defaultdict(list)
-    for stage in ("prepare", "pretrain", "online", "online-after"):
-        latest: dict[str, dict] = {}
+    latest: dict[str, dict] = {}  # one cell's latest trial across every stage (a layout may have moved it)
+    stage_of: dict[str, str] = {}
+    for stage in STAGES:
         for result in (root / "ray" / f"{experiment}-{stage}").glob("*/result.json"):
             lines = [json.loads(line) for line in result.read_text().splitlines() if line.strip()]
             if lines and lines[-1].get("done") and did_work(lines[-1]):
                 key = json.dumps(lines[-1]["config"]["cell"], sort_keys=True)
                 if key not in latest or lines[-1]["timestamp"] > latest[key]["timestamp"]:
-                    latest[key] = lines[-1]
-        out[stage] = [latest[k] for k in sorted(latest)]
-    return out
+                    latest[key], stage_of[key] = lines[-1], stage
+    for key in sorted(latest):
+        out[stage_of[key]].append(latest[key])
+    return {stage: out[stage] for stage in STAGES}
 
 
 def did_work(result: dict) -> bool:

@@ -10,8 +10,9 @@ episodes the suite's rows meet.
 runs: hence `--no-deps`. Never needed by the main job or the tests.)
 
 What each side gets, so that only the DT implementation differs:
-- the data: the sweep's own dataset files in results folder R (as its runs read them), every episode, one
-  buffer (the suite's DT draws a batch per training scenario);
+- the data: the sweep's own dataset files in results folder R (as its runs read them), in one buffer (the
+  suite's DT draws a batch per training scenario), the episodes the suite's DT trains on: every one, or,
+  where its settings hold a share out (`holdout`), the same episodes left out;
 - the state: the suite's DT state (`apdt.features.flatten`: the UAV and the zero-padded user rows); the
   reward in the suite's R-hat units (`reward_units` / horizon), so d3rlpy's return-to-go is the suite's
   R-hat; the action as stored;
@@ -43,6 +44,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from apdt import registry  # noqa: E402
 from apdt.datasets import Dataset  # noqa: E402
+from apdt.decision import holdout_split  # noqa: E402
 from apdt.features import flatten, return_to_go_units, reward_units  # noqa: E402
 from apdt.metrics import evaluation_summary  # noqa: E402
 from apdt.registry import Algorithm, NoConfig, Observation, Transition  # noqa: E402
@@ -125,11 +127,13 @@ def train(sweep, files: dict[str, Path], seed: int, steps: int | None, settings=
     torch.manual_seed(derive_seed(seed, "peer-dt"))
     d3rlpy.seed(derive_seed(seed, "peer-dt") % 2**31)
     torch.set_num_threads(1)
-    datasets = [Dataset.load(p) for p in files.values()]
+    loaded = {name: Dataset.load(p) for name, p in files.items()}
     target = sweep.scenario(sweep.fig3_density)
     suite = registry.make("dt", config, scenario=target, seed=seed)
-    suite.set_targets(datasets)
+    suite.set_targets(list(loaded.values()))
     r1 = float(return_to_go_units(suite.initial_targets(target)[0], target))  # in R-hat units
+    # the episodes the suite's DT trains on: its held-out share (`holdout`) left out, drawn as it draws them
+    datasets = [holdout_split(d, config.holdout, suite.holdout_rng(name))[0] for name, d in loaded.items()]
     warmup = d3rlpy.optimizers.WarmupSchedulerFactory(warmup_steps=max(1, config.warmup_steps))
     dt = d3rlpy.algos.DecisionTransformerConfig(
         batch_size=config.batch_size * len(files), learning_rate=config.lr, context_size=config.context,

@@ -22,7 +22,7 @@ from matplotlib.backends.backend_pdf import PdfPages  # noqa: E402
 from apdt.results import ResultsDB  # noqa: E402
 from apdt.wording import count  # noqa: E402
 from reports.claims import COLUMNS, Claim, claims  # noqa: E402
-from reports.controls import CONTROL_TOLERANCE, controls  # noqa: E402
+from reports.controls import CONTROL_TOLERANCE, controls, sequence_stacks  # noqa: E402
 from reports.controls import HEADER as CONTROL_HEADER  # noqa: E402
 from reports.data import ReportError, Results, attention, dataset_episodes, load  # noqa: E402
 from reports.data_page import figure_datasets  # noqa: E402
@@ -501,15 +501,16 @@ def build_report(root: Path, experiment: str, log: Callable[[str], None] = print
     pages += [("learning", [learning])] if learning is not None else []
     found = controls(results, d3)
     if found:
-        cells = [c.cells() for c in found]
+        cells = [c.cells(sequence_stacks(results)) for c in found]
         _csv(out / "controls.csv", CONTROL_HEADER, cells)
         (out / "controls.md").write_text(_markdown(CONTROL_HEADER, cells))
         pages += [("controls", table_pages(
             f"Positive controls: each control against its teacher, rho = {d3:g}", CONTROL_HEADER, cells,
-            [16, 9, 12, 5, 8, 8, 6, 8, 8, 6, 6],
+            [15, 8, 12, 4, 7, 7, 6, 7, 7, 6, 5, 7],
             legend=["Evaluation episodes, mean over the seeds both ran. A control passes when its AoI and "
                     f"energy are both within {CONTROL_TOLERANCE:.0%} of its teacher's; a claim that reads DT "
-                    "or APDT names each failing control in its note. The cost-conditioned cloner (bc-cost), "
+                    "or APDT names each failing control in its note, apart where no DT or APDT row here uses "
+                    "the control's stack (last column). The cost-conditioned cloner (bc-cost), "
                     "C9's control, is read in C9's note and on the frontier page."]))]
     else:
         for stale in ("controls.csv", "controls.md"):

@@ -43,7 +43,7 @@ import numpy as np
 from apdt import registry
 from apdt.metrics import VIOLATION_RATE_OK
 from apdt.wording import count
-from reports.controls import controls, with_control_notes
+from reports.controls import controls, sequence_stacks, with_control_notes
 from reports.data import Results
 from reports.frontier import final_energy, frontier_rows, points, rank_correlations
 from reports.learning import improving_share
@@ -495,7 +495,8 @@ def claims(results: Results, fig3_density: float) -> list[Claim]:
                 if pointer and results.select(pointer_ablated, r.d) else "")
         out.append(_claim(cid, text, measured, claimed, reading, one_sided(0.0, True)(reading), 0.0, note))
     out.append(_frontier_claim(results, r.d))
-    return with_control_notes(out, controls(results, r.d))  # a failing positive control says so
+    # a failing positive control says so, in the claims that read its stack
+    return with_control_notes(out, controls(results, r.d), sequence_stacks(results))
 
 
 def _span(head: str, pts: list[tuple[float, float, float]], tail: str) -> str:

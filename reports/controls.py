@@ -27,7 +27,9 @@ def reads_sequence_models(cid: str) -> bool:
     row = cid.removeprefix("C0-")
     return cid.startswith("C0-") and any(row == m or row.startswith(f"{m}-") for m in SEQUENCE_MODELS)
 HEADER = ["control", "stack", "teacher", "seeds", "eval AoI", "teacher eval AoI", "AoI ratio",
-          "eval energy kJ", "teacher energy kJ", "energy ratio", "passes"]
+          "eval energy kJ", "teacher energy kJ", "energy ratio", "passes", "DT/APDT stack here"]
+"""The last column: whether a DT or APDT row of the experiment uses the control's stack (what the claims
+read; reports.readme counts only those controls)."""
 
 
 @dataclass(frozen=True)
@@ -46,11 +48,13 @@ class Control:
         return bool(abs(self.aoi / self.teacher_aoi - 1.0) <= CONTROL_TOLERANCE
                     and abs(self.energy / self.teacher_energy - 1.0) <= CONTROL_TOLERANCE)
 
-    def cells(self) -> list[str]:
+    def cells(self, read: set[str] | None = None) -> list[str]:
+        """The row of HEADER; `read`: the stacks of the experiment's DT and APDT rows (None: every)."""
         return [self.row, self.stack, self.teacher, str(self.seeds), f"{self.aoi:.3f}",
                 f"{self.teacher_aoi:.3f}",
                 f"{self.aoi / self.teacher_aoi:.3f}", f"{self.energy:.2f}", f"{self.teacher_energy:.2f}",
-                f"{self.energy / self.teacher_energy:.3f}", "yes" if self.passes else "no"]
+                f"{self.energy / self.teacher_energy:.3f}", "yes" if self.passes else "no",
+                "yes" if read is None or self.stack in read else "no"]
 
 
 def controls(results: Results, density: float) -> list[Control]:
@@ -78,16 +82,50 @@ def controls(results: Results, density: float) -> list[Control]:
     return out
 
 
-def failing_note(found: list[Control]) -> str:
-    """The note a claim reading a sequence model carries when a control fails ('' when none does)."""
-    failed = [c for c in found if not c.passes]
-    if not failed:
-        return ""
-    parts = ", ".join(f"{c.row} ({c.stack} stack) {c.aoi:.2f} against {c.teacher}'s {c.teacher_aoi:.2f}"
-                      for c in failed)
-    stacks = "that stack" if len({c.stack for c in failed}) == 1 else "those stacks"
-    return (f"positive control fails: {parts}: no model in {stacks} reproduces its teacher here, so this "
-            "reading is about the suite's models, not the paper's mechanism")
+UNUSED_STACK_FAILS = "positive control fails only in a stack no DT or APDT row here uses"
+"""How a note names the failing controls of stacks the claims do not read (reports.readme parses it)."""
+
+
+def sequence_stacks(results: Results) -> set[str]:
+    """The stacks ('paper', 'extension') of the DT and APDT rows in `results`: what their claims read."""
+    out = set()
+    for row in results.algorithms():
+        if any(row == m or row.startswith(f"{m}-") for m in SEQUENCE_MODELS):
+            run = next(r for r in results.runs if r.algorithm == row)
+            out.add(run.config.get("config", {}).get("representation") or "paper")
+    return out
+
+
+def _described(found: list[Control]) -> str:
+    return ", ".join(f"{c.row} ({c.stack} stack) {c.aoi:.2f} against {c.teacher}'s {c.teacher_aoi:.2f}"
+                     for c in found)
+
+
+def failing_note(found: list[Control], read: set[str] | None = None) -> str:
+    """The note a claim reading a sequence model carries where a control fails, or where none ran in the
+    stacks it reads ('' where every control of those stacks passes and none fails elsewhere). `read`: the
+    stacks of the experiment's DT and APDT rows (None: every stack of `found`); a failing control of a
+    stack no such row uses is named apart, and the passing controls of the read stacks stand beside."""
+    read = {c.stack for c in found} if read is None else read
+    used = [c for c in found if c.stack in read]
+    failed = [c for c in used if not c.passes]
+    elsewhere = [c for c in found if c.stack not in read and not c.passes]
+    parts = []
+    if failed:
+        stacks = "that stack" if len({c.stack for c in failed}) == 1 else "those stacks"
+        parts.append(f"positive control fails: {_described(failed)}: no model in {stacks} reproduces its "
+                     "teacher here, so this reading is about the suite's models, not the paper's mechanism")
+    elif read and not used:
+        parts.append(f"no positive control ran in the {' and '.join(sorted(read))} stack of the DT and APDT "
+                     "rows here: nothing shows that they can learn what their data hold, so this reading is "
+                     "about the suite's models, not the paper's mechanism")
+    if elsewhere:
+        parts.append(f"{UNUSED_STACK_FAILS}: {_described(elsewhere)}")
+    passing = [c for c in used if c.passes]
+    if parts and passing:
+        parts.append(", ".join(f"{c.row} ({c.stack} stack) passes, {c.aoi:.2f} against {c.teacher}'s "
+                               f"{c.teacher_aoi:.2f}" for c in passing))
+    return "; ".join(parts)
 
 
 NO_CONTROL_NOTE = ("no positive control ran here: nothing shows that the DT and APDT models it reads can "
@@ -96,10 +134,11 @@ NO_CONTROL_NOTE = ("no positive control ran here: nothing shows that the DT and 
 """What a claim that reads DT or APDT says where no cloner was read against its teacher."""
 
 
-def with_control_notes(table: list, found: list[Control]) -> list:
+def with_control_notes(table: list, found: list[Control], read: set[str] | None = None) -> list:
     """`table` (reports.claims.Claim) with the failing controls in the notes of the claims that read DT
-    or APDT, or, where no control ran, that none did."""
-    note = failing_note(found) if found else NO_CONTROL_NOTE
+    or APDT (`read`: the stacks of those rows, `sequence_stacks`), or, where no control ran, that none
+    did."""
+    note = failing_note(found, read) if found else NO_CONTROL_NOTE
     if not note:
         return table
     return [dataclasses.replace(c, note=f"{c.note}; {note}" if c.note else note)

@@ -60,15 +60,22 @@ def models_checked(folder: Path, claim_id: str) -> str:
     curves (pretraining.md: every model at its held-out plateau). 'yes' only when both ran and all pass."""
     if not reads_sequence_models(claim_id):
         return "reads no DT or APDT"
-    controls = _table_rows(folder / "controls.md")
+    note = claim_note(folder, claim_id)
+    every = _table_rows(folder / "controls.md")
+    # only the controls of a stack the folder's DT and APDT rows use (its last column; every one in folders
+    # published before that column)
+    controls = [r for r in every if r.get("DT/APDT stack here", "yes") == "yes"]
+    left = [r["control"] for r in every if r.get("DT/APDT stack here", "yes") == "no" and r["passes"] == "no"]
     # the sequence models' curves: a control's own (a cloner's) says nothing of the models a claim reads
     curves = [r for r in _table_rows(folder / "pretraining.md") if r["row"].startswith(SEQUENCE_ROWS)]
     passing = sum(r["passes"] == "yes" for r in controls)
     reached = sum(r["plateau reached"] == "yes" for r in curves)
-    parts = [f"controls {passing} of {len(controls)} pass" if controls else "no positive control ran",
+    fails = "fails" if len(left) == 1 else "fail"
+    parts = [(f"controls {passing} of {len(controls)} pass" if controls else "no positive control ran")
+             + (f" ({', '.join(left)}, of a stack no DT or APDT row here uses, {fails})" if left else ""),
              f"plateau reached by {reached} of {len(curves)} models" if curves
              else "held-out loss not measured"]
-    steering = re.search(r"bc-cost \(positive control[^)]*\): (\S+) \[", claim_note(folder, claim_id))
+    steering = re.search(r"bc-cost \(positive control[^)]*\): (\S+) \[", note)
     steers = True
     if steering:  # C9's: whether a cost token can steer on these data at all
         steers = float(steering.group(1)) > FRONTIER_BAR

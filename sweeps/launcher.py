@@ -1,11 +1,19 @@
-"""Runs a sweep through Ray Tune (docs/protocol.md §6): three grids, one CPU per trial, into one MLflow DB.
+"""Runs a sweep through Ray Tune (docs/protocol.md §6): up to four grids, one CPU per trial, into one
+MLflow DB.
 
-    prepare   one trial for the expert data (the expert's model at the data seed, then one dataset per
-              training scenario; none when no row learns from them), and one per (algorithm, seed)
-              for the methods that pre-train without the datasets (cached by content hash; the
-              expert's own (algorithm, seed) is the data trial's)
-    pretrain  one trial per (algorithm, seed) of the methods that learn from the datasets
-    online    one trial per (algorithm, density, seed), checkpointed, retried, resumable
+    prepare       one trial for the expert data (the expert's model at the data seed, then one dataset
+                  per training scenario; none when no row learns from them), and one per (algorithm,
+                  seed) for the methods that pre-train without the datasets (cached by content hash; the
+                  expert's own (algorithm, seed) is the data trial's)
+    pretrain      one trial per (algorithm, seed) of the methods that learn from the datasets, and the
+                  online runs of every model `prepare` made (the DRL rows, the heuristics)
+    online        the online runs of the models `pretrain` made (DT, APDT, the cloners), and of rows that
+                  read a recorded row of `pretrain` (DT reads `td3-lag`'s episodes)
+    online-after  the online runs that read a recorded row of `online` (none among the built-in rows)
+
+An online run (one per (algorithm, density, seed), checkpointed, retried, resumable) goes into the first
+stage after the ones that make what it reads (`online_stage`), so no stage waits for work it does not
+need; its numbers are its inputs', wherever it runs.
 
 The DB and the experiment are created here in the driver before any trial starts. `RAY_ADDRESS` set:
 the same grids run on that cluster (the results folder must then be shared storage and the DB a tracking
@@ -31,12 +39,12 @@ from apdt.results import EnvironmentFaultError, ResultsDB, StageClock, check_clu
 from apdt.wording import count
 from sweeps import pipeline, progress
 from sweeps.progress import JobProgress
-from sweeps.spec import Sweep, parse, register_plugins
+from sweeps.spec import Sweep, SweepError, parse, register_plugins
 
 STAGES = ("prepare", "pretrain", "online", "online-after")
 """prepare: the expert data and the pre-training of every method that needs no data, side by side;
-pretrain: the methods that learn from the datasets; online: the grid of runs; online-after: the runs of
-methods that build on another row of the sweep (DT on td3-lag), which read that row's recorded episodes."""
+pretrain: the methods that learn from the datasets, beside the online runs of the models prepare made;
+online: the runs of the models pretrain made; online-after: runs that read a recorded run of online."""
 
 
 def trial_setup(config: dict[str, Any]) -> tuple[Sweep, Path]:
@@ -47,6 +55,11 @@ def trial_setup(config: dict[str, Any]) -> tuple[Sweep, Path]:
     os.environ["MLFLOW_TRACKING_URI"] = config["tracking_uri"]
     register_plugins(config["sweep"].get("plugins", {}))
     return parse(config["sweep"], config["source"]), Path(config["results"])
+
+
+def stage_trial(config: dict[str, Any]) -> None:
+    """One trial of a stage: an online run where the cell has a density, else data or a model."""
+    (online_trial if "density" in config["cell"] else prepare_trial)(config)
 
 
 def prepare_trial(config: dict[str, Any]) -> None:
@@ -182,17 +195,37 @@ def plan(job: JobProgress, sweep: Sweep, root: Path, finished: set[pipeline.Cell
             job.plan(stage_key(sweep, stage), [kind(c) for c in grid], label=stage)
 
 
+def model_stage(sweep: Sweep, algorithm: str) -> int:
+    """The stage (index into STAGES) whose trials make the row's pre-trained model: `pretrain` where it or
+    a model it builds on learns from the datasets, else `prepare`."""
+    chain = registry.with_helpers([sweep.pretrains_as(algorithm)])
+    return int(any(pipeline.needs_datasets(a) for a in chain))
+
+
+def online_stage(sweep: Sweep, algorithm: str) -> int:
+    """The first stage after every stage that makes what the row's online runs read: its model, and the
+    recorded runs of the rows it builds on (DT: `td3-lag`'s, at the same density and seed)."""
+    bases = [online_stage(sweep, b) for b in pipeline.recorded_bases(sweep, algorithm)]
+    stage = max([model_stage(sweep, algorithm), *bases]) + 1
+    if stage >= len(STAGES):
+        raise SweepError(f"{sweep.source}: {algorithm}'s runs read recorded runs {stage - 1} stages deep; "
+                         f"a sweep has {len(STAGES)} stages")
+    return stage
+
+
 def _grid(sweep: Sweep, stage: str) -> list[dict[str, Any]]:
+    """The stage's trials, the longest kinds first: the data, then the pre-training, then the online runs
+    in the sweep's order."""
     trained = dict.fromkeys(sweep.pretrains_as(a) for a in registry.with_helpers(sweep.algorithms))
     pretraining = [{"algorithm": a, "seed": s} for a in trained for s in sweep.seeds]
-    if stage == "prepare":  # the data first (none when no row learns from them): the longest trial first
-        data = [{"data": sweep.data.expert}] if pipeline.uses_data(sweep) else []
-        expert = {"algorithm": sweep.data.expert, "seed": sweep.data.seed} if data else None  # the data's
-        return data + [c for c in pretraining if not pipeline.needs_datasets(c["algorithm"]) and c != expert]
-    if stage == "pretrain":
-        return [c for c in pretraining if pipeline.needs_datasets(c["algorithm"])]
-    return [{"algorithm": a, "density": d, "seed": s} for a, d, s in sweep.cells()
-            if bool(pipeline.recorded_bases(sweep, a)) == (stage == "online-after")]
+    index = STAGES.index(stage)
+    # the data first (none when no row learns from them): the longest trial first
+    data = [{"data": sweep.data.expert}] if index == 0 and pipeline.uses_data(sweep) else []
+    expert = {"algorithm": sweep.data.expert, "seed": sweep.data.seed} if pipeline.uses_data(sweep) else None
+    made = data + [c for c in pretraining if model_stage(sweep, c["algorithm"]) == index and c != expert]
+    runs = [{"algorithm": a, "density": d, "seed": s} for a, d, s in sweep.cells()
+            if online_stage(sweep, a) == index]
+    return made + runs
 
 
 class ClusterError(EnvironmentFaultError):
@@ -346,7 +379,7 @@ def shutdown_ray() -> None:
 
 def run_sweep(sweep: Sweep, raw: dict[str, Any], root: Path, resume: bool = False,
               log=print, verbose: bool = False, job: JobProgress | None = None) -> dict[str, list[str]]:
-    """All three stages; returns the failed trials, per stage (a failed data or pre-training trial stops
+    """Every stage; returns the failed trials, per stage (a failed data or pre-training trial stops
     the sweep: later stages need every dataset and model). `job`: the progress of the whole job this
     sweep is part of (planned by `plan`); None: this sweep alone."""
     root = Path(root).resolve()
@@ -375,9 +408,9 @@ def run_sweep(sweep: Sweep, raw: dict[str, Any], root: Path, resume: bool = Fals
         with StageClock(root, sweep.experiment, stage):  # an interrupted stage's time counts too
             errors = run_stage(sweep, raw, root, stage, resume, log, verbose, job)
         if errors:
-            failed[stage] = errors
-            if stage in ("prepare", "pretrain"):  # a failed run leaves the others' inputs intact
-                break
+            failed[stage] = [line for _, line in errors]
+            if any("density" not in cell for cell, _ in errors):  # a failed online run leaves the others'
+                break                                            # inputs intact; data or a model does not
         other = pipeline.other_datasets(sweep, root, db) if stage == "prepare" else {}
         if other:
             log(f"note: {count(sum(other.values()), 'FINISHED run')} of '{sweep.experiment}' read other "
@@ -393,8 +426,9 @@ def run_sweep(sweep: Sweep, raw: dict[str, Any], root: Path, resume: bool = Fals
 
 
 def run_stage(sweep: Sweep, raw: dict[str, Any], root: Path, stage: str, resume: bool = False,
-              log=print, verbose: bool = False, job: JobProgress | None = None) -> list[str]:
-    """One grid through Tune; returns its failed trials. Raises KeyboardInterrupt if Tune was stopped."""
+              log=print, verbose: bool = False, job: JobProgress | None = None) -> list[tuple[dict, str]]:
+    """One grid through Tune; returns its failed trials (cell, what failed). Raises KeyboardInterrupt if
+    Tune was stopped."""
 
     grid = _grid(sweep, stage)
     if not grid:
@@ -415,7 +449,7 @@ LOST_CHECKPOINT = "does not exist on storage anymore"
 
 
 def _run_grid(sweep: Sweep, raw: dict[str, Any], root: Path, stage: str, grid: list[dict[str, Any]],
-              resume: bool, key: str, verbose: bool) -> list[str]:
+              resume: bool, key: str, verbose: bool) -> list[tuple[dict, str]]:
     from ray import tune
 
     def log(line: str) -> None:
@@ -423,11 +457,14 @@ def _run_grid(sweep: Sweep, raw: dict[str, Any], root: Path, stage: str, grid: l
 
     name = f"{sweep.experiment}-{stage}"
     storage = Path(root) / "ray"
-    trainable = tune.with_resources(online_trial if stage.startswith("online") else prepare_trial, {"cpu": 1})
+    trainable = tune.with_resources(stage_trial, {"cpu": 1})
     log(f"[{stage}] {count(len(grid), 'trial')} on {count(int(_cpus()), 'CPU')}")
     path = storage / name
-    fingerprint = storage / f"{name}.sweep.json"  # what the stored Tune experiment was started with
-    same = fingerprint.exists() and json.loads(fingerprint.read_text()) == json.loads(json.dumps(raw))
+    # what the stored Tune experiment was started with: the sweep file and the stage's grid (a stage of an
+    # earlier layout, with other trials, starts afresh; FINISHED runs and cached models are kept)
+    fingerprint = storage / f"{name}.sweep.json"
+    started = json.loads(json.dumps({"sweep": raw, "grid": grid}))
+    same = fingerprint.exists() and json.loads(fingerprint.read_text()) == started
     # inside banners: restoring reads the trials' files and warns of each one an interrupt left unwritten
     # (Ray's warnings, silenced without --verbose)
     with banners(Path(root), verbose):
@@ -436,7 +473,7 @@ def _run_grid(sweep: Sweep, raw: dict[str, Any], root: Path, stage: str, grid: l
             tuner = tune.Tuner.restore(str(path), trainable, resume_errored=True)
         else:  # a fresh grid (a changed sweep file too); FINISHED runs of unchanged cells are skipped
             storage.mkdir(parents=True, exist_ok=True)
-            fingerprint.write_text(json.dumps(raw, sort_keys=True))
+            fingerprint.write_text(json.dumps(started, sort_keys=True))
             common = {"sweep": raw, "source": sweep.source, "results": str(root),
                       "tracking_uri": tracking_uri(root)}
             tuner = tune.Tuner(
@@ -449,16 +486,16 @@ def _run_grid(sweep: Sweep, raw: dict[str, Any], root: Path, stage: str, grid: l
                     failure_config=tune.FailureConfig(max_failures=sweep.max_failures),
                     checkpoint_config=tune.CheckpointConfig(num_to_keep=1)))
         results = tuner.fit()  # the progress callback writes through `_emit`, where `log` did
-    errors = [str(r.config.get("cell")) + f": {type(r.error).__name__}: {_last_line(r.error)}"
+    errors = [(r.config["cell"], f"{r.config['cell']}: {type(r.error).__name__}: {_last_line(r.error)}")
               for r in results if r.error is not None]
-    errors += [f"{r.config.get('cell')}: {r.metrics['non_finite']}"
+    errors += [(r.config["cell"], f"{r.config['cell']}: {r.metrics['non_finite']}")
                for r in results if r.error is None and "non_finite" in (r.metrics or {})]
     unfinished = [r for r in results if r.error is None and not (r.metrics or {}).get("done")]
     if unfinished:  # Tune stopped early (Ctrl-C): the next stage must not start
         log(f"[{stage}] interrupted with {count(len(unfinished), 'trial')} unfinished; "
             "continue with `apdt sweep FILE --resume`")
         raise KeyboardInterrupt
-    lost = [line for line in errors if LOST_CHECKPOINT in line]
+    lost = [line for _, line in errors if LOST_CHECKPOINT in line]
     if restored and lost:  # Tune's state named a checkpoint a SIGKILL left unwritten or half-replaced
         log(f"[{stage}] {count(len(lost), 'trial')} could not be restored: their last checkpoint is gone "
             "(the sweep was killed while Ray replaced it); the stage runs again as a fresh grid, finished "
@@ -468,7 +505,7 @@ def _run_grid(sweep: Sweep, raw: dict[str, Any], root: Path, stage: str, grid: l
         return _run_grid(sweep, raw, root, stage, grid, False, key, verbose)
     log(f"[{stage}] {len(results) - len(errors)} of {count(len(results), 'trial')} done"
         + (f", {len(errors)} failed" if errors else ""))
-    for line in errors:
+    for _, line in errors:
         log(f"  failed {line}")
     for result in results:  # a finished trial's checkpoint is superseded by its run's artifacts
         if result.error is None and result.checkpoint is not None:

@@ -1,4 +1,5 @@
-"""The three stages of an experiment, free of Ray so each can be called (and tested) directly:
+"""The three kinds of work of an experiment, free of Ray so each can be called (and tested) directly (the
+stages that schedule them: sweeps/launcher.py):
 
 1. `collect_data`: the expert (the cached pre-trained model of `[data] expert` at the data seed) and one
    dataset per training scenario.
@@ -340,7 +341,7 @@ def online_run(sweep: Sweep, cell: Cell, root: Path, db: ResultsDB, *,
 
 def recorded_bases(sweep: Sweep, algorithm: str) -> list[str]:
     """The rows of the sweep whose recorded episodes `algorithm` reads (DT: `td3-lag`, if it runs): its
-    cells run in the online-after stage."""
+    cells run in a stage after theirs (`sweeps.launcher.online_stage`)."""
     return [b for b in registry.algorithm_class(algorithm).builds_on if b in sweep.algorithms]
 
 

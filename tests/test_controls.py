@@ -29,7 +29,7 @@ from apdt.registry import PretrainSetup, Transition
 from apdt.rollout import run_episodes
 from apdt.scenario import Scenario
 from reports.claims import Claim
-from reports.controls import NO_CONTROL_NOTE, Control, failing_note, with_control_notes
+from reports.controls import NO_CONTROL_NOTE, UNUSED_STACK_FAILS, Control, failing_note, with_control_notes
 from reports.data import Results
 
 
@@ -74,7 +74,8 @@ def test_a_control_passes_within_ten_percent_of_aoi_and_energy_and_says_so_in_th
     assert failing_note([good]) == ""
     note = failing_note([good, bad])
     assert note.startswith("positive control fails: bc-paced-paper (paper stack) 51.20 against "
-                           "paced-oldest's 33.60") and "bc-paced (" not in note
+                           "paced-oldest's 33.60")
+    assert note.endswith("; bc-paced (extension stack) passes, 35.00 against paced-oldest's 33.00")
 
     def claim(cid, text=""):
         return Claim(cid, "c", "m", "x", 0.0, 0.0, 0.0, "n/a", "holds", 5, "threshold", text)
@@ -94,6 +95,40 @@ def test_a_control_passes_within_ten_percent_of_aoi_and_energy_and_says_so_in_th
     table = with_control_notes([claim("C0-td3-lag"), claim("C3", "DT 20.8")], [])
     assert table[0].note == "" and table[1].note == f"DT 20.8; {NO_CONTROL_NOTE}"
     assert with_control_notes([claim("C3", "DT 20.8")], [good])[0].note == "DT 20.8"
+    # a sweep whose DT and APDT rows are the paper's only (`paper`): the extension's failing control is
+    # named apart, and the readings stand beside the paper stack's passing one
+    fine = Control("bc-expert-paper", "paper", "td3-lag-frozen", 5, 18.0, 19.0, 40.5, 40.4)
+    wrong = Control("bc-expert", "extension", "td3-lag-frozen", 5, 45.9, 19.0, 41.0, 40.4)
+    passing = "bc-expert-paper (paper stack) passes, 18.00 against td3-lag-frozen's 19.00"
+    (c3,) = with_control_notes([claim("C3")], [fine, wrong], {"paper"})
+    assert c3.note == (f"{UNUSED_STACK_FAILS}: bc-expert (extension stack) 45.90 against td3-lag-frozen's "
+                       f"19.00; {passing}")
+    assert fine.cells({"paper"})[-2:] == ["yes", "yes"] and wrong.cells({"paper"})[-2:] == ["no", "no"]
+    # both stacks read: the failing one makes the reading the suite's models'
+    (c3,) = with_control_notes([claim("C3")], [fine, wrong], {"paper", "extension"})
+    assert c3.note.startswith("positive control fails: bc-expert (extension stack) 45.90")
+    assert c3.note.endswith(f"not the paper's mechanism; {passing}")
+    # a stack read with no control of its own: a passing control elsewhere does not stand for it
+    (c3,) = with_control_notes([claim("C3")], [Control("bc-expert", "extension", "td3-lag-frozen", 5, 19.5,
+                                                       19.0, 40.5, 40.4)], {"paper"})
+    assert c3.note.startswith("no positive control ran in the paper stack of the DT and APDT rows here")
+    # no DT or APDT row at all: only what fails is named
+    assert failing_note([fine, wrong], set()) == (f"{UNUSED_STACK_FAILS}: bc-expert (extension stack) 45.90 "
+                                                  "against td3-lag-frozen's 19.00")
+    assert failing_note([fine], set()) == ""
+
+
+def test_the_stacks_read_are_those_of_the_dt_and_apdt_rows():
+    from reports.controls import sequence_stacks
+    from reports.data import Run
+
+    def run(row, representation=None):
+        config = {"config": {"representation": representation} if representation else {}}
+        return Run("id", row, 20.0, 0, "h", "g", {}, {}, config, {})
+
+    assert sequence_stacks(Results("e", [run("td3-lag", "extension"), run("bc-expert")])) == set()
+    assert sequence_stacks(Results("e", [run("dt"), run("apdt-frozen")])) == {"paper"}
+    assert sequence_stacks(Results("e", [run("dt"), run("dt-ext", "extension")])) == {"paper", "extension"}
 
 
 @pytest.fixture(scope="module")

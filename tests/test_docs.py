@@ -115,6 +115,17 @@ def test_a_verdict_reads_as_checked_only_when_its_controls_pass_and_its_models_r
     (tmp_path / "claims.md").write_text(
         "| id | note |\n|---|---|\n| C9 | bc-cost (positive control: a cloner): 0.950 [0.900, 1.000] |\n")
     assert readme.models_checked(tmp_path, "C9").startswith("yes: ")
+    # a control of a stack no DT or APDT row of the folder uses (its last column) is named, not counted
+    (tmp_path / "controls.md").write_text(
+        "| control | stack | passes | DT/APDT stack here |\n|---|---|---|---|\n"
+        "| bc-expert-paper | paper | yes | yes |\n| bc-expert | extension | no | no |\n")
+    assert readme.models_checked(tmp_path, "C3") == (
+        "yes: controls 1 of 1 pass (bc-expert, of a stack no DT or APDT row here uses, fails), plateau "
+        "reached by 1 of 1 models")
+    (tmp_path / "controls.md").write_text(
+        "| control | stack | passes | DT/APDT stack here |\n|---|---|---|---|\n"
+        "| bc-expert | extension | yes | no |\n")
+    assert readme.models_checked(tmp_path, "C3").startswith("**no**: no positive control ran, plateau")
     # every published verdict that reads DT or APDT says it was not checked: none ran its controls yet
     for line in readme.block(README, "verdicts").splitlines()[2:]:
         cid = line.split(":", 1)[0].removeprefix("| ")

@@ -107,7 +107,8 @@ def test_kill_9_mid_sweep_then_resume_matches_an_uninterrupted_sweep(tmp_path, c
     db = ResultsDB.at(root)
     assert [r.info.run_name for r in db.runs("tiny", "RUNNING")] == ["td3-lag-rho4-s0"], "killed too late"
     if checkpoint_lost:
-        lost = [p for p in (root / "ray" / "tiny-online").glob("*/checkpoint_*") if p.is_dir()]
+        # both rows' models need no datasets: their runs are the pretrain stage's
+        lost = [p for p in (root / "ray" / "tiny-pretrain").glob("*/checkpoint_*") if p.is_dir()]
         assert lost
         for folder in lost:
             shutil.rmtree(folder)

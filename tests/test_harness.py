@@ -23,7 +23,7 @@ from reports.data import ReportError
 from reports.data import load as load_results
 from reports.stats import bootstrap_ci, iqm, paired_ci, slope
 from sweeps import pipeline
-from sweeps.spec import SweepError, load, parse
+from sweeps.spec import SWEEPS_DIR, SweepError, load, parse
 
 TINY = """
 experiment = "tiny"
@@ -323,6 +323,44 @@ def test_a_sweep_where_no_row_learns_from_the_datasets_collects_none(tmp_path):
     assert db.runs("tiny")[0].data.tags["expert_sha256"] == "none"
     with_dt = load(tiny_sweep(tmp_path / "dt", algorithms=("dt", "random")))
     assert pipeline.uses_data(with_dt) and _grid(with_dt, "prepare")[0] == {"data": "hover-oldest"}
+
+
+def test_an_online_run_goes_into_the_first_stage_after_what_it_reads(tmp_path):
+    """Worked out by hand for DT (its model reads the datasets; it reads `td3-lag`'s recorded runs),
+    TD3-Lag (its model needs no datasets) and a heuristic: nothing waits for a stage it does not read."""
+    from sweeps.launcher import _grid, online_stage
+
+    sweep = load(tiny_sweep(tmp_path, algorithms=("dt", "td3-lag", "hover-oldest")))
+    assert sweep.data.expert == "hover-oldest" and sweep.data.seed == 0  # the data trial makes its model
+    assert _grid(sweep, "prepare") == [{"data": "hover-oldest"}, {"algorithm": "td3-lag", "seed": 0}]
+    assert _grid(sweep, "pretrain") == [{"algorithm": "dt", "seed": 0},
+                                        {"algorithm": "td3-lag", "density": 4.0, "seed": 0},
+                                        {"algorithm": "hover-oldest", "density": 4.0, "seed": 0}]
+    assert _grid(sweep, "online") == [{"algorithm": "dt", "density": 4.0, "seed": 0}]
+    assert _grid(sweep, "online-after") == []
+    assert [online_stage(sweep, a) for a in ("dt", "td3-lag", "hover-oldest")] == [2, 1, 1]
+
+
+@pytest.mark.parametrize("name", sorted(p.stem for p in SWEEPS_DIR.glob("*.toml")))
+def test_every_shipped_sweep_runs_each_cell_once_after_all_it_reads(name):
+    from sweeps.launcher import STAGES, _grid
+
+    sweep = load(name)
+    stage_of = {json.dumps(c, sort_keys=True): i for i, s in enumerate(STAGES) for c in _grid(sweep, s)}
+    assert sum(len(_grid(sweep, s)) for s in STAGES) == len(stage_of)  # no trial twice
+    cells = [{"algorithm": a, "density": d, "seed": s} for a, d, s in sweep.cells()]
+    assert all(json.dumps(c, sort_keys=True) in stage_of for c in cells)
+    for cell in cells:
+        here = stage_of[json.dumps(cell, sort_keys=True)]
+        for helper in registry.with_helpers([sweep.pretrains_as(cell["algorithm"])]):  # its model's chain
+            model = {"algorithm": helper, "seed": cell["seed"]}
+            key = json.dumps(model, sort_keys=True)
+            if (helper, cell["seed"]) == (sweep.data.expert, sweep.data.seed) and pipeline.uses_data(sweep):
+                key = json.dumps({"data": sweep.data.expert})  # the data trial makes the expert's model
+            assert stage_of[key] < here, (cell, helper)
+        for base in pipeline.recorded_bases(sweep, cell["algorithm"]):
+            if cell["density"] in sweep.densities_of(base):
+                assert stage_of[json.dumps({**cell, "algorithm": base}, sort_keys=True)] < here, cell
 
 
 def test_pretrained_models_are_cached_by_content_and_shared_by_densities(tmp_path):
@@ -845,7 +883,7 @@ def test_one_pretraining_budget_for_every_drl_method(tmp_path):
 
 
 def test_dt_reads_the_td3_lag_rows_recording_to_the_same_numbers_as_its_live_helper(tmp_path):
-    """The online-after stage's lever: the `td3-lag` run records its episodes; DT's run at the same density
+    """The recording's lever: the `td3-lag` run records its episodes; DT's run at the same density
     and seed takes them instead of playing its helper, and logs what a live helper gives."""
     extra = ("[config.td3-lag]\nnum_envs = 4\nhidden = 16\nwarmup_steps = 200\n"
              "[config.dt]\npretrain_steps = 3\nd_model = 16\nlayers = 1\ncontext = 4\nbatch_size = 4\n"

@@ -62,7 +62,10 @@ def test_a_crashing_trial_is_retried_and_a_nan_trial_fails(tmp_path, ray_session
     root = tmp_path / "results"
     failed = run_sweep(sweep, tomllib.loads(path.read_text()), root, log=lambda line: None)
     assert marker.exists()  # the first attempt did crash
-    assert list(failed) == ["online"] and len(failed["online"]) == 1 and "nan-loss" in failed["online"][0]
+    # their models need no datasets, so their online runs are the `pretrain` stage's; the failed one
+    # does not stop the others
+    assert list(failed) == ["pretrain"] and len(failed["pretrain"]) == 1
+    assert "nan-loss" in failed["pretrain"][0]
     db = ResultsDB.at(root)
     assert finished_steps(db, "tiny") == {"crash-once-rho4-s0": list(range(6)),
                                           "hover-oldest-rho4-s0": list(range(6))}
@@ -102,7 +105,7 @@ def test_an_interrupted_sweep_resumes_with_no_run_lost_or_duplicated(tmp_path):
     assert len(db.runs("tiny")) == 6
     # the progress counts what the first call finished as done, up to the stage's size; Ray's warnings
     # about trials the interrupt left without results are not shown (no --verbose)
-    assert "[online 6/6, " in second.stdout
+    assert "[pretrain 6/6, " in second.stdout  # `slow`'s model needs no datasets: its runs are pretrain's
     assert "Failed to fetch metrics" not in second.stdout + second.stderr
 
 
