@@ -28,7 +28,7 @@ import numpy as np
 
 from apdt import registry
 from sweeps import pipeline
-from sweeps.launcher import STAGES
+from sweeps.launcher import STAGES, _grid
 from sweeps.spec import Sweep, load
 
 BUDGETS = ("pretrain_episodes", "pretrain_steps", "steps")
@@ -153,6 +153,33 @@ def where_the_core_hours_go(results: dict[str, list[dict]], clocks: dict[str, fl
     return stages, dict(sorted(rows.items(), key=lambda kv: -kv[1]))
 
 
+def staged_layout(sweep: Sweep) -> dict[str, list[dict]]:
+    """The stages' grids before 2026-12-24 (every online run after the whole pretrain stage, the runs
+    that replay a recorded row in an online-after stage of their own), to compare layouts."""
+    grids = {stage: _grid(sweep, stage) for stage in STAGES}
+    made = [c for stage in STAGES for c in grids[stage] if "density" not in c]
+    runs = [c for stage in STAGES for c in grids[stage] if "density" in c]
+    after = [c for c in runs if pipeline.recorded_bases(sweep, c["algorithm"])]
+    return {"prepare": [c for c in made if c in grids["prepare"]],
+            "pretrain": [c for c in made if c not in grids["prepare"]],
+            "online": [c for c in runs if c not in after], "online-after": after}
+
+
+def simulated_wall(layout: dict[str, list[dict]], seconds: dict[str, float], cores: int) -> float:
+    """The wall seconds of `layout` (stage -> grid, run one stage after another) on `cores`, each stage's
+    trials started in grid order as a core frees (as Tune starts a grid's trials), from each cell's
+    measured seconds (`seconds`, by cell; a cell not measured takes none): the layout's own idle, with no
+    scheduler time."""
+    wall = 0.0
+    for grid in layout.values():
+        free = [0.0] * cores
+        for cell in grid:
+            first = free.index(min(free))
+            free[first] += seconds.get(json.dumps(cell, sort_keys=True), 0.0)
+        wall += max(free)
+    return wall
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("results", type=Path)
@@ -181,6 +208,13 @@ def main() -> None:
             print(f"  {stage:<12} wall {seconds:7.0f} s, busy {busy:7.0f} core-s, idle {share:6.1%}")
         print(f"  all stages   wall {wall:7.0f} s, idle {idle:6.1%}")
         print("  per row (core-s, all stages): " + ", ".join(f"{k} {v:.0f}" for k, v in by_row.items()))
+    seconds = {json.dumps(r["config"]["cell"], sort_keys=True): float(r["time_total_s"])
+               for rows in results.values() for r in rows}
+    now = simulated_wall({s: _grid(source, s) for s in STAGES}, seconds, args.cores)
+    before = simulated_wall(staged_layout(source), seconds, args.cores)
+    print(f"these trials' times scheduled on {args.cores} cores (no scheduler time): in the stages as they "
+          f"are {now:.0f} s, as they were before 2026-12-24 {before:.0f} s (ratio {before / now:.3f}); "
+          f"{sum(seconds.values()) / args.cores:.0f} s with no core idle")
 
     d = target.data
     same_expert = d.expert == source.data.expert

@@ -126,7 +126,11 @@ def test_a_verdict_reads_as_checked_only_when_its_controls_pass_and_its_models_r
         "| control | stack | passes | DT/APDT stack here |\n|---|---|---|---|\n"
         "| bc-expert | extension | yes | no |\n")
     assert readme.models_checked(tmp_path, "C3").startswith("**no**: no positive control ran, plateau")
-    # every published verdict that reads DT or APDT says it was not checked: none ran its controls yet
+    # a published verdict that reads DT or APDT from a folder that ran no control says it was not checked
     for line in readme.block(README, "verdicts").splitlines()[2:]:
         cid = line.split(":", 1)[0].removeprefix("| ")
-        assert ("**no**" in line) == readme.reads_sequence_models(cid), line
+        (source,) = re.findall(r"\| \[([\w-]+)\]\(docs/results/", line)[:1] or [""]
+        if not readme.reads_sequence_models(cid):
+            assert "reads no DT or APDT" in line, line
+        elif not (RESULTS / source / "controls.md").is_file():
+            assert "**no**: no positive control ran" in line, line
