@@ -125,7 +125,8 @@ def test_a_model_that_cannot_learn_never_reads_as_at_its_plateau(name, datasets)
 def test_adding_the_pretraining_fields_changed_no_published_run_identity(monkeypatch, tmp_path):
     """The fields added after protocol 6's sweeps (`added_later`) stay out of the hashes at their defaults:
     every row of the published `ablation` record (DT, APDT and their variants among them) has, with
-    today's code and sweep file, the config hash and model key it was published with."""
+    today's code and sweep file at the record's protocol, the config hash and model key it was published
+    with."""
     import json
 
     from sweeps import pipeline
@@ -143,6 +144,7 @@ def test_adding_the_pretraining_fields_changed_no_published_run_identity(monkeyp
         digests = {k.removeprefix("dataset_sha256."): v for k, v in tags.items()
                    if k.startswith("dataset_sha256.")}
         cell = pipeline.Cell(tags["algorithm"], float(tags["density"]), 0)
+        monkeypatch.setattr(pipeline, "PROTOCOL", tags["protocol"])  # in the hash; raised since (7)
         key, now, _ = pipeline.run_identity(sweep, cell, tmp_path, digests)
         assert (key, now["pretrain_key"]) == (tags["config_hash"], tags["pretrain_key"]), tags["algorithm"]
     assert {"apdt", "dt", "apdt-pointer", "dt-pointer"} <= checked
