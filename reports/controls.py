@@ -83,7 +83,8 @@ def controls(results: Results, density: float) -> list[Control]:
 
 
 UNUSED_STACK_FAILS = "positive control fails only in a stack no DT or APDT row here uses"
-"""How a note names the failing controls of stacks the claims do not read (reports.readme parses it)."""
+"""How a note names the failing controls of stacks the claims do not read (controls.md's last column
+says the same for reports.readme)."""
 
 
 def sequence_stacks(results: Results) -> set[str]:

@@ -220,8 +220,9 @@ def _grid(sweep: Sweep, stage: str) -> list[dict[str, Any]]:
     pretraining = [{"algorithm": a, "seed": s} for a in trained for s in sweep.seeds]
     index = STAGES.index(stage)
     # the data first (none when no row learns from them): the longest trial first
-    data = [{"data": sweep.data.expert}] if index == 0 and pipeline.uses_data(sweep) else []
-    expert = {"algorithm": sweep.data.expert, "seed": sweep.data.seed} if pipeline.uses_data(sweep) else None
+    collects = pipeline.uses_data(sweep)
+    data = [{"data": sweep.data.expert}] if index == 0 and collects else []
+    expert = {"algorithm": sweep.data.expert, "seed": sweep.data.seed} if collects else None
     made = data + [c for c in pretraining if model_stage(sweep, c["algorithm"]) == index and c != expert]
     runs = [{"algorithm": a, "density": d, "seed": s} for a, d, s in sweep.cells()
             if online_stage(sweep, a) == index]

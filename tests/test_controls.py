@@ -127,6 +127,9 @@ def test_the_stacks_read_are_those_of_the_dt_and_apdt_rows():
         return Run("id", row, 20.0, 0, "h", "g", {}, {}, config, {})
 
     assert sequence_stacks(Results("e", [run("td3-lag", "extension"), run("bc-expert")])) == set()
+    # rows that cannot learn read no stack: a claim there has no DT or APDT to vouch for
+    assert sequence_stacks(Results("e", [run("hover-oldest"), run("random"), run("td3-lag-frozen")])) == set()
+    assert sequence_stacks(Results("e", [run("dt-frozen"), run("random")])) == {"paper"}
     assert sequence_stacks(Results("e", [run("dt"), run("apdt-frozen")])) == {"paper"}
     assert sequence_stacks(Results("e", [run("dt"), run("dt-ext", "extension")])) == {"paper", "extension"}
 
