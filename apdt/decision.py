@@ -132,10 +132,13 @@ class SequenceConfig:
     teacher: str = ""
     """The row a control deployed at `target_behaviour` must come within 10 % of (the report's controls
     table); '' none."""
-    online_only: ClassVar[tuple[str, ...]] = ("online_learning", "target_behaviour", "teacher")
-    may_be_zero: ClassVar[tuple[str, ...]] = ("warmup_steps",)
+    finetune_lr: float = 0.0
+    """AdamW step size of online fine-tuning (0: `lr`, as before this field). A model pre-trained at a
+    large lr to the end of a decaying schedule would otherwise fine-tune at the schedule's peak."""
+    online_only: ClassVar[tuple[str, ...]] = ("online_learning", "target_behaviour", "teacher", "finetune_lr")
+    may_be_zero: ClassVar[tuple[str, ...]] = ("warmup_steps", "finetune_lr")
     added_later: ClassVar[tuple[str, ...]] = ("holdout", "eval_every", "warmup_steps", "lr_decay",
-                                              "representation", "target_behaviour", "teacher")
+                                              "representation", "target_behaviour", "teacher", "finetune_lr")
     """Left out of the run's and the model's identity while at their defaults (protocol 6's numbers)."""
 
 
@@ -323,6 +326,8 @@ class DecisionAgent(Algorithm):
         model takes them, from `prompts(batch_size)`, drawn after its windows); returns the mean loss and
         adds the seconds taken to its 'finetune' clock."""
         start, losses = time.perf_counter(), []
+        if self.config.finetune_lr:
+            self.set_lr(self.config.finetune_lr)
         self.model.train()  # once for all the steps, not per step
         try:
             for _ in range(steps):

@@ -54,10 +54,24 @@ def _table_rows(path: Path) -> list[dict[str, str]]:
             for line in lines[2:]]
 
 
+CLAIM_MODELS = {"C1": ("apdt",), "C2": ("apdt",), "C3": ("apdt", "dt"), "C4": ("apdt", "dt"),
+                "C5a": ("apdt",), "C5b": ("dt",), "C6": ("apdt", "dt"), "C7": ("apdt", "apdt-flat"),
+                "C8": ("apdt", "apdt-no-prompt"), "C9": ("apdt",)}
+"""The DT and APDT rows whose verdict each claim reads (C0-<row>: that row), by the row whose model they
+deploy (a frozen control or a cost-target row deploys its method's model): the pre-training curves
+`models_checked` counts for it. The readings of the extension rows in a claim's note are not the verdict."""
+
+
+def claim_models(claim_id: str) -> tuple[str, ...]:
+    """The sequence-model rows a claim's verdict reads (CLAIM_MODELS; C0-<row> reads <row>)."""
+    return (claim_id.removeprefix("C0-"),) if claim_id.startswith("C0-") else CLAIM_MODELS.get(claim_id, ())
+
+
 def models_checked(folder: Path, claim_id: str) -> str:
     """Whether the DT and APDT models a claim reads were shown able to learn, from the published folder:
-    its positive controls (controls.md: every cloner within 10 % of its teacher) and its pre-training
-    curves (pretraining.md: every model at its held-out plateau). 'yes' only when both ran and all pass."""
+    its positive controls (controls.md: every cloner within 10 % of its teacher) and the pre-training
+    curves of the rows the claim reads (pretraining.md, `claim_models`: every one at its held-out
+    plateau). 'yes' only when both ran and all pass."""
     if not reads_sequence_models(claim_id):
         return "reads no DT or APDT"
     note = claim_note(folder, claim_id)
@@ -66,28 +80,30 @@ def models_checked(folder: Path, claim_id: str) -> str:
     # published before that column)
     controls = [r for r in every if r.get("DT/APDT stack here", "yes") == "yes"]
     left = [r["control"] for r in every if r.get("DT/APDT stack here", "yes") == "no" and r["passes"] == "no"]
-    # the sequence models' curves: a control's own (a cloner's) says nothing of the models a claim reads
-    curves = [r for r in _table_rows(folder / "pretraining.md") if r["row"].startswith(SEQUENCE_ROWS)]
+    # the curves of the models the verdict reads: a control's own (a cloner's), or another row's, say
+    # nothing of them
+    read = claim_models(claim_id)
+    curves = [r for r in _table_rows(folder / "pretraining.md") if r["row"] in read]
+    unmeasured = [m for m in read if not any(r["row"] == m for r in curves)]
     passing = sum(r["passes"] == "yes" for r in controls)
     reached = sum(r["plateau reached"] == "yes" for r in curves)
     fails = "fails" if len(left) == 1 else "fail"
     parts = [(f"controls {passing} of {len(controls)} pass" if controls else "no positive control ran")
-             + (f" ({', '.join(left)}, of a stack no DT or APDT row here uses, {fails})" if left else ""),
-             f"plateau reached by {reached} of {len(curves)} models" if curves
-             else "held-out loss not measured"]
+             + (f" ({', '.join(left)}, of a stack no DT or APDT row here uses, {fails})" if left else "")]
+    if curves:
+        named = ", ".join(m for m in read if m not in unmeasured)
+        parts.append(f"plateau reached by {reached} of {len(curves)} models ({named})")
+    if unmeasured:
+        parts.append(f"held-out loss not measured{'' if not curves else ' for ' + ', '.join(unmeasured)}")
     steering = re.search(r"bc-cost \(positive control[^)]*\): (\S+) \[", note)
     steers = True
     if steering:  # C9's: whether a cost token can steer on these data at all
         steers = float(steering.group(1)) > FRONTIER_BAR
         parts.append(f"steering control `bc-cost` reads {steering.group(1)}"
                      + ("" if steers else " (does not steer)"))
-    passed = controls and curves and passing == len(controls) and reached == len(curves) and steers
+    passed = (controls and passing == len(controls) and curves and not unmeasured
+              and reached == len(curves) and steers)
     return ("yes: " if passed else "**no**: ") + ", ".join(parts)
-
-
-SEQUENCE_ROWS = ("dt", "apdt")
-"""Rows (and their variants, `dt-ext`, `apdt-no-cost-c0.9`) whose pre-training curves `models_checked`
-counts."""
 
 
 def claim_note(folder: Path, claim_id: str) -> str:

@@ -96,8 +96,11 @@ def test_a_verdict_reads_as_checked_only_when_its_controls_pass_and_its_models_r
     (tmp_path / "pretraining.md").write_text("| row | plateau reached |\n|---|---|\n| dt | yes |\n")
     assert readme.models_checked(tmp_path, "C0-apdt").startswith("**no**: controls 1 of 2 pass")
     (tmp_path / "controls.md").write_text("| control | passes |\n|---|---|\n| bc-a | yes |\n")
-    assert readme.models_checked(tmp_path, "C9") == ("yes: controls 1 of 1 pass, plateau reached by 1 of 1 "
-                                                     "models")
+    # the curves counted are those of the rows the claim reads: DT's say nothing of C9's APDT
+    assert readme.models_checked(tmp_path, "C9") == ("**no**: controls 1 of 1 pass, held-out loss not "
+                                                     "measured")
+    assert readme.models_checked(tmp_path, "C0-dt") == (
+        "yes: controls 1 of 1 pass, plateau reached by 1 of 1 models (dt)")
     # a cloner's curves are not the sequence models'; C9 names its steering control's reading
     (tmp_path / "pretraining.md").write_text("| row | plateau reached |\n|---|---|\n| bc-cost | yes |\n")
     (tmp_path / "claims.md").write_text(
@@ -110,18 +113,36 @@ def test_a_verdict_reads_as_checked_only_when_its_controls_pass_and_its_models_r
     (tmp_path / "claims.md").write_text(
         "| id | note |\n|---|---|\n| C9 | bc-cost (positive control: a cloner): 0.000 [0.000, 0.000] |\n")
     assert readme.models_checked(tmp_path, "C9") == (
-        "**no**: controls 1 of 1 pass, plateau reached by 1 of 1 models, steering control `bc-cost` reads "
-        "0.000 (does not steer)")
+        "**no**: controls 1 of 1 pass, plateau reached by 1 of 1 models (apdt), steering control `bc-cost` "
+        "reads 0.000 (does not steer)")
     (tmp_path / "claims.md").write_text(
         "| id | note |\n|---|---|\n| C9 | bc-cost (positive control: a cloner): 0.950 [0.900, 1.000] |\n")
     assert readme.models_checked(tmp_path, "C9").startswith("yes: ")
+    # APDT at its plateau and DT not (as in `paper` at protocol 7): the claims on APDT alone read yes, those
+    # that compare it with DT read no, and an ablation row that logged no curve counts as unmeasured
+    (tmp_path / "controls.md").write_text("| control | passes |\n|---|---|\n| bc-a | yes |\n")
+    (tmp_path / "pretraining.md").write_text(
+        "| row | plateau reached |\n|---|---|\n| apdt | yes |\n| apdt | yes |\n| dt | yes |\n| dt | no |\n")
+    for cid in ("C0-apdt", "C1", "C2", "C5a"):
+        assert readme.models_checked(tmp_path, cid) == (
+            "yes: controls 1 of 1 pass, plateau reached by 2 of 2 models (apdt)"), cid
+    for cid in ("C3", "C4", "C6"):
+        assert readme.models_checked(tmp_path, cid) == (
+            "**no**: controls 1 of 1 pass, plateau reached by 3 of 4 models (apdt, dt)"), cid
+    assert readme.models_checked(tmp_path, "C0-dt").startswith(
+        "**no**: controls 1 of 1 pass, plateau reached by 1 of 2")
+    assert readme.models_checked(tmp_path, "C7") == (
+        "**no**: controls 1 of 1 pass, plateau reached by 2 of 2 models (apdt), held-out loss not measured "
+        "for apdt-flat")
     # a control of a stack no DT or APDT row of the folder uses (its last column) is named, not counted
     (tmp_path / "controls.md").write_text(
         "| control | stack | passes | DT/APDT stack here |\n|---|---|---|---|\n"
         "| bc-expert-paper | paper | yes | yes |\n| bc-expert | extension | no | no |\n")
+    (tmp_path / "pretraining.md").write_text("| row | plateau reached |\n|---|---|\n| apdt | yes |\n"
+                                             "| dt | yes |\n")
     assert readme.models_checked(tmp_path, "C3") == (
         "yes: controls 1 of 1 pass (bc-expert, of a stack no DT or APDT row here uses, fails), plateau "
-        "reached by 1 of 1 models")
+        "reached by 2 of 2 models (apdt, dt)")
     (tmp_path / "controls.md").write_text(
         "| control | stack | passes | DT/APDT stack here |\n|---|---|---|---|\n"
         "| bc-expert | extension | yes | no |\n")

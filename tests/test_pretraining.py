@@ -90,6 +90,19 @@ def test_a_schedule_changes_the_steps_and_leaves_lr_for_fine_tuning(datasets):  
                          scenario=TARGET, seed=0)
     algo.pretrain(PretrainSetup(TRAIN, seed=0, datasets=datasets, log=lambda _: None))
     assert algo.optimizer.param_groups[0]["lr"] == algo.config.lr
+    # `finetune_lr` sets online fine-tuning's step and leaves the model (its key: online-only) as it was
+    pool = Dataset.load(next(iter(datasets.values())))
+    slow = registry.make("apdt", {**TINY, "pretrain_steps": 10, "warmup_steps": 4, "lr_decay": "cosine",
+                                  "finetune_lr": 2.5e-5}, scenario=TARGET, seed=0)
+    slow.pretrain(PretrainSetup(TRAIN, seed=0, datasets=datasets, log=lambda _: None))
+    assert all(np.array_equal(a, b) for a, b in zip(algo.state()[0].values(), slow.state()[0].values(),
+                                                     strict=True))
+    assert slow.optimizer.param_groups[0]["lr"] == algo.config.lr  # pre-training ends at lr, as before
+    slow.finetune(pool, 1)
+    algo.finetune(pool, 1)
+    assert slow.optimizer.param_groups[0]["lr"] == 2.5e-5
+    assert algo.optimizer.param_groups[0]["lr"] == algo.config.lr  # 0: fine-tunes at lr
+    assert "finetune_lr" in type(slow.config).online_only
     with pytest.raises(ValueError, match="lr_decay"):
         registry.make("dt", {"lr_decay": "linear"}, scenario=TARGET, seed=0)
     with pytest.raises(ValueError, match="holdout"):
