@@ -3,11 +3,11 @@ stage and for the job, one line per finished trial.
 
 A trial's duration is estimated from the finished trials of its own kind (the expert data, one method's
 pre-training, one method's online runs), else of its family (any pre-training, any online run), else of
-its own stage; with none of these finished it has no estimate yet (`?`: a pre-training says nothing about
-an online run). What is already there when the job is planned (a FINISHED run, a cached
-model) counts as done from the start. A stage's remaining time is its remaining work over the cores
-(never less than its longest remaining trial), and stages run one after another, so the job's is the sum
-of its stages'.
+its own stage's trials on the same side of the online line; with none of these finished it has no
+estimate yet (`?`: a pre-training says nothing about an online run, even where a stage holds both).
+What is already there when the job is planned (a FINISHED run, a cached model) counts as done from the
+start. A stage's remaining time is its remaining work over the cores (never less than its longest
+remaining trial), and stages run one after another, so the job's is the sum of its stages'.
 """
 
 from __future__ import annotations
@@ -41,7 +41,8 @@ class Stage:
     started: dict[int, float] = field(default_factory=dict)
     finished: set[int] = field(default_factory=set)
     start: float | None = None
-    durations: list[float] = field(default_factory=list)
+    durations: list[tuple[str, float]] = field(default_factory=list)
+    """(kind, seconds) of each finished trial but skips."""
 
 
 class JobProgress:
@@ -72,17 +73,20 @@ class JobProgress:
         s.finished.add(index)
         took = now - s.started.get(index, now)  # never a skip's: those are done from the start
         self.durations[s.kinds[index]].append(took)
-        s.durations.append(took)
+        s.durations.append((s.kinds[index], took))
 
     def estimate(self, kind: str, stage: str | None = None) -> float | None:
         """Mean duration of finished trials of this kind, else of the same family ("online dt" ->
-        "online"), else of `stage`'s finished trials but skips; None when none of these has finished."""
+        "online"), else of `stage`'s finished trials but skips that are online runs if this is one and
+        not if it is not; None when none of these has finished."""
         if self.durations.get(kind):
             return _mean(self.durations[kind])
         family = [d for k, ds in self.durations.items() if k.split()[0] == kind.split()[0] for d in ds]
         if family:
             return _mean(family)
-        rest = self.stages[stage].durations if stage in self.stages else []
+        online = _is_online(kind)
+        rest = [took for k, took in (self.stages[stage].durations if stage in self.stages else [])
+                if _is_online(k) == online]
         return _mean(rest) if rest else None
 
     def left_s(self, stage: str) -> float | None:
@@ -114,6 +118,10 @@ class JobProgress:
     def summary(self) -> str:
         total = sum(len(x.kinds) for x in self.stages.values())
         return f"{count(total, 'trial')} in {count(len(self.stages), 'stage')}"
+
+
+def _is_online(kind: str) -> bool:
+    return kind.split()[0] == "online"
 
 
 def _mean(values: list[float]) -> float:

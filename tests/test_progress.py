@@ -76,3 +76,20 @@ def test_a_resumed_job_counts_what_is_there_and_guesses_a_stage_only_from_its_ow
     clock.now = 720.0
     job.trial_finished("x:online", 0)  # 20 s: the other three 20 s each, one of them running for 20 s
     assert job.line("x:online") == "[online 1/4, 0m20s, ETA 0m20s | job 7/10, 12m00s, ETA 0m20s]"
+
+
+def test_an_online_run_is_never_guessed_from_a_pretraining_of_its_own_stage():
+    """The stage that makes the sequence models also runs their online cells after them: a 10-minute
+    pre-training says nothing about a 20-second online run, so until one finishes the ETA is `?`."""
+    clock = Clock()
+    job = JobProgress(cpus=2, clock=clock)
+    job.plan("x:pretrain", ["pretrain apdt", "online apdt", "online hover-oldest"], label="pretrain")
+    job.trial_started("x:pretrain", 0)
+    clock.now = 600.0
+    job.trial_finished("x:pretrain", 0)
+    assert job.line("x:pretrain") == "[pretrain 1/3, 10m00s, ETA ? | job 1/3, 10m00s, ETA ?]"
+    job.trial_started("x:pretrain", 1)
+    job.trial_started("x:pretrain", 2)
+    clock.now = 620.0
+    job.trial_finished("x:pretrain", 2)  # 20 s; apdt's online run from the family: 20 s, all passed -> 0
+    assert job.line("x:pretrain") == "[pretrain 2/3, 10m20s, ETA 0m00s | job 2/3, 10m20s, ETA 0m00s]"
