@@ -120,7 +120,7 @@ class SequenceConfig:
     """Pre-training steps of linear learning-rate warm-up, from lr / warmup_steps to lr (0: none)."""
     lr_decay: str = "none"
     """'none' (a constant lr) or 'cosine': after the warm-up the lr falls along a half cosine to
-    LR_FLOOR x lr at pretrain_steps. Online fine-tuning steps at lr."""
+    LR_FLOOR x lr at pretrain_steps. Online fine-tuning steps at `finetune_lr` (or lr where it is 0)."""
     representation: str = "paper"
     """'paper' (the state and action as the paper writes them: `state_encoder`, `user_head`) or
     'extension' (this suite's, apdt/extension.py: a set encoder over relative, scale-free and ordinal user
@@ -136,7 +136,7 @@ class SequenceConfig:
     """AdamW step size of online fine-tuning (0: `lr`, as before this field). A model pre-trained at a
     large lr to the end of a decaying schedule would otherwise fine-tune at the schedule's peak."""
     online_only: ClassVar[tuple[str, ...]] = ("online_learning", "target_behaviour", "teacher", "finetune_lr")
-    may_be_zero: ClassVar[tuple[str, ...]] = ("warmup_steps", "finetune_lr")
+    may_be_zero: ClassVar[tuple[str, ...]] = ("warmup_steps",)
     added_later: ClassVar[tuple[str, ...]] = ("holdout", "eval_every", "warmup_steps", "lr_decay",
                                               "representation", "target_behaviour", "teacher", "finetune_lr")
     """Left out of the run's and the model's identity while at their defaults (protocol 6's numbers)."""
@@ -245,7 +245,7 @@ class DecisionAgent(Algorithm):
             if checkpoint is not None and step % c.checkpoint_every == 0:
                 self.save(checkpoint)
         if scheduled:
-            self.set_lr(c.lr)  # online fine-tuning steps at lr
+            self.set_lr(c.lr)  # where the optimizer stood before the schedule (`finetune` sets its own)
         if checkpoint is not None:
             self.save(checkpoint)
         summary = {"pretrain_steps": float(self.progress["step"]),

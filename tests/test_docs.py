@@ -87,6 +87,14 @@ def test_each_doc_says_what_it_is_for_and_who_reads_it():
         assert "For " in opening or "for " in opening, f"{page.relative_to(ROOT)}: no opening on its reader"
 
 
+def test_every_claim_that_reads_a_sequence_model_names_the_rows_its_verdict_reads():
+    from reports.controls import READS_SEQUENCE_MODELS
+
+    assert set(readme.CLAIM_MODELS) == set(READS_SEQUENCE_MODELS)
+    assert readme.claim_models("C0-apdt-pointer") == ("apdt-pointer",)
+    assert readme.claim_models("C5b") == ("dt",) and readme.claim_models("C8") == ("apdt", "apdt-no-prompt")
+
+
 def test_a_verdict_reads_as_checked_only_when_its_controls_pass_and_its_models_reached_their_plateau(
         tmp_path):
     assert readme.models_checked(tmp_path, "C0-td3-lag") == "reads no DT or APDT"

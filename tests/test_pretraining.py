@@ -90,23 +90,41 @@ def test_a_schedule_changes_the_steps_and_leaves_lr_for_fine_tuning(datasets):  
                          scenario=TARGET, seed=0)
     algo.pretrain(PretrainSetup(TRAIN, seed=0, datasets=datasets, log=lambda _: None))
     assert algo.optimizer.param_groups[0]["lr"] == algo.config.lr
-    # `finetune_lr` sets online fine-tuning's step and leaves the model (its key: online-only) as it was
-    pool = Dataset.load(next(iter(datasets.values())))
-    slow = registry.make("apdt", {**TINY, "pretrain_steps": 10, "warmup_steps": 4, "lr_decay": "cosine",
-                                  "finetune_lr": 2.5e-5}, scenario=TARGET, seed=0)
-    slow.pretrain(PretrainSetup(TRAIN, seed=0, datasets=datasets, log=lambda _: None))
-    assert all(np.array_equal(a, b) for a, b in zip(algo.state()[0].values(), slow.state()[0].values(),
-                                                     strict=True))
-    assert slow.optimizer.param_groups[0]["lr"] == algo.config.lr  # pre-training ends at lr, as before
-    slow.finetune(pool, 1)
-    algo.finetune(pool, 1)
-    assert slow.optimizer.param_groups[0]["lr"] == 2.5e-5
-    assert algo.optimizer.param_groups[0]["lr"] == algo.config.lr  # 0: fine-tunes at lr
-    assert "finetune_lr" in type(slow.config).online_only
     with pytest.raises(ValueError, match="lr_decay"):
         registry.make("dt", {"lr_decay": "linear"}, scenario=TARGET, seed=0)
     with pytest.raises(ValueError, match="holdout"):
         registry.make("dt", {"holdout": 1.0}, scenario=TARGET, seed=0)
+
+
+def test_finetune_lr_is_the_step_of_every_online_fine_tuning_step(datasets):  # noqa: F811
+    """DT, the row that fine-tunes online: each of its steps there runs at `finetune_lr` (read inside the
+    optimizer's step), 0 keeps lr; the pre-trained weights and the model's key do not depend on it."""
+    from apdt.pretrained import ModelSpec
+
+    config = {**TINY, "pretrain_steps": 10, "warmup_steps": 4, "lr_decay": "cosine"}
+    pool = Dataset.load(next(iter(datasets.values())))
+
+    def stepped_at(overrides):
+        algo = registry.make("dt", {**config, **overrides}, scenario=TARGET, seed=0)
+        algo.pretrain(PretrainSetup(TRAIN, seed=0, datasets=datasets, log=lambda _: None))
+        weights, seen, step = dict(algo.state()[0]), [], algo.optimizer.step
+
+        def recording(*args, **kwargs):
+            seen.append(algo.optimizer.param_groups[0]["lr"])
+            return step(*args, **kwargs)
+
+        algo.optimizer.step = recording
+        algo.finetune(pool, 3)
+        return algo, weights, seen
+
+    plain, plain_weights, at_lr = stepped_at({})
+    _, slow_weights, at_slow = stepped_at({"finetune_lr": 2.5e-5})
+    assert at_lr == [plain.config.lr] * 3 and plain.config.lr == 1e-4
+    assert at_slow == [2.5e-5] * 3
+    assert plain_weights.keys() == slow_weights.keys()
+    assert all(np.array_equal(plain_weights[k], slow_weights[k]) for k in plain_weights)
+    keys = [ModelSpec("dt", c, 0, TRAIN).key for c in (config, {**config, "finetune_lr": 2.5e-5})]
+    assert keys[0] == keys[1]  # online-only: one pre-trained model serves both
 
 
 def test_the_plateau_is_the_first_measurement_within_two_percent_of_the_lowest():
