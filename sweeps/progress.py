@@ -81,12 +81,12 @@ class JobProgress:
         not if it is not; None when none of these has finished."""
         if self.durations.get(kind):
             return _mean(self.durations[kind])
-        family = [d for k, ds in self.durations.items() if k.split()[0] == kind.split()[0] for d in ds]
+        family = [d for k, ds in self.durations.items() if _family(k) == _family(kind) for d in ds]
         if family:
             return _mean(family)
-        online = _is_online(kind)
+        online = _family(kind) == "online"
         rest = [took for k, took in (self.stages[stage].durations if stage in self.stages else [])
-                if _is_online(k) == online]
+                if (_family(k) == "online") == online]
         return _mean(rest) if rest else None
 
     def left_s(self, stage: str) -> float | None:
@@ -120,8 +120,9 @@ class JobProgress:
         return f"{count(total, 'trial')} in {count(len(self.stages), 'stage')}"
 
 
-def _is_online(kind: str) -> bool:
-    return kind.split()[0] == "online"
+def _family(kind: str) -> str:
+    """'online dt' -> 'online', 'pretrain apdt' -> 'pretrain', 'data' -> 'data'."""
+    return kind.split()[0]
 
 
 def _mean(values: list[float]) -> float:
