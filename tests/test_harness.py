@@ -178,9 +178,13 @@ def test_ablation_apdt_is_the_part_of_ablation_that_decides_c7_and_c8_with_the_s
     for row in ("apdt", "apdt-flat", "apdt-no-prompt"):
         keys = {pipeline.model_spec(s, row, 0, Path("r"), digests).key for s in (part, whole)}
         assert len(keys) == 1, row  # one model file, whichever sweep trains it first
-    # `paper` pre-trains APDT to its measured plateau (protocol 7), so it trains a model of its own
-    assert pipeline.model_spec(load("paper"), "apdt", 0, Path("r"), digests).key != pipeline.model_spec(
-        whole, "apdt", 0, Path("r"), digests).key
+    # the ablations train at `paper`'s measured budgets: in `paper`'s folder its `apdt`, `dt` and cloners
+    # are theirs, so C7 and C8 read the very models (and positive controls) C2 and C3 read
+    for row in ("apdt", "dt", "bc-expert", "bc-expert-paper", "td3-lag-frozen"):
+        keys = {pipeline.model_spec(s, row, 0, Path("r"), digests).key for s in (load("paper"), part, whole)
+                if row in s.algorithms}
+        assert len(keys) == 1, row
+    assert {"td3-lag-frozen", "bc-expert", "bc-expert-paper"} <= set(part.algorithms)
     assert registry.parent("apdt-pointer-frozen") == "apdt-pointer" and registry.parent("apdt") == "apdt"
 
 
