@@ -15,6 +15,9 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
+# a report holds all its pages until every one is built (an error writes no half a PDF), then saves and
+# closes each: so more than matplotlib's 20 open figures is by design, not a leak to warn a user about
+matplotlib.rcParams["figure.max_open_warning"] = 0
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.backends.backend_pdf import PdfPages  # noqa: E402

@@ -188,6 +188,23 @@ def test_ablation_apdt_is_the_part_of_ablation_that_decides_c7_and_c8_with_the_s
     assert registry.parent("apdt-pointer-frozen") == "apdt-pointer" and registry.parent("apdt") == "apdt"
 
 
+@pytest.mark.parametrize("name", ["paper", "paper-contested", "paper-scratch", "ablation", "ablation-apdt",
+                                  "ablation-contested", "frontier", "quick", "quick-contested"])
+def test_every_sweep_that_reads_a_sequence_model_measures_its_held_out_loss_beside_a_paper_stack_control(name):
+    """A verdict on DT or APDT needs the evidence that the model learned: each DT/APDT model a published
+    or main-job sweep trains holds episodes out (its pre-training curves) and a cloner in the paper's
+    stack runs beside it (its positive control, read against its teacher, which the sweep also runs)."""
+    sweep = load(name)
+    trained = [a for a in sweep.algorithms if registry.base_algorithm(a) in ("dt", "apdt")
+               and sweep.pretrains_as(a) == a]
+    assert trained, name
+    assert all(sweep.algorithm_config(a).get("holdout", 0.0) > 0.0 for a in trained), name
+    controls = [a for a in sweep.algorithms if registry.base_algorithm(a) == "bc"
+                and sweep.algorithm_config(a).get("stack") == "paper"]
+    assert controls, name
+    assert all(sweep.algorithm_config(a)["teacher"] in sweep.algorithms for a in controls), name
+
+
 def test_a_variant_takes_its_algorithms_config_then_its_overrides_then_its_own_table():
     raw = {"experiment": "x", "profile": "smoke", "preset": "binding", "algorithms": ["apdt", "a-v"],
            "densities": [15.0, 20.0], "seeds": [0], "online_episodes": 2,
