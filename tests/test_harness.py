@@ -190,7 +190,7 @@ def test_ablation_apdt_is_the_part_of_ablation_that_decides_c7_and_c8_with_the_s
 
 @pytest.mark.parametrize("name", ["paper", "paper-contested", "paper-scratch", "ablation", "ablation-apdt",
                                   "ablation-contested", "frontier", "quick", "quick-contested"])
-def test_every_sweep_that_reads_a_sequence_model_measures_its_held_out_loss_beside_a_paper_stack_control(name):
+def test_every_sweep_reading_a_sequence_model_measures_its_held_out_loss_beside_a_paper_stack_control(name):
     """A verdict on DT or APDT needs the evidence that the model learned: each DT/APDT model a published
     or main-job sweep trains holds episodes out (its pre-training curves) and a cloner in the paper's
     stack runs beside it (its positive control, read against its teacher, which the sweep also runs)."""
