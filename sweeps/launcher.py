@@ -187,6 +187,12 @@ def plan(job: JobProgress, sweep: Sweep, root: Path, finished: set[pipeline.Cell
         spec = pipeline.model_spec(sweep, algorithm, cell["seed"], root, digests)
         path = pretrained.model_path(root, spec)
         cached = path.exists() and path.with_suffix(".summary.json").exists()
+        if cached:  # what it took when it was made: the ETA of the same work still to do
+            with contextlib.suppress(OSError, ValueError, KeyError, TypeError):
+                job.record(f"pretrain {algorithm}",
+                           json.loads(path.with_suffix(".summary.json").read_text())["pretrain_wall_s"])
+        elif registry.parent(algorithm) != algorithm:
+            job.relate(f"pretrain {algorithm}", f"pretrain {registry.parent(algorithm)}")
         return progress.SKIP if cached else f"pretrain {algorithm}"
 
     for stage in STAGES:

@@ -2,9 +2,12 @@
 stage and for the job, one line per finished trial.
 
 A trial's duration is estimated from the finished trials of its own kind (the expert data, one method's
-pre-training, one method's online runs), else of its family (any pre-training, any online run), else of
-its own stage's trials on the same side of the online line; with none of these finished it has no
-estimate yet (`?`: a pre-training says nothing about an online run, even where a stage holds both).
+pre-training, one method's online runs), else from the recorded clock of the same work made before (a
+cached model's own `pretrain_wall_s`: a resumed or reusing sweep), else from those of the row it modifies
+(`related`: `apdt-flat`'s pre-training from `apdt`'s), else of its family (any pre-training, any online
+run), else of its own stage's trials on the same side of the online line, else from the family's recorded
+clocks; with none of these it has no estimate yet (`?`: a pre-training says nothing about an online run,
+even where a stage holds both).
 What is already there when the job is planned (a FINISHED run, a cached model) counts as done from the
 start. A stage's remaining time is its remaining work over the cores (never less than its longest
 remaining trial), and stages run one after another, so the job's is the sum of its stages'.
@@ -51,7 +54,20 @@ class JobProgress:
     def __init__(self, cpus: int = 1, clock: Callable[[], float] = time.monotonic) -> None:
         self.stages: dict[str, Stage] = {}
         self.durations: dict[str, list[float]] = defaultdict(list)
+        self.recorded: dict[str, list[float]] = defaultdict(list)
+        """Seconds the same kind of work took before this job (a cached model's own clock): estimates only,
+        never a finished trial of this job."""
+        self.related: dict[str, str] = {}
+        """Kind -> the kind of the row it modifies, whose durations stand in for its own."""
         self.cpus, self.clock, self.start = max(1, cpus), clock, clock()
+
+    def record(self, kind: str, seconds: float) -> None:
+        """The clock of work of this kind made before the job (what a skip took when it was made)."""
+        self.recorded[kind].append(float(seconds))
+
+    def relate(self, kind: str, to: str) -> None:
+        """Estimate `kind` from `to` while neither it nor its own records have a duration."""
+        self.related[kind] = to
 
     def plan(self, stage: str, kinds: list[str], label: str | None = None) -> None:
         """Add a stage's trials (in its grid's order) to the job, under the key `stage`; `label` names
@@ -76,18 +92,24 @@ class JobProgress:
         s.durations.append((s.kinds[index], took))
 
     def estimate(self, kind: str, stage: str | None = None) -> float | None:
-        """Mean duration of finished trials of this kind, else of the same family ("online dt" ->
-        "online"), else of `stage`'s finished trials but skips that are online runs if this is one and
-        not if it is not; None when none of these has finished."""
-        if self.durations.get(kind):
-            return _mean(self.durations[kind])
+        """Mean duration of finished trials of this kind, else its recorded clocks, else the same two of
+        its related kind, else of finished trials of the same family ("online dt" -> "online"), else of
+        `stage`'s finished trials but skips that are online runs if this is one and not if it is not,
+        else the family's recorded clocks; None when there is none of these."""
+        for k in (kind, self.related.get(kind)):
+            for known in (self.durations, self.recorded):
+                if k is not None and known.get(k):
+                    return _mean(known[k])
         family = [d for k, ds in self.durations.items() if _family(k) == _family(kind) for d in ds]
         if family:
             return _mean(family)
         online = _family(kind) == "online"
         rest = [took for k, took in (self.stages[stage].durations if stage in self.stages else [])
                 if (_family(k) == "online") == online]
-        return _mean(rest) if rest else None
+        if rest:
+            return _mean(rest)
+        before = [d for k, ds in self.recorded.items() if _family(k) == _family(kind) for d in ds]
+        return _mean(before) if before else None
 
     def left_s(self, stage: str) -> float | None:
         """The stage's remaining seconds; None if some remaining trial has no estimate yet."""

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from apdt import registry
+from apdt import pretrained, registry
 from apdt.checkpoint import IntegrityError, config_hash, load_arrays
 from apdt.datasets import Dataset
 from apdt.results import ResultsDB, check_cluster, flatten_params, tracking_uri
@@ -294,6 +294,26 @@ def test_paired_ci_keeps_the_seeds_together():
     only_common = paired_ci(lambda s: s[("a", 1.0)], {("a", 1.0): {0: 1.0, 1: 3.0},
                                                              ("b", 1.0): {1: 5.0}})
     assert only_common[0] == 3.0 and only_common[3] == 1  # seeds that not every stratum has are left out
+
+
+def test_the_plan_gives_a_cached_models_own_clock_and_a_variants_parent_to_the_eta(tmp_path):
+    """What a sweep finds made (a model of another sweep in the same folder) is a skip whose own clock
+    estimates the same work still to do; a variant's pre-training is estimated from its parent's."""
+    from sweeps.launcher import plan
+    from sweeps.progress import JobProgress
+
+    sweep = load(tiny_sweep(tmp_path, algorithms=("td3-lag", "td3-lag-x"), extra=(
+        "[variants.td3-lag-x]\nalgorithm = 'td3-lag'\nconfig = { exploration_noise = 0.2 }\n")))
+    root = tmp_path / "results"
+    made = pretrained.model_path(root, pipeline.model_spec(sweep, "td3-lag", 0, root))
+    made.parent.mkdir(parents=True)
+    made.write_bytes(b"")
+    made.with_suffix(".summary.json").write_text(json.dumps({"pretrain_wall_s": 123.0}))
+    job = JobProgress(cpus=2)
+    plan(job, sweep, root)
+    assert dict(job.recorded) == {"pretrain td3-lag": [123.0]}
+    assert job.related == {"pretrain td3-lag-x": "pretrain td3-lag"}
+    assert job.estimate("pretrain td3-lag-x") == 123.0
 
 
 # ---------------------------------------------------------------------------------------------- online runs

@@ -93,3 +93,25 @@ def test_an_online_run_is_never_guessed_from_a_pretraining_of_its_own_stage():
     clock.now = 620.0
     job.trial_finished("x:pretrain", 2)  # 20 s; apdt's online run from the family: 20 s, all passed -> 0
     assert job.line("x:pretrain") == "[pretrain 2/3, 10m20s, ETA 0m00s | job 2/3, 10m20s, ETA 0m00s]"
+
+
+def test_a_cached_models_own_clock_and_the_row_it_modifies_give_an_eta_before_any_trial_finishes():
+    """A sweep that reuses another's models (`ablation-apdt` in `paper`'s folder) starts its pre-training
+    with only new kinds of trial: the cached `apdt`'s own clock stands in for `apdt-flat`, the row that
+    modifies it, and for the family until a trial of this job finishes."""
+    clock = Clock()
+    job = JobProgress(cpus=2, clock=clock)
+    job.plan("x:pretrain", [SKIP, "pretrain apdt-flat", "pretrain apdt-flat", "pretrain apdt-no-prompt"],
+             label="pretrain")
+    job.record("pretrain apdt", 600.0)  # the skip: a model made before, in 600 s
+    job.relate("pretrain apdt-flat", "pretrain apdt")
+    job.trial_started("x:pretrain", 1)
+    job.trial_started("x:pretrain", 2)
+    clock.now = 100.0
+    # flat 600 - 100 twice, no-prompt (unrelated) from the family's records: 600 -> 1 600 / 2 = 800 s
+    assert job.line("x:pretrain") == "[pretrain 1/4, 1m40s, ETA 13m20s | job 1/4, 1m40s, ETA 13m20s]"
+    clock.now = 400.0
+    job.trial_finished("x:pretrain", 1)  # 400 s: this job's own trial now outweighs the records
+    # flat: its own kind, 400 s, all passed -> 0; no-prompt from the family's finished trials: 400 s
+    assert job.line("x:pretrain") == "[pretrain 2/4, 6m40s, ETA 6m40s | job 2/4, 6m40s, ETA 6m40s]"
+    assert job.durations["pretrain apdt"] == []  # a record is never a finished trial of the job
