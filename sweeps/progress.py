@@ -10,7 +10,8 @@ clocks; with none of these it has no estimate yet (`?`: a pre-training says noth
 even where a stage holds both).
 What is already there when the job is planned (a FINISHED run, a cached model) counts as done from the
 start. A stage's remaining time is its remaining work over the cores (never less than its longest
-remaining trial), and stages run one after another, so the job's is the sum of its stages'.
+remaining trial), and stages run one after another, so the job's is the sum of its stages'; where only
+some remaining trials have an estimate, the ETA is what those take, as a lower bound (`>4m10s`).
 """
 
 from __future__ import annotations
@@ -111,35 +112,46 @@ class JobProgress:
         before = [d for k, ds in self.recorded.items() if _family(k) == _family(kind) for d in ds]
         return _mean(before) if before else None
 
-    def left_s(self, stage: str) -> float | None:
-        """The stage's remaining seconds; None if some remaining trial has no estimate yet."""
-        s, now, work, longest = self.stages[stage], self.clock(), 0.0, 0.0
+    def left_s(self, stage: str) -> tuple[float, bool]:
+        """The stage's remaining seconds from the trials that have an estimate, and whether every remaining
+        trial has one (else the seconds are a lower bound)."""
+        s, now, work, longest, whole = self.stages[stage], self.clock(), 0.0, 0.0, True
         for index, kind in enumerate(s.kinds):
             if index in s.finished:
                 continue
             guess = self.estimate(kind, stage)
             if guess is None:
-                return None
+                whole = False
+                continue
             left = max(guess - (now - s.started[index]), 0.0) if index in s.started else guess
             work, longest = work + left, max(longest, left)
-        return max(work / self.cpus, longest)
+        return max(work / self.cpus, longest), whole
 
     def line(self, stage: str) -> str:
-        """`[online 5/11, 0m23s, ETA 0m12s | job 18/26, 1m05s, ETA 0m40s]`"""
+        """`[online 5/11, 0m23s, ETA 0m12s | job 18/26, 1m05s, ETA 0m40s]`; `ETA >4m10s` where some
+        remaining trials have no estimate yet (at least that long), `?` where none has."""
         s, now = self.stages[stage], self.clock()
         lefts = [self.left_s(name) for name in self.stages
                  if len(self.stages[name].finished) < len(self.stages[name].kinds)]
-        job_left = None if any(v is None for v in lefts) else sum(lefts)
+        job_left = (sum(seconds for seconds, _ in lefts), all(whole for _, whole in lefts))
         done = sum(len(x.finished) for x in self.stages.values())
         total = sum(len(x.kinds) for x in self.stages.values())
         stage_elapsed = now - (s.start if s.start is not None else now)
         return (f"[{s.label} {len(s.finished)}/{len(s.kinds)}, {duration(stage_elapsed)}, ETA "
-                f"{duration(self.left_s(stage))} | job {done}/{total}, {duration(now - self.start)}, "
-                f"ETA {duration(job_left)}]")
+                f"{_eta(*self.left_s(stage))} | job {done}/{total}, {duration(now - self.start)}, "
+                f"ETA {_eta(*job_left)}]")
 
     def summary(self) -> str:
         total = sum(len(x.kinds) for x in self.stages.values())
         return f"{count(total, 'trial')} in {count(len(self.stages), 'stage')}"
+
+
+def _eta(seconds: float, whole: bool) -> str:
+    """`4m10s` when every remaining trial has an estimate, `>4m10s` when only some have, `?` when none
+    has (nothing left to go on but trials with no estimate)."""
+    if whole:
+        return duration(seconds)
+    return f">{duration(seconds)}" if seconds > 0 else "?"
 
 
 def _family(kind: str) -> str:

@@ -24,9 +24,9 @@ def test_the_eta_comes_from_trials_of_the_same_kind_over_the_cores():
     job.trial_started("x:prepare", 2)
     # prepare: the data trial is guessed from the family "data" (none), then from its stage: 10 s, of
     # which 10 s have passed -> 0; ipo from the family "pretrain": 10 s -> max(10 / 2, 10) = 10 s.
-    # online: no online trial has finished, so no guess (a pre-training's 10 s says nothing about it);
-    # the skip, there already, counts as done: job 2/7
-    assert job.line("x:prepare") == "[prepare 1/3, 0m10s, ETA 0m10s | job 2/7, 0m10s, ETA ?]"
+    # online: no online trial has finished, so no guess (a pre-training's 10 s says nothing about it),
+    # and the job's ETA is prepare's 10 s as a lower bound; the skip, there already, counts as done: job 2/7
+    assert job.line("x:prepare") == "[prepare 1/3, 0m10s, ETA 0m10s | job 2/7, 0m10s, ETA >0m10s]"
     clock.now = 40.0
     job.trial_finished("x:prepare", 0)  # the data took 40 s
     job.trial_finished("x:prepare", 2)  # ipo took 30 s
@@ -115,3 +115,17 @@ def test_a_cached_models_own_clock_and_the_row_it_modifies_give_an_eta_before_an
     # flat: its own kind, 400 s, all passed -> 0; no-prompt from the family's finished trials: 400 s
     assert job.line("x:pretrain") == "[pretrain 2/4, 6m40s, ETA 6m40s | job 2/4, 6m40s, ETA 6m40s]"
     assert job.durations["pretrain apdt"] == []  # a record is never a finished trial of the job
+
+
+def test_where_only_some_remaining_trials_have_an_estimate_the_eta_is_their_time_as_a_lower_bound():
+    """The stage that pre-trains also runs online cells, which nothing estimates before one finishes: the
+    ETA is then the pre-trainings' time, marked as at least that (`>`), not `?` for the whole stage."""
+    clock = Clock()
+    job = JobProgress(cpus=2, clock=clock)
+    job.plan("x:pretrain", ["pretrain apdt-flat", "pretrain apdt-flat", "online apdt-flat"], label="pretrain")
+    job.record("pretrain apdt", 600.0)
+    job.relate("pretrain apdt-flat", "pretrain apdt")
+    job.trial_started("x:pretrain", 0)
+    clock.now = 60.0
+    # 540 + 600 over 2 cores = 570 s, at least the 600 s of the one not started: 10 min, and more
+    assert job.line("x:pretrain") == "[pretrain 0/3, 1m00s, ETA >10m00s | job 0/3, 1m00s, ETA >10m00s]"
