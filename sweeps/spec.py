@@ -81,6 +81,10 @@ class Sweep:
     """TOML of tuned per-algorithm values, relative to `sweeps/` (written by `apdt tune`)."""
     tuned_at: str = ""
     """What the tuned file says its values were tuned at (its `# tuned at:` line); set by parsing."""
+    budgets: str | None = None
+    """TOML of per-algorithm budgets shared by several sweep files, relative to `sweeps/` (the measured
+    pre-training budgets of the paper-scale files: `budgets/paper.toml`): merged over the tuned values,
+    under the file's own `[config]`."""
     fig3_density: float = 20.0
     """The density of Fig. 3 (the paper's rho = 20)."""
     checkpoint_every: int = 10
@@ -346,7 +350,8 @@ def _parse(raw: dict[str, Any], source: str) -> Sweep:
         raise SweepError(f"{where}.eval_episodes={eval_episodes}: must be in [0, {MAX_EPISODES}]")
     data = _data(_typed(raw, "data", dict, where, {}), f"{where}.data", preset)
     tuned = _typed(raw, "tuned", str, where, None)
-    config, tuned_at = _merged_config(raw, tuned, where)
+    budgets = _typed(raw, "budgets", str, where, None)
+    config, tuned_at = _merged_config(raw, tuned, budgets, where)
     for key, low, high in (("checkpoint_every", 1, MAX_EPISODES), ("max_failures", 0, 100)):
         if key in raw and not (_int_at_least(raw[key], low) and raw[key] <= high):
             raise SweepError(f"{where}.{key}={raw[key]!r}: must be an integer in [{low}, {high}]")
@@ -398,7 +403,7 @@ def _parse(raw: dict[str, Any], source: str) -> Sweep:
     sweep = Sweep(
         experiment=experiment, profile=profile, preset=preset,
         algorithms=algorithms, densities=densities, seeds=seeds, online_episodes=episodes, data=data,
-        config=config, tuned=tuned, fig3_density=fig3,
+        config=config, tuned=tuned, budgets=budgets, fig3_density=fig3,
         checkpoint_every=_typed(raw, "checkpoint_every", int, where, 10),
         max_failures=_typed(raw, "max_failures", int, where, 2), plugins=plugins, variants=variants,
         eval_episodes=eval_episodes, pretrain_episodes=budget, tuned_at=tuned_at, source=source,
@@ -508,25 +513,30 @@ def _check_mixture(data: DataSpec, where: str) -> None:
                              f"expert ({data.expert!r}) can be in the mixture")
 
 
-def _merged_config(raw: dict[str, Any], tuned: str | None, where: str
+def _merged_config(raw: dict[str, Any], tuned: str | None, budgets: str | None, where: str
                    ) -> tuple[dict[str, dict[str, Any]], str]:
+    """The per-algorithm config: the tuned file's values, then the budgets file's, then the sweep's own
+    `[config]` (a later one wins), and the tuned file's `# tuned at:` line."""
     merged: dict[str, dict[str, Any]] = {}
     tuned_at = ""
-    if tuned is not None:
-        path = SWEEPS_DIR / tuned
+    for key, name in (("tuned", tuned), ("budgets", budgets)):
+        if name is None:
+            continue
+        path = SWEEPS_DIR / name
         if not path.is_file():
-            raise SweepError(f"{where}.tuned={tuned!r}: no such file {path}")
+            raise SweepError(f"{where}.{key}={name!r}: no such file {path}")
         text = path.read_text()
         try:
             table = tomllib.loads(text)
         except tomllib.TOMLDecodeError as error:
-            raise SweepError(f"{where}.tuned: {path} is not valid TOML ({error})") from None
-        lines = [line for line in text.splitlines() if line.startswith(TUNED_AT)]
-        tuned_at = lines[0][len(TUNED_AT):] if lines else "not stated"
-        for name, values in table.items():
+            raise SweepError(f"{where}.{key}: {path} is not valid TOML ({error})") from None
+        if key == "tuned":
+            lines = [line for line in text.splitlines() if line.startswith(TUNED_AT)]
+            tuned_at = lines[0][len(TUNED_AT):] if lines else "not stated"
+        for algorithm, values in table.items():
             if not isinstance(values, dict):
-                raise SweepError(f"{where}.tuned: {path}: {name!r} is not a table")
-            merged.setdefault(name, {}).update(values)
+                raise SweepError(f"{where}.{key}: {path}: {algorithm!r} is not a table")
+            merged.setdefault(algorithm, {}).update(values)
     for name, values in _typed(raw, "config", dict, where, {}).items():
         if not isinstance(values, dict):
             raise SweepError(f"{where}.config.{name}: expected a table of field = value")

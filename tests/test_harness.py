@@ -133,6 +133,7 @@ def test_sqlite_with_a_remote_cluster_is_refused_naming_where_the_uri_came_from(
     ({"variants": {"apdt-pointer": {"algorithm": "dt"}}}, "variants.apdt-pointer: variant 'apdt-pointer': "
                                                           "already defined"),
     ({"variants": {"v": {"algorithm": "apdt", "densities": [15.0]}}}, "variants.v.densities: must be among"),
+    ({"budgets": "budgets/none.toml"}, "budgets='budgets/none.toml': no such file"),
     ({"runs_after": "frontier"}, "runs_after='frontier': expected list"),
     ({"runs_after": ["a", "a"]}, "runs_after=\\['a', 'a'\\]: expected distinct sweep-file names"),
     ({"runs_after": ["../x"]}, "runs_after=\\['../x'\\]: expected distinct sweep-file names"),
@@ -203,6 +204,20 @@ def test_every_sweep_reading_a_sequence_model_measures_its_held_out_loss_beside_
                 and sweep.algorithm_config(a).get("stack") == "paper"]
     assert controls, name
     assert all(sweep.algorithm_config(a)["teacher"] in sweep.algorithms for a in controls), name
+
+
+def test_a_budgets_file_is_merged_over_the_tuned_values_and_under_the_files_own_config():
+    """`budgets/paper.toml` is the one place of the measured paper-scale budgets: the tuned file's dropout
+    stays, its lr gives way to the budgets', and a sweep's own `[config]` wins over both."""
+    raw = {"experiment": "x", "profile": "smoke", "preset": "binding", "algorithms": ["dt", "apdt"],
+           "densities": [20.0], "seeds": [0], "online_episodes": 2, "tuned": "tuned/binding.toml",
+           "budgets": "budgets/paper.toml", "config": {"apdt": {"lr": 1e-3}}}
+    sweep = parse(raw, "f.toml")
+    assert sweep.algorithm_config("dt") == {"lr": 4e-3, "target_quantile": 0.694625, "dropout": 0.0466264,
+                                            "pretrain_steps": 8000, "finetune_lr": 3e-4, "warmup_steps": 200,
+                                            "lr_decay": "cosine", "holdout": 0.1}
+    assert sweep.algorithm_config("apdt")["lr"] == 1e-3 and sweep.algorithm_config("apdt")["holdout"] == 0.1
+    assert sweep.budgets == "budgets/paper.toml" and sweep.config["bc"] == {"steps": 6000}
 
 
 def test_a_variant_takes_its_algorithms_config_then_its_overrides_then_its_own_table():
