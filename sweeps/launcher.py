@@ -182,17 +182,18 @@ def plan(job: JobProgress, sweep: Sweep, root: Path, finished: set[pipeline.Cell
         if "density" in cell:
             done = pipeline.Cell(algorithm, float(cell["density"]), int(cell["seed"])) in finished
             return progress.SKIP if done else f"online {algorithm}"
+        parent = registry.parent(algorithm)
+        if parent != algorithm and not sweep.algorithm_config(algorithm).get("from_scratch"):
+            job.relate(f"pretrain {algorithm}", f"pretrain {parent}")  # a from-scratch row trains nothing
         if pipeline.needs_datasets(algorithm) and digests is None:
             return f"pretrain {algorithm}"
         spec = pipeline.model_spec(sweep, algorithm, cell["seed"], root, digests)
         path = pretrained.model_path(root, spec)
         cached = path.exists() and path.with_suffix(".summary.json").exists()
-        if cached:  # what it took when it was made: the ETA of the same work still to do
+        if cached:  # what it took when it was made (its last leg, if resumed): the ETA of the same work
             with contextlib.suppress(OSError, ValueError, KeyError, TypeError):
                 job.record(f"pretrain {algorithm}",
                            json.loads(path.with_suffix(".summary.json").read_text())["pretrain_wall_s"])
-        elif registry.parent(algorithm) != algorithm:
-            job.relate(f"pretrain {algorithm}", f"pretrain {registry.parent(algorithm)}")
         return progress.SKIP if cached else f"pretrain {algorithm}"
 
     for stage in STAGES:

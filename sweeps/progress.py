@@ -94,13 +94,16 @@ class JobProgress:
 
     def estimate(self, kind: str, stage: str | None = None) -> float | None:
         """Mean duration of finished trials of this kind, else its recorded clocks, else the same two of
-        its related kind, else of finished trials of the same family ("online dt" -> "online"), else of
+        its related kind (and up that chain), else of finished trials of the same family ("online dt" -> "online"), else of
         `stage`'s finished trials but skips that are online runs if this is one and not if it is not,
         else the family's recorded clocks; None when there is none of these."""
-        for k in (kind, self.related.get(kind)):
+        k, seen = kind, set()
+        while k is not None and k not in seen:  # the kind, then up the rows it modifies
             for known in (self.durations, self.recorded):
-                if k is not None and known.get(k):
+                if known.get(k):
                     return _mean(known[k])
+            seen.add(k)
+            k = self.related.get(k)
         family = [d for k, ds in self.durations.items() if _family(k) == _family(kind) for d in ds]
         if family:
             return _mean(family)
@@ -147,11 +150,11 @@ class JobProgress:
 
 
 def _eta(seconds: float, whole: bool) -> str:
-    """`4m10s` when every remaining trial has an estimate, `>4m10s` when only some have, `?` when none
-    has (nothing left to go on but trials with no estimate)."""
+    """`4m10s` when every remaining trial has an estimate, `>4m10s` when only some have, `?` when the
+    ones with an estimate are all due (or there are none) and the rest have no estimate."""
     if whole:
         return duration(seconds)
-    return f">{duration(seconds)}" if seconds > 0 else "?"
+    return f">{duration(seconds)}" if round(seconds) > 0 else "?"
 
 
 def _family(kind: str) -> str:

@@ -173,7 +173,7 @@ def test_the_profiles_sweep_files_parse():
 def test_ablation_apdt_is_the_part_of_ablation_that_decides_c7_and_c8_with_the_same_models():
     part, whole = load("ablation-apdt"), load("ablation")
     assert {"apdt", "apdt-flat", "apdt-no-prompt"} <= set(part.algorithms) < set(whole.algorithms)
-    same = ("preset", "data", "seeds", "densities", "online_episodes", "checkpoint_every", "tuned")
+    same = ("preset", "data", "seeds", "densities", "online_episodes", "checkpoint_every", "tuned", "budgets")
     assert all(getattr(part, f) == getattr(whole, f) for f in same)
     digests = {"u11": "a", "u13": "b", "u15": "c"}  # any datasets, the same for both
     for row in ("apdt", "apdt-flat", "apdt-no-prompt"):
@@ -317,8 +317,9 @@ def test_the_plan_gives_a_cached_models_own_clock_and_a_variants_parent_to_the_e
     from sweeps.launcher import plan
     from sweeps.progress import JobProgress
 
-    sweep = load(tiny_sweep(tmp_path, algorithms=("td3-lag", "td3-lag-x"), extra=(
-        "[variants.td3-lag-x]\nalgorithm = 'td3-lag'\nconfig = { exploration_noise = 0.2 }\n")))
+    sweep = load(tiny_sweep(tmp_path, algorithms=("td3-lag", "td3-lag-x", "td3-lag-s"), extra=(
+        "[variants.td3-lag-x]\nalgorithm = 'td3-lag'\nconfig = { exploration_noise = 0.2 }\n"
+        "[variants.td3-lag-s]\nalgorithm = 'td3-lag'\nconfig = { from_scratch = true }\n")))
     root = tmp_path / "results"
     made = pretrained.model_path(root, pipeline.model_spec(sweep, "td3-lag", 0, root))
     made.parent.mkdir(parents=True)
@@ -327,7 +328,7 @@ def test_the_plan_gives_a_cached_models_own_clock_and_a_variants_parent_to_the_e
     job = JobProgress(cpus=2)
     plan(job, sweep, root)
     assert dict(job.recorded) == {"pretrain td3-lag": [123.0]}
-    assert job.related == {"pretrain td3-lag-x": "pretrain td3-lag"}
+    assert job.related == {"pretrain td3-lag-x": "pretrain td3-lag"}  # a from-scratch row trains nothing
     assert job.estimate("pretrain td3-lag-x") == 123.0
 
 

@@ -115,6 +115,9 @@ def test_a_cached_models_own_clock_and_the_row_it_modifies_give_an_eta_before_an
     # flat: its own kind, 400 s, all passed -> 0; no-prompt from the family's finished trials: 400 s
     assert job.line("x:pretrain") == "[pretrain 2/4, 6m40s, ETA 6m40s | job 2/4, 6m40s, ETA 6m40s]"
     assert job.durations["pretrain apdt"] == []  # a record is never a finished trial of the job
+    job.relate("pretrain apdt-pointer-flat", "pretrain apdt-pointer")  # up the chain of rows it modifies
+    job.relate("pretrain apdt-pointer", "pretrain apdt")
+    assert job.estimate("pretrain apdt-pointer-flat") == 600.0
 
 
 def test_where_only_some_remaining_trials_have_an_estimate_the_eta_is_their_time_as_a_lower_bound():
