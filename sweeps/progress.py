@@ -94,9 +94,9 @@ class JobProgress:
 
     def estimate(self, kind: str, stage: str | None = None) -> float | None:
         """Mean duration of finished trials of this kind, else its recorded clocks, else the same two of
-        its related kind (and up that chain), else of finished trials of the same family ("online dt" -> "online"), else of
-        `stage`'s finished trials but skips that are online runs if this is one and not if it is not,
-        else the family's recorded clocks; None when there is none of these."""
+        its related kind (and up that chain), else of finished trials of the same family ("online dt" ->
+        "online"), else of `stage`'s finished trials but skips that are online runs if this is one and not
+        if it is not, else the family's recorded clocks; None when there is none of these."""
         k, seen = kind, set()
         while k is not None and k not in seen:  # the kind, then up the rows it modifies
             for known in (self.durations, self.recorded):
