@@ -156,17 +156,21 @@ def test_a_model_that_cannot_learn_never_reads_as_at_its_plateau(name, datasets)
 def test_adding_the_pretraining_fields_changed_no_published_run_identity(monkeypatch, tmp_path):
     """The fields added after protocol 6's sweeps (`added_later`) stay out of the hashes at their defaults:
     every row of the published `ablation` record (DT, APDT and their variants among them) has, with
-    today's code and sweep file at the record's protocol, the config hash and model key it was published
-    with."""
+    today's code and sweep file at the record's protocol and budgets, the config hash and model key it was
+    published with."""
     import json
 
     from sweeps import pipeline
-    from sweeps.spec import load
+    from sweeps.spec import parse, read_table, resolve
 
     monkeypatch.setattr(pipeline, "expert_sha256", lambda paths: "not read")  # a tag, not in the hash
     record = np.load(Path(__file__).resolve().parents[1] / "docs" / "results" / "ablation" / "runs.npz")
     runs = json.loads(record["runs.json"].tobytes())["runs"]
-    sweep, checked = load("ablation"), set()
+    # the record predates the measured budgets (`budgets/paper.toml`, which the file reads since): its DT
+    # and APDT trained at their defaults and the tuned values, as the file without that key says
+    raw = read_table(resolve("ablation"))
+    assert raw.pop("budgets") == "budgets/paper.toml"
+    sweep, checked = parse(raw, str(resolve("ablation"))), set()
     for run in runs:
         tags = run["tags"]
         if tags["seed"] != "0" or tags["algorithm"] in checked:
