@@ -104,7 +104,7 @@ class JobProgress:
                     return _mean(known[k])
             seen.add(k)
             k = self.related.get(k)
-        family = [d for k, ds in self.durations.items() if _family(k) == _family(kind) for d in ds]
+        family = _of_family(self.durations, kind)
         if family:
             return _mean(family)
         online = _family(kind) == "online"
@@ -112,7 +112,7 @@ class JobProgress:
                 if (_family(k) == "online") == online]
         if rest:
             return _mean(rest)
-        before = [d for k, ds in self.recorded.items() if _family(k) == _family(kind) for d in ds]
+        before = _of_family(self.recorded, kind)
         return _mean(before) if before else None
 
     def left_s(self, stage: str) -> tuple[float, bool]:
@@ -160,6 +160,11 @@ def _eta(seconds: float, whole: bool) -> str:
 def _family(kind: str) -> str:
     """'online dt' -> 'online', 'pretrain apdt' -> 'pretrain', 'data' -> 'data'."""
     return kind.split()[0]
+
+
+def _of_family(durations: dict[str, list[float]], kind: str) -> list[float]:
+    """Every duration in `durations` of a kind of `kind`'s family."""
+    return [d for k, ds in durations.items() if _family(k) == _family(kind) for d in ds]
 
 
 def _mean(values: list[float]) -> float:
