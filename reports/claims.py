@@ -350,7 +350,8 @@ STEERING_ROWS = ((POINTER, ""), ("apdt-ext", " (the representation extension)"),
                  ("bc-cost", " (positive control: a cost-conditioned cloner, relabelled in hindsight)"))
 """Rows whose C9 reading the note gives beside APDT's, with what each is."""
 MET_TOLERANCE = 0.05
-"""A target counts as met when the final energy is at most this fraction above it (C9's note)."""
+"""C9's note: a target is kept when the final energy is at most this fraction above it (hovering keeps every
+one), and hit when it is within this fraction of it either way (what steering onto the target means)."""
 
 
 def claims(results: Results, fig3_density: float) -> list[Claim]:
@@ -522,16 +523,19 @@ def _frontier_claim(results: Results, d: float) -> Claim:
     apdt_points = points(results, "apdt", d)
 
     def met(row_points: list[tuple[float, float, float]]) -> str:
-        feasible = [(t, e) for t, e, _ in row_points if t * budget >= floor]
-        return f"{sum(e <= (1.0 + MET_TOLERANCE) * t * budget for t, e in feasible)} of {len(feasible)}"
+        feasible = [(t * budget, e) for t, e, _ in row_points if t * budget >= floor]
+        kept = sum(e <= (1.0 + MET_TOLERANCE) * kj for kj, e in feasible)
+        hit = sum(abs(e - kj) <= MET_TOLERANCE * kj for kj, e in feasible)
+        return f"kept {kept} of {len(feasible)}, hit {hit} of {len(feasible)}"
 
-    notes = [f"targets at or above hovering's energy ({floor:.1f} kJ) met within {MET_TOLERANCE:.0%}: "
-             f"{met(apdt_points)}", _span("apdt at C(1) x", apdt_points, "of the budget")]
+    notes = [f"targets at or above hovering's energy ({floor:.1f} kJ), kept (final energy at most "
+             f"{MET_TOLERANCE:.0%} over) and hit (within {MET_TOLERANCE:.0%}): {met(apdt_points)}",
+             _span("apdt at C(1) x", apdt_points, "of the budget")]
     for other, label in STEERING_ROWS:
         others = rank_correlations(results, other, d)
         if others:
             mean = Reading.of(lambda s, o=other: s[(o, d)], {(other, d): others})
-            notes.append(f"{other}{label}: {_fmt(mean)}, targets met {met(points(results, other, d))}")
+            notes.append(f"{other}{label}: {_fmt(mean)}, targets {met(points(results, other, d))}")
     for row in frontier_rows(results, d, "target_return"):  # DT: what a return target alone does
         notes.append(_span(f"{row} at R(1) x", points(results, row, d, "target_return"),
                            "of its rule (no cost token)"))

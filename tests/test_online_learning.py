@@ -260,8 +260,10 @@ def test_c9_reads_the_rank_correlation_of_target_and_final_energy_by_hand():
     their 0.3 x 46.75 = 14.0 kJ range): rank correlation 1 at every seed, CI [1, 1] above 0.8: holds.
     Targets at or above hovering's 40 kJ: 0.9, 1.0 and 1.1 of 46.75 (0.8 x 46.75 = 37.4 is below it).
     Means over seeds 42.7, 45.2 and 47.7 kJ against 1.05 x (42.08, 46.75, 51.43) = 44.18, 49.09, 54.0:
-    3 of 3 met; over all four targets the means run from 20 + 20 + 0.2 = 40.2 to 20 + 27.5 + 0.2 = 47.7
-    kJ, at AoI 30. The control without the cost token spends 41 kJ whatever the target: correlation 0."""
+    3 of 3 kept; within 5 % of the target (2.10, 2.34, 2.57 kJ) 42.7 (0.63 off) and 45.2 (1.55 off), not
+    47.7 (3.73 off): 2 of 3 hit; over all four targets the means run from 20 + 20 + 0.2 = 40.2 to
+    20 + 27.5 + 0.2 = 47.7 kJ, at AoI 30. The control without the cost token spends 41 kJ whatever the
+    target: correlation 0, kept 3 of 3, hit only 0.9's (1.08 kJ off): 1 of 3."""
     from reports.claims import claims
 
     results = _frontier_results(lambda row, t, s: 41.0 if row == "apdt-no-cost" else
@@ -269,15 +271,15 @@ def test_c9_reads_the_rank_correlation_of_target_and_final_energy_by_hand():
                                 ("apdt", "apdt-no-cost", "bc-cost"))
     c9 = {c.id: c for c in claims(results, 20.0)}["C9"]
     assert (c9.value, c9.low, c9.high, c9.verdict) == (1.0, 1.0, 1.0, "holds")
-    assert "met within 5%: 3 of 3" in c9.note
+    assert "kept (final energy at most 5% over) and hit (within 5%): kept 3 of 3, hit 2 of 3" in c9.note
     assert ("apdt at C(1) x 0.8, 0.9, 1, 1.1 of the budget: final energy 40.20-47.70 kJ, AoI 30.00-30.00"
             in c9.note)
-    assert ("apdt-no-cost (control: no cost token): 0.000 [0.000, 0.000], 5 seeds, targets met 3 of 3"
-            in c9.note)
+    assert ("apdt-no-cost (control: no cost token): 0.000 [0.000, 0.000], 5 seeds, targets kept 3 of 3, "
+            "hit 1 of 3" in c9.note)
     # the positive control spends 40 + 10 (t - 0.8) kJ: 3 kJ over the targets, less than half their 14.0 kJ
-    # range, so it counts as steering nothing (0), though it meets 3 of 3
+    # range, so it counts as steering nothing (0), though it keeps 3 of 3 (41, 42, 43 kJ) and hits 0.9's
     assert ("bc-cost (positive control: a cost-conditioned cloner, relabelled in hindsight): 0.000 [0.000, "
-            "0.000], 5 seeds, targets met 3 of 3") in c9.note
+            "0.000], 5 seeds, targets kept 3 of 3, hit 1 of 3") in c9.note
     flat = _frontier_results(lambda row, t, s: 41.0 + 0.1 * ((s + int(10 * t)) % 3))  # no order in t
     assert {c.id: c for c in claims(flat, 20.0)}["C9"].verdict == "does not hold"
     # a monotone response of 5 kJ per unit of target (1.5 kJ over the 14.0 kJ range): no steering
@@ -289,22 +291,23 @@ def test_c9_reads_the_rank_correlation_of_target_and_final_energy_by_hand():
 def test_c9_a_row_that_hovers_or_steers_backwards_does_not_hold_though_hovering_meets_the_targets():
     """Rows that cannot steer, fed to C9's rule. One that hovers at every target (40 kJ, as hover-oldest
     and a frozen model that ignores C(1) do): spread 0 < 7.0 kJ, correlation 0 at every seed: does not
-    hold, while the note's met count, which hovering passes, reads 3 of 3 (40 <= 44.18, 49.09, 54.0): so
-    the verdict rests on the correlation, and the note says where the energy sits (40.00-40.00 kJ). One
-    built to fail, spending 70 - 25 t + 0.1 seed kJ (7.5 kJ over the targets, backwards): correlation -1
-    at every seed, CI [-1, -1] below 0.8: does not hold; met: 45.2 and 42.7 kJ at 1.0 and 1.1, not 47.7
-    at 0.9 (> 44.18): 2 of 3."""
+    hold, while the note's kept count, which hovering passes, reads 3 of 3 (40 <= 44.18, 49.09, 54.0), and
+    it hits only 0.9's 42.08 kJ (2.08 off, within its 2.10): 1 of 3; so the verdict rests on the
+    correlation, and the note says where the energy sits (40.00-40.00 kJ). One built to fail, spending
+    70 - 25 t + 0.1 seed kJ (7.5 kJ over the targets, backwards): correlation -1 at every seed, CI [-1, -1]
+    below 0.8: does not hold; kept: 45.2 and 42.7 kJ at 1.0 and 1.1, not 47.7 at 0.9 (> 44.18): 2 of 3;
+    hit: only 45.2 at 1.0 (1.55 off; 47.7 is 5.63 off 42.08, 42.7 is 8.73 off 51.43): 1 of 3."""
     from reports.claims import claims
 
     hovers = {c.id: c for c in claims(_frontier_results(lambda row, t, s: 40.0), 20.0)}["C9"]
     assert (hovers.value, hovers.low, hovers.high, hovers.verdict) == (0.0, 0.0, 0.0, "does not hold")
-    assert "met within 5%: 3 of 3" in hovers.note
+    assert "kept 3 of 3, hit 1 of 3" in hovers.note
     assert "final energy 40.00-40.00 kJ" in hovers.note
     backwards = {c.id: c for c in claims(_frontier_results(lambda row, t, s: 70.0 - 25 * t + 0.1 * s),
                                          20.0)}["C9"]
     assert (backwards.value, backwards.low, backwards.high) == pytest.approx((-1.0, -1.0, -1.0))
     assert backwards.verdict == "does not hold"
-    assert "met within 5%: 2 of 3" in backwards.note
+    assert "kept 2 of 3, hit 1 of 3" in backwards.note
 
 
 def test_c9s_steering_control_fed_rows_that_cannot_steer_reads_no_steering():
