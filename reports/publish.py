@@ -141,7 +141,13 @@ def publish(root: Path, experiment: str, dest: Path, log: Callable[[str], None] 
 
 
 if __name__ == "__main__":  # python -m reports.publish: the README's generated parts, from docs/results
+    import argparse
+
     from reports import readme
 
+    parser = argparse.ArgumentParser(prog="python -m reports.publish",
+                                     description="Write the README's verdict table and sweep list and "
+                                     "docs/results/summary.csv and summary.png from docs/results.")
+    parser.parse_args()
     for written in readme.write(Path(__file__).resolve().parents[1]):
         print(f"wrote {written}")
