@@ -510,8 +510,8 @@ def _span(head: str, pts: list[tuple[float, float, float]], tail: str) -> str:
 def _frontier_claim(results: Results, d: float) -> Claim:
     """C9 on the `apdt-c<target>` rows: per seed the rank correlation of target and final energy, its
     mean over seeds with its paired CI; the note gives how many targets at or above hovering's energy
-    were met, the energy and AoI APDT spans over its targets, and the same correlation for apdt-pointer
-    and for apdt-no-cost (the control)."""
+    were kept and how many hit (MET_TOLERANCE), the energy and AoI APDT spans over its targets, and the
+    same readings for the other steering rows (STEERING_ROWS)."""
     text, measured, claimed = TEXTS["C9"]
     correlations = rank_correlations(results, "apdt", d)
     if not correlations:
@@ -522,20 +522,20 @@ def _frontier_claim(results: Results, d: float) -> Claim:
     floor = float(np.mean(hover)) if hover else 0.0
     apdt_points = points(results, "apdt", d)
 
-    def met(row_points: list[tuple[float, float, float]]) -> str:
+    def kept_and_hit(row_points: list[tuple[float, float, float]]) -> str:
         feasible = [(t * budget, e) for t, e, _ in row_points if t * budget >= floor]
         kept = sum(e <= (1.0 + MET_TOLERANCE) * kj for kj, e in feasible)
         hit = sum(abs(e - kj) <= MET_TOLERANCE * kj for kj, e in feasible)
         return f"kept {kept} of {len(feasible)}, hit {hit} of {len(feasible)}"
 
-    notes = [f"targets at or above hovering's energy ({floor:.1f} kJ), kept (final energy at most "
-             f"{MET_TOLERANCE:.0%} over) and hit (within {MET_TOLERANCE:.0%}): {met(apdt_points)}",
+    notes = [f"targets at or above hovering's energy ({floor:.1f} kJ) {kept_and_hit(apdt_points)} (kept: "
+             f"final energy at most {MET_TOLERANCE:.0%} over; hit: within {MET_TOLERANCE:.0%})",
              _span("apdt at C(1) x", apdt_points, "of the budget")]
     for other, label in STEERING_ROWS:
         others = rank_correlations(results, other, d)
         if others:
             mean = Reading.of(lambda s, o=other: s[(o, d)], {(other, d): others})
-            notes.append(f"{other}{label}: {_fmt(mean)}, targets {met(points(results, other, d))}")
+            notes.append(f"{other}{label}: {_fmt(mean)}, targets {kept_and_hit(points(results, other, d))}")
     for row in frontier_rows(results, d, "target_return"):  # DT: what a return target alone does
         notes.append(_span(f"{row} at R(1) x", points(results, row, d, "target_return"),
                            "of its rule (no cost token)"))

@@ -271,7 +271,7 @@ def test_c9_reads_the_rank_correlation_of_target_and_final_energy_by_hand():
                                 ("apdt", "apdt-no-cost", "bc-cost"))
     c9 = {c.id: c for c in claims(results, 20.0)}["C9"]
     assert (c9.value, c9.low, c9.high, c9.verdict) == (1.0, 1.0, 1.0, "holds")
-    assert "kept (final energy at most 5% over) and hit (within 5%): kept 3 of 3, hit 2 of 3" in c9.note
+    assert "(40.0 kJ) kept 3 of 3, hit 2 of 3 (kept: final energy at most 5% over; hit: within 5%)" in c9.note
     assert ("apdt at C(1) x 0.8, 0.9, 1, 1.1 of the budget: final energy 40.20-47.70 kJ, AoI 30.00-30.00"
             in c9.note)
     assert ("apdt-no-cost (control: no cost token): 0.000 [0.000, 0.000], 5 seeds, targets kept 3 of 3, "
@@ -288,7 +288,7 @@ def test_c9_reads_the_rank_correlation_of_target_and_final_energy_by_hand():
     assert (c9.value, c9.verdict) == (0.0, "does not hold")
 
 
-def test_c9_a_row_that_hovers_or_steers_backwards_does_not_hold_though_hovering_meets_the_targets():
+def test_c9_a_row_that_hovers_or_steers_backwards_does_not_hold_though_hovering_keeps_the_targets():
     """Rows that cannot steer, fed to C9's rule. One that hovers at every target (40 kJ, as hover-oldest
     and a frozen model that ignores C(1) do): spread 0 < 7.0 kJ, correlation 0 at every seed: does not
     hold, while the note's kept count, which hovering passes, reads 3 of 3 (40 <= 44.18, 49.09, 54.0), and
