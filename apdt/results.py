@@ -136,7 +136,10 @@ def check_db(uri: str, reading: bool) -> None:
         if not path.exists() or (path.stat().st_size == 0 and not reading):
             return
         try:
-            with contextlib.closing(sqlite3.connect(f"file:{path}?mode=ro", uri=True)) as db:
+            # read-write where the file allows it (never creating it): a process killed inside a write
+            # leaves a hot journal, which only a writable connection rolls back to the last commit;
+            # read-only, SQLite refuses the file ("attempt to write a readonly database")
+            with contextlib.closing(sqlite3.connect(f"file:{path}?mode=rw", uri=True)) as db:
                 if db.execute("PRAGMA quick_check").fetchone()[0] != "ok":
                     raise sqlite3.DatabaseError("quick_check failed")
                 db.execute("SELECT count(*) FROM experiments").fetchone()

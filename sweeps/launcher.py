@@ -477,6 +477,10 @@ def _run_grid(sweep: Sweep, raw: dict[str, Any], root: Path, stage: str, grid: l
     # (Ray's warnings, silenced without --verbose)
     with banners(Path(root), verbose):
         restored = resume and same and tune.Tuner.can_restore(str(path))
+        if restored and not _state_readable(path):  # Ray would go on with no trials and fail later
+            log(f"[{stage}] Tune's saved state is unreadable (the sweep was killed while Ray wrote it); the "
+                "stage runs again as a fresh grid, finished runs kept")
+            restored = False
         if restored:
             tuner = tune.Tuner.restore(str(path), trainable, resume_errored=True)
         else:  # a fresh grid (a changed sweep file too); FINISHED runs of unchanged cells are skipped
@@ -519,6 +523,15 @@ def _run_grid(sweep: Sweep, raw: dict[str, Any], root: Path, stage: str, grid: l
         if result.error is None and result.checkpoint is not None:
             shutil.rmtree(result.checkpoint.path, ignore_errors=True)
     return errors
+
+
+def _state_readable(path: Path) -> bool:
+    """Whether the newest of Tune's experiment-state files (the one a restore reads) is whole JSON."""
+    states = sorted(path.glob("experiment_state-*.json"))
+    try:
+        return bool(states) and isinstance(json.loads(states[-1].read_bytes()), dict)
+    except (ValueError, OSError):
+        return False
 
 
 def _last_line(error: BaseException | None) -> str:

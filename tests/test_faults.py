@@ -3,6 +3,7 @@ cached models, bad sweep files and an unusable results DB. Each runs the real `a
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import signal
@@ -14,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from apdt.results import ResultsDB
+from apdt.results import ResultsDB, check_db
 from tests.test_harness import tiny_sweep
 from tests.test_sweeps import REPO, finished_count, finished_steps
 
@@ -91,13 +92,14 @@ def uninterrupted_td3_history(tmp_path_factory) -> list[tuple[int, float]]:
     return td3_history(ResultsDB.at(folder / "results"))
 
 
-@pytest.mark.parametrize("checkpoint_lost", [False, True])
-def test_kill_9_mid_sweep_then_resume_matches_an_uninterrupted_sweep(tmp_path, checkpoint_lost,
+@pytest.mark.parametrize("damage", ["none", "checkpoint lost", "state cut short"])
+def test_kill_9_mid_sweep_then_resume_matches_an_uninterrupted_sweep(tmp_path, damage,
                                                                     uninterrupted_td3_history):
     """SIGKILL of the whole process group while a learning td3-lag run is halfway: the same command again
     marks the stale run, finishes every cell once with each step logged once, and td3-lag's history is
     the uninterrupted sweep's. Also when the kill left Tune's state naming a checkpoint that is gone (it
-    struck while Ray replaced one): the stage then runs again as a fresh grid."""
+    struck while Ray replaced one), or Tune's state file cut short (it struck while Ray wrote it): the
+    stage then runs again as a fresh grid."""
     root, path = tmp_path / "results", kill_9_sweep_file(tmp_path / "b")
     first = subprocess.Popen(command(root, "sweep", str(path)), env=environment(),
                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
@@ -106,18 +108,24 @@ def test_kill_9_mid_sweep_then_resume_matches_an_uninterrupted_sweep(tmp_path, c
     first.wait(timeout=60)
     db = ResultsDB.at(root)
     assert [r.info.run_name for r in db.runs("tiny", "RUNNING")] == ["td3-lag-rho4-s0"], "killed too late"
-    if checkpoint_lost:
-        # both rows' models need no datasets: their runs are the pretrain stage's
-        lost = [p for p in (root / "ray" / "tiny-pretrain").glob("*/checkpoint_*") if p.is_dir()]
+    # both rows' models need no datasets: their runs are the pretrain stage's
+    stage = root / "ray" / "tiny-pretrain"
+    if damage == "checkpoint lost":
+        lost = [p for p in stage.glob("*/checkpoint_*") if p.is_dir()]
         assert lost
         for folder in lost:
             shutil.rmtree(folder)
+    if damage == "state cut short":
+        state = sorted(stage.glob("experiment_state-*.json"))[-1]
+        state.write_bytes(state.read_bytes()[: state.stat().st_size // 2])
     again = subprocess.run(command(root, "sweep", str(path), "--resume"), env=environment(),
                            capture_output=True, text=True, timeout=300)
     assert again.returncode == 0, again.stdout[-2000:] + again.stderr[-2000:]
     assert "1 run left RUNNING by an interrupted sweep marked KILLED" in again.stdout
-    if checkpoint_lost:
+    if damage == "checkpoint lost":
         assert "their last checkpoint is gone" in again.stdout
+    if damage == "state cut short":
+        assert "Tune's saved state is unreadable" in again.stdout
     steps = finished_steps(db, "tiny")  # fails on a cell FINISHED twice
     assert steps == {"hover-oldest-rho4-s0": list(range(40)), "td3-lag-rho4-s0": list(range(40))}
     assert db.runs("tiny", "RUNNING") == []
@@ -187,3 +195,26 @@ def test_an_unusable_db_or_server_is_one_line_and_nothing_is_written(tmp_path):
     assert (empty / "mlflow.db").stat().st_size == 0  # the report never writes a schema
     assert sorted(p.name for p in truncated.iterdir()) == ["mlflow.db"]
     assert not (tmp_path / "none").exists()
+
+
+def test_a_db_left_with_a_hot_journal_is_rolled_back_to_its_last_commit(tmp_path):
+    """A process killed inside a write leaves the DB beside a hot journal: the check before a sweep or a
+    report rolls it back (SQLite's recovery) instead of calling the file unreadable."""
+    live, left = tmp_path / "live.db", tmp_path / "left"
+    left.mkdir()
+    with contextlib.closing(sqlite3.connect(live, isolation_level=None)) as db:
+        db.execute("PRAGMA journal_mode=DELETE")
+        db.execute("CREATE TABLE experiments (name TEXT)")
+        db.execute("INSERT INTO experiments VALUES ('committed')")
+        db.execute("PRAGMA cache_size=1")  # the open write spills its pages into the file itself
+        db.execute("BEGIN")
+        db.executemany("INSERT INTO experiments VALUES (?)", [("x" * 500,)] * 2000)
+        journal = live.with_name("live.db-journal")
+        assert journal.stat().st_size > 0
+        shutil.copy(live, left / "mlflow.db")  # what a kill at this moment leaves on disk
+        shutil.copy(journal, left / "mlflow.db-journal")
+        db.execute("ROLLBACK")
+    check_db(f"sqlite:///{left / 'mlflow.db'}", reading=True)
+    assert not (left / "mlflow.db-journal").exists()
+    with contextlib.closing(sqlite3.connect(left / "mlflow.db")) as db:
+        assert db.execute("SELECT name FROM experiments").fetchall() == [("committed",)]
