@@ -243,14 +243,14 @@ class DecisionAgent(Algorithm):
                 setup.log(f"{self.name} pretrain step {step:>6}/{c.pretrain_steps} "
                           f"loss {np.mean(self.progress['losses'][-100:]):.5f}{held}")
             if checkpoint is not None and step % c.checkpoint_every == 0:
-                self.save(checkpoint)
+                self.checkpoint(checkpoint, start)
         if scheduled:
             self.set_lr(c.lr)  # where the optimizer stood before the schedule (`finetune` sets its own)
         if checkpoint is not None:
-            self.save(checkpoint)
+            self.checkpoint(checkpoint, start)
         summary = {"pretrain_steps": float(self.progress["step"]),
                    "pretrain_loss": float(np.mean(self.progress["losses"][-100:])),
-                   "pretrain_wall_s": time.perf_counter() - start}
+                   "pretrain_wall_s": self.earlier_wall_s + time.perf_counter() - start}
         if curves["heldout"]:
             summary["pretrain_heldout_loss"] = float(curves["heldout"][-1][1])
         return summary

@@ -18,7 +18,9 @@ from __future__ import annotations
 import abc
 import dataclasses
 import importlib
+import json
 import math
+import time
 import typing
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -67,6 +69,11 @@ class NoConfig:
     """For algorithms without settings."""
 
 
+def clock_path(checkpoint: str | Path) -> Path:
+    """Where a progress checkpoint's clock lies (`Algorithm.checkpoint`)."""
+    return Path(f"{checkpoint}.clock.json")
+
+
 class Algorithm(abc.ABC):
     """Base class of every method. Subclasses set `name` and `config_cls` and implement `act`."""
 
@@ -74,6 +81,8 @@ class Algorithm(abc.ABC):
     config_cls: ClassVar[type] = NoConfig
     resumed_from: Path | None = None
     """Set by `resume` when a checkpoint was loaded."""
+    earlier_wall_s: float = 0.0
+    """Seconds the legs before `resume` spent on the progress it loaded (0 when nothing was loaded)."""
     learning: bool = False
     """Whether episodes update the method; learners start True, the harness turns it off to evaluate
     or to collect data."""
@@ -195,7 +204,17 @@ class Algorithm(abc.ABC):
         if path.exists() and manifest_path(path).exists():
             self.load(path)
             self.resumed_from = path
+            clock = clock_path(path)
+            self.earlier_wall_s = float(json.loads(clock.read_text())["wall_s"]) if clock.exists() else 0.0
         return path
+
+    def checkpoint(self, path: Path, started: float) -> None:
+        """Save an interruptible phase's progress, and beside it the seconds its legs have spent on it
+        (`started`: this leg's `time.perf_counter()`), so that a resumed phase reports its whole time. The
+        clock stays out of the checkpoint itself: the finished model's file is the same for the same seed."""
+        self.save(path)
+        spent = self.earlier_wall_s + time.perf_counter() - started
+        clock_path(path).write_text(json.dumps({"wall_s": spent}))
 
     def load(self, path: str | Path) -> None:
         arrays, meta = load_arrays(path)

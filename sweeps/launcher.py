@@ -190,7 +190,7 @@ def plan(job: JobProgress, sweep: Sweep, root: Path, finished: set[pipeline.Cell
         spec = pipeline.model_spec(sweep, algorithm, cell["seed"], root, digests)
         path = pretrained.model_path(root, spec)
         cached = path.exists() and path.with_suffix(".summary.json").exists()
-        if cached:  # what it took when it was made (its last leg, if resumed): the ETA of the same work
+        if cached:  # what it took when it was made (every leg, if it was resumed): the ETA of the same work
             with contextlib.suppress(OSError, ValueError, KeyError, TypeError):
                 job.record(f"pretrain {algorithm}",
                            json.loads(path.with_suffix(".summary.json").read_text())["pretrain_wall_s"])

@@ -1,12 +1,15 @@
 """TD3-Lag, SAC-Lag and IPO: their shared parts by hand, determinism, checkpoints and resume."""
 
+import json
+import time
+
 import numpy as np
 import pytest
 import torch
 
 from apdt import registry
 from apdt.features import budget_units, cost_units, flatten, reward_units
-from apdt.registry import PretrainSetup
+from apdt.registry import PretrainSetup, clock_path
 from apdt.rollout import run_episodes
 from apdt.scenario import Scenario
 from baselines.common.lagrange import Lagrange
@@ -137,10 +140,15 @@ def test_interrupted_pretraining_resumes_exactly(name, tmp_path):
     first = registry.make(name, {**tiny(name), "pretrain_episodes": 4, "checkpoint_every": 2},
                           scenario=SMALL, seed=0)
     first.pretrain(PretrainSetup((SMALL, SMALL.replace(num_users=3)), seed=0, checkpoint=ckpt, log=quiet))
+    clock = clock_path(ckpt)  # the first leg's seconds, beside its checkpoint; say it spent 1000 s
+    assert 0 < json.loads(clock.read_text())["wall_s"] < 1000
+    clock.write_text(json.dumps({"wall_s": 1000.0}))
     lines: list[str] = []
     resumed = registry.make(name, tiny(name), scenario=SMALL, seed=0)  # a new process, in effect
-    resumed.pretrain(PretrainSetup((SMALL, SMALL.replace(num_users=3)), seed=0, checkpoint=ckpt,
-                                   log=lines.append))
+    start = time.perf_counter()
+    summary = resumed.pretrain(PretrainSetup((SMALL, SMALL.replace(num_users=3)), seed=0, checkpoint=ckpt,
+                                             log=lines.append))
+    assert 1000 < summary["pretrain_wall_s"] < 1000 + time.perf_counter() - start  # both legs
     assert lines[0].startswith(f"{name}: resumed at episode 4")
     for (key, x), (_, y) in zip(whole.state()[0].items(), resumed.state()[0].items(), strict=True):
         np.testing.assert_array_equal(x, y, err_msg=key)

@@ -4,6 +4,7 @@ targets' decrement, the prompt buffer, checkpoints and determinism."""
 import copy
 import functools
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -500,3 +501,32 @@ def test_pointer_modes_counts_the_argmax_rows_against_the_expert_by_hand():
     assert got == pytest.approx({"expert just served": 1 / 3, "expert oldest": 1 / 3,
                                  "argmax just served": 1 / 3, "argmax oldest": 2 / 3,
                                  "argmax = expert": 2 / 3, "top row's weight": 0.75})
+
+
+@pytest.mark.parametrize("name", ["dt", "apdt"])
+def test_interrupted_pretraining_resumes_exactly_and_counts_both_legs(name, datasets, tmp_path):
+    """Stopped at its last log line (step 30; progress saved at step 20), the pre-training resumed from
+    its checkpoint ends with the uninterrupted model's weights, and its wall clock counts both legs (the
+    first leg's seconds ride beside the checkpoint, here set to 1000 s)."""
+    whole, _ = trained(name, datasets)
+    ckpt = tmp_path / f"{name}.partial.npz"
+    models = {b: td3_model(0) for b in whole.builds_on}
+
+    def stop_at_the_end(line: str) -> None:
+        if "step     30/30" in line:
+            raise KeyboardInterrupt
+
+    first = registry.make(name, {**tiny(name), "checkpoint_every": 10}, scenario=TARGET, seed=0)
+    with pytest.raises(KeyboardInterrupt):
+        first.pretrain(PretrainSetup(TRAIN, seed=0, datasets=datasets, models=models, checkpoint=ckpt,
+                                     log=stop_at_the_end))
+    registry.clock_path(ckpt).write_text('{"wall_s": 1000.0}')
+    lines: list[str] = []
+    resumed = registry.make(name, tiny(name), scenario=TARGET, seed=0)
+    start = time.perf_counter()
+    summary = resumed.pretrain(PretrainSetup(TRAIN, seed=0, datasets=datasets, models=models, checkpoint=ckpt,
+                                             log=lines.append))
+    assert lines[0].startswith(f"{name}: resumed at step 20")
+    assert 1000 < summary["pretrain_wall_s"] < 1000 + time.perf_counter() - start
+    for (key, x), (_, y) in zip(whole.state()[0].items(), resumed.state()[0].items(), strict=True):
+        np.testing.assert_array_equal(x, y, err_msg=key)

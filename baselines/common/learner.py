@@ -259,12 +259,12 @@ def pretrain_in_scenarios(algo: OnlineLearner, setup: PretrainSetup) -> dict[str
         if len(history) >= (len(evaluations) + 1) * config.greedy_eval_every:
             evaluate()
         if checkpoint is not None and len(history) - saved_at >= config.checkpoint_every:
-            algo.save(checkpoint)
+            algo.checkpoint(checkpoint, start)
             saved_at = len(history)
     if not evaluations or evaluations[-1]["episode"] != len(history):
         evaluate()
     if checkpoint is not None:
-        algo.save(checkpoint)
+        algo.checkpoint(checkpoint, start)
     algo.use_scenario(algo.target_scenario)
     curve = np.array([e["ratio"] for e in evaluations])
     settled = convergence_episode(curve, window=2) if len(curve) > 1 else 0
@@ -277,4 +277,4 @@ def pretrain_in_scenarios(algo: OnlineLearner, setup: PretrainSetup) -> dict[str
             "pretrain_greedy_violation": last["violation"],
             "pretrain_final_aoi": float(np.mean([r["aoi"] for r in block])),
             "pretrain_final_violation": float(np.mean([r["violation"] for r in block])),
-            "pretrain_wall_s": time.perf_counter() - start}
+            "pretrain_wall_s": algo.earlier_wall_s + time.perf_counter() - start}
