@@ -80,6 +80,20 @@ def test_every_link_in_the_readme_and_docs_resolves():
         assert anchor in anchors, f"README.md: no section '## {anchor}' in docs/results/README.md"
 
 
+def test_every_test_a_doc_names_exists():
+    """`test_file.py::test_name` in the docs (the fault table's evidence) names a test that is there."""
+    pages = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md")), RESULTS / "README.md",
+             ROOT / "benchmarks" / "README.md"]
+    named = 0
+    for page in pages:
+        for file, name in re.findall(r"(test_\w+\.py)::(test_\w+)", page.read_text()):
+            source = ROOT / "tests" / file
+            assert source.exists() and f"def {name}(" in source.read_text(), (
+                f"{page.relative_to(ROOT)}: names {file}::{name}, which tests/ does not hold")
+            named += 1
+    assert named >= 20  # the fault table alone names more
+
+
 def test_each_doc_says_what_it_is_for_and_who_reads_it():
     pages = [*sorted((ROOT / "docs").glob("*.md")), RESULTS / "README.md", ROOT / "benchmarks" / "README.md"]
     for page in pages:
