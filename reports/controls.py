@@ -2,7 +2,10 @@
 teacher on the same evaluation episodes (seed s of every row meets the same users). A control passes when
 its evaluation AoI and energy are both within CONTROL_TOLERANCE of its teacher's. Every claim that reads a
 sequence model carries, in its note, the controls that fail: a verdict read on a representation in which
-no imitator reproduces its data is not a verdict on the paper's mechanism.
+no imitator reproduces its data is not a verdict on the paper's mechanism. A pass shows learning only where
+the hovering reference (`hover-oldest`, same seeds) would fail the same test: where the teacher itself
+stays within CONTROL_TOLERANCE of hovering, a model that only hovers passes, and the notes say the control
+cannot tell.
 """
 
 from __future__ import annotations
@@ -27,9 +30,12 @@ def reads_sequence_models(cid: str) -> bool:
     row = cid.removeprefix("C0-")
     return cid.startswith("C0-") and any(row == m or row.startswith(f"{m}-") for m in SEQUENCE_MODELS)
 HEADER = ["control", "stack", "teacher", "seeds", "eval AoI", "teacher eval AoI", "AoI ratio",
-          "eval energy kJ", "teacher energy kJ", "energy ratio", "passes", "DT/APDT stack here"]
-"""The last column: whether a DT or APDT row of the experiment uses the control's stack (what the claims
-read; reports.readme counts only those controls)."""
+          "eval energy kJ", "teacher energy kJ", "energy ratio", "passes", "DT/APDT stack here",
+          "hovering passes too"]
+"""`DT/APDT stack here`: whether a DT or APDT row of the experiment uses the control's stack (what the claims
+read; reports.readme counts only those controls). `hovering passes too`: whether `hover-oldest` on the same
+seeds is within the tolerance of the teacher as well (then a pass shows nothing; '-' where it did not run)."""
+HOVERING = "hover-oldest"
 
 
 @dataclass(frozen=True)
@@ -42,11 +48,29 @@ class Control:
     teacher_aoi: float
     energy: float
     teacher_energy: float
+    hover_aoi: float | None = None
+    """`hover-oldest`'s evaluation AoI and energy on the same seeds (None where it did not run)."""
+    hover_energy: float | None = None
+
+    def _near_teacher(self, aoi: float, energy: float) -> bool:
+        return bool(abs(aoi / self.teacher_aoi - 1.0) <= CONTROL_TOLERANCE
+                    and abs(energy / self.teacher_energy - 1.0) <= CONTROL_TOLERANCE)
 
     @property
     def passes(self) -> bool:
-        return bool(abs(self.aoi / self.teacher_aoi - 1.0) <= CONTROL_TOLERANCE
-                    and abs(self.energy / self.teacher_energy - 1.0) <= CONTROL_TOLERANCE)
+        return self._near_teacher(self.aoi, self.energy)
+
+    @property
+    def hovering_passes(self) -> bool | None:
+        """Whether hovering would pass the same test (None: not known here)."""
+        if self.hover_aoi is None or self.hover_energy is None:
+            return None
+        return self._near_teacher(self.hover_aoi, self.hover_energy)
+
+    @property
+    def shows_learning(self) -> bool:
+        """A pass that a model which only hovers would not also get."""
+        return self.passes and not self.hovering_passes
 
     def cells(self, read: set[str] | None = None) -> list[str]:
         """The row of HEADER; `read`: the stacks of the experiment's DT and APDT rows (None: every)."""
@@ -54,7 +78,8 @@ class Control:
                 f"{self.teacher_aoi:.3f}",
                 f"{self.aoi / self.teacher_aoi:.3f}", f"{self.energy:.2f}", f"{self.teacher_energy:.2f}",
                 f"{self.energy / self.teacher_energy:.3f}", "yes" if self.passes else "no",
-                "yes" if read is None or self.stack in read else "no"]
+                "yes" if read is None or self.stack in read else "no",
+                {None: "-", True: "yes", False: "no"}[self.hovering_passes]]
 
 
 def controls(results: Results, density: float) -> list[Control]:
@@ -76,9 +101,12 @@ def controls(results: Results, density: float) -> list[Control]:
 
         config = runs[0].config.get("config", {})
         stack = config.get("stack") or config.get("representation") or "paper"
+        hovering = {r.seed: r.summary for r in results.select(HOVERING, density)}
+        hover = ((mean(hovering, "eval_aoi"), mean(hovering, "eval_energy_kj"))
+                 if set(seeds) <= set(hovering) and teacher != HOVERING else (None, None))
         out.append(Control(row, stack, teacher, len(seeds),
                            mean(mine, "eval_aoi"), mean(theirs, "eval_aoi"), mean(mine, "eval_energy_kj"),
-                           mean(theirs, "eval_energy_kj")))
+                           mean(theirs, "eval_energy_kj"), *hover))
     return out
 
 
@@ -106,23 +134,30 @@ def failing_note(found: list[Control], read: set[str] | None = None) -> str:
     """The note a claim reading a sequence model carries where a control fails, or where none ran in the
     stacks it reads ('' where every control of those stacks passes and none fails elsewhere). `read`: the
     stacks of the experiment's DT and APDT rows (None: every stack of `found`); a failing control of a
-    stack no such row uses is named apart, and the passing controls of the read stacks stand beside."""
+    stack no such row uses is named apart, and the passing controls of the read stacks stand beside; where
+    the read stacks' controls pass only as hovering would, the note says that they cannot tell."""
     read = {c.stack for c in found} if read is None else read
     used = [c for c in found if c.stack in read]
     failed = [c for c in used if not c.passes]
     elsewhere = [c for c in found if c.stack not in read and not c.passes]
+    blind = [c for c in used if c.passes and not c.shows_learning]
     parts = []
     if failed:
         stacks = "that stack" if len({c.stack for c in failed}) == 1 else "those stacks"
         parts.append(f"positive control fails: {_described(failed)}: no model in {stacks} reproduces its "
                      "teacher here, so this reading is about the suite's models, not the paper's mechanism")
+    elif blind and not any(c.shows_learning for c in used):
+        parts.append(f"positive control cannot tell: {_described(blind)}, but {HOVERING} "
+                     f"({blind[0].hover_aoi:.2f}) is as near its teacher here, so a model that only hovers "
+                     "passes: nothing shows that the DT and APDT models learn more than hovering, and this "
+                     "reading is about the suite's models, not the paper's mechanism")
     elif read and not used:
         parts.append(f"no positive control ran in the {' and '.join(sorted(read))} stack of the DT and APDT "
                      "rows here: nothing shows that they can learn what their data hold, so this reading is "
                      "about the suite's models, not the paper's mechanism")
     if elsewhere:
         parts.append(f"{UNUSED_STACK_FAILS}: {_described(elsewhere)}")
-    passing = [c for c in used if c.passes]
+    passing = [c for c in used if c.shows_learning]
     if parts and passing:
         parts.append(", ".join(f"{c.row} ({c.stack} stack) passes, {c.aoi:.2f} against {c.teacher}'s "
                                f"{c.teacher_aoi:.2f}" for c in passing))

@@ -69,9 +69,9 @@ def claim_models(claim_id: str) -> tuple[str, ...]:
 
 def models_checked(folder: Path, claim_id: str) -> str:
     """Whether the DT and APDT models a claim reads were shown able to learn, from the published folder:
-    its positive controls (controls.md: every cloner within 10 % of its teacher) and the pre-training
-    curves of the rows the claim reads (pretraining.md, `claim_models`: every one at its held-out
-    plateau). 'yes' only when both ran and all pass."""
+    its positive controls (controls.md: every cloner within 10 % of its teacher, where hovering is not)
+    and the pre-training curves of the rows the claim reads (pretraining.md, `claim_models`: every one at
+    its held-out plateau). 'yes' only when both ran and all pass."""
     if not reads_sequence_models(claim_id):
         return "reads no DT or APDT"
     note = claim_note(folder, claim_id)
@@ -85,10 +85,13 @@ def models_checked(folder: Path, claim_id: str) -> str:
     read = claim_models(claim_id)
     curves = [r for r in _table_rows(folder / "pretraining.md") if r["row"] in read]
     unmeasured = [m for m in read if not any(r["row"] == m for r in curves)]
-    passing = sum(r["passes"] == "yes" for r in controls)
+    # a pass that hovering would also get (the teacher near hovering) shows no learning (reports.controls)
+    blind = sum(r["passes"] == "yes" and r.get("hovering passes too") == "yes" for r in controls)
+    passing = sum(r["passes"] == "yes" for r in controls) - blind
     reached = sum(r["plateau reached"] == "yes" for r in curves)
     fails = "fails" if len(left) == 1 else "fail"
     parts = [(f"controls {passing} of {len(controls)} pass" if controls else "no positive control ran")
+             + (f" ({blind} more only as hovering would)" if blind else "")
              + (f" ({', '.join(left)}, of a stack no DT or APDT row here uses, {fails})" if left else "")]
     if curves:
         named = ", ".join(m for m in read if m not in unmeasured)

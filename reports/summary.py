@@ -67,9 +67,10 @@ def verdict_summary(results: Results, table: Sequence, found: Sequence = ()) -> 
                      "what the rules would read: " + "; ".join(_grouped(early, lambda c: c.would_read))
                      + ". A first look, not the paper-scale verdict.")
     if found:  # the positive controls (reports.controls), one line: which pass, which fail
-        said = [f"{c.row} {'passes' if c.passes else 'fails'} ({c.aoi:.2f} against {c.teacher} "
-                f"{c.teacher_aoi:.2f})" for c in found]
-        failing = any(not c.passes for c in found)
+        said = [f"{c.row} {'passes' if c.passes else 'fails'}"
+                f"{' only as hovering would' if c.passes and not c.shows_learning else ''} ({c.aoi:.2f} "
+                f"against {c.teacher} {c.teacher_aoi:.2f})" for c in found]
+        failing = any(not c.shows_learning for c in found)
         lines.append("Positive controls: " + "; ".join(said)
                      + ("; the claims that read DT or APDT say so in their notes." if failing else "."))
     lines.append("Each claim's value, CI and note: the claims page; the rules: docs/protocol.md §5.2.")

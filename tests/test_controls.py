@@ -70,7 +70,7 @@ def test_a_control_passes_within_ten_percent_of_aoi_and_energy_and_says_so_in_th
     good = Control("bc-paced", "extension", "paced-oldest", 2, 35.0, 33.0, 46.0, 46.3)
     bad = Control("bc-paced-paper", "paper", "paced-oldest", 2, 51.2, 33.6, 41.9, 46.3)
     assert good.passes and not bad.passes  # 35 / 33 = 1.06; 51.2 / 33.6 = 1.52
-    assert good.cells()[-1] == "yes" and bad.cells()[6] == "1.524"
+    assert good.cells()[-2:] == ["yes", "-"] and bad.cells()[6] == "1.524"
     assert failing_note([good]) == ""
     note = failing_note([good, bad])
     assert note.startswith("positive control fails: bc-paced-paper (paper stack) 51.20 against "
@@ -103,7 +103,7 @@ def test_a_control_passes_within_ten_percent_of_aoi_and_energy_and_says_so_in_th
     (c3,) = with_control_notes([claim("C3")], [fine, wrong], {"paper"})
     assert c3.note == (f"{UNUSED_STACK_FAILS}: bc-expert (extension stack) 45.90 against td3-lag-frozen's "
                        f"19.00; {passing}")
-    assert fine.cells({"paper"})[-2:] == ["yes", "yes"] and wrong.cells({"paper"})[-2:] == ["no", "no"]
+    assert fine.cells({"paper"})[-3:-1] == ["yes", "yes"] and wrong.cells({"paper"})[-3:-1] == ["no", "no"]
     # both stacks read: the failing one makes the reading the suite's models'
     (c3,) = with_control_notes([claim("C3")], [fine, wrong], {"paper", "extension"})
     assert c3.note.startswith("positive control fails: bc-expert (extension stack) 45.90")
@@ -116,6 +116,30 @@ def test_a_control_passes_within_ten_percent_of_aoi_and_energy_and_says_so_in_th
     assert failing_note([fine, wrong], set()) == (f"{UNUSED_STACK_FAILS}: bc-expert (extension stack) 45.90 "
                                                   "against td3-lag-frozen's 19.00")
     assert failing_note([fine], set()) == ""
+
+
+def test_a_pass_that_hovering_would_get_too_shows_no_learning_and_the_notes_say_so():
+    """`paper-contested`'s case: the TD3-Lag expert under `contested` ends near hovering, so hovering is
+    within 10 % of it too (50.6 / 47.7 = 1.061, 40.0 / 40.2 = 0.995) and a pass there cannot tell a cloner
+    from a model that only hovers. Under `binding` hovering is far from the expert (10.4 / 19.0 = 0.547)."""
+    near = Control("bc-expert-paper", "paper", "td3-lag-frozen", 5, 47.5, 47.7, 40.35, 40.2, 50.6, 40.0)
+    far = Control("bc-expert-paper", "paper", "td3-lag-frozen", 5, 18.0, 19.0, 40.5, 40.4, 10.4, 40.0)
+    assert near.passes and near.hovering_passes and not near.shows_learning
+    assert far.passes and far.hovering_passes is False and far.shows_learning
+    assert near.cells()[-3:] == ["yes", "yes", "yes"] and far.cells()[-1] == "no"
+    assert failing_note([far], {"paper"}) == ""
+    assert failing_note([near], {"paper"}) == (
+        "positive control cannot tell: bc-expert-paper (paper stack) 47.50 against td3-lag-frozen's 47.70, "
+        "but hover-oldest (50.60) is as near its teacher here, so a model that only hovers passes: nothing "
+        "shows that the DT and APDT models learn more than hovering, and this reading is about the suite's "
+        "models, not the paper's mechanism")
+    assert failing_note([near, far], {"paper"}) == ""  # one control that shows learning is enough
+
+    from reports.summary import verdict_summary
+
+    assert verdict_summary(Results("e", []), [], [near])[-2] == (
+        "Positive controls: bc-expert-paper passes only as hovering would (47.50 against td3-lag-frozen "
+        "47.70); the claims that read DT or APDT say so in their notes.")
 
 
 def test_the_stacks_read_are_those_of_the_dt_and_apdt_rows():
@@ -209,6 +233,11 @@ def test_the_control_rule_fed_rows_that_cannot_learn_passes_a_copy_and_fails_the
     runs += [run("orphan", 5, 10.0, 40.0, "hover-oldest")]  # no seed in common with its teacher
     found = {c.row: c for c in controls(Results("e", runs), 20.0)}
     assert set(found) == {"copy", "random", "hover-worse"}
+    assert found["copy"].hovering_passes is None  # its teacher is the hovering reference itself
+    runs += [run("expert", s, 19.0, 40.2) for s in (0, 1)]
+    runs += [run("clone", s, 19.5, 40.4, "expert") for s in (0, 1)]
+    clone = next(c for c in controls(Results("e", runs), 20.0) if c.row == "clone")
+    assert (clone.hover_aoi, clone.hover_energy) == (10.5, 40.0) and clone.shows_learning  # 10.5 / 19 = 0.55
     assert found["copy"].passes and found["copy"].aoi == 10.5
     assert not found["random"].passes and abs(found["random"].energy / 40.0 - 1) <= 0.10  # energy alone
     assert not found["hover-worse"].passes  # within the energy, twice the AoI
