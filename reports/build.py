@@ -509,11 +509,13 @@ def build_report(root: Path, experiment: str, log: Callable[[str], None] = print
         (out / "controls.md").write_text(_markdown(CONTROL_HEADER, cells))
         pages += [("controls", table_pages(
             f"Positive controls: each control against its teacher, rho = {d3:g}", CONTROL_HEADER, cells,
-            [15, 8, 12, 4, 7, 7, 6, 7, 7, 6, 5, 7],
+            [15, 8, 12, 4, 7, 7, 6, 7, 7, 6, 5, 7, 7],
             legend=["Evaluation episodes, mean over the seeds both ran. A control passes when its AoI and "
                     f"energy are both within {CONTROL_TOLERANCE:.0%} of its teacher's; a claim that reads DT "
                     "or APDT names each failing control in its note, apart where no DT or APDT row here uses "
-                    "the control's stack (last column). The cost-conditioned cloner (bc-cost), "
+                    "the control's stack. A pass shows learning only where hover-oldest on the same "
+                    "seeds would fail the same test (last column: where it would pass, the notes say the "
+                    "control cannot tell). The cost-conditioned cloner (bc-cost), "
                     "C9's control, is read in C9's note and on the frontier page."]))]
     else:
         for stale in ("controls.csv", "controls.md"):
