@@ -250,7 +250,7 @@ class DecisionAgent(Algorithm):
             self.checkpoint(checkpoint, start)
         summary = {"pretrain_steps": float(self.progress["step"]),
                    "pretrain_loss": float(np.mean(self.progress["losses"][-100:])),
-                   "pretrain_wall_s": self.earlier_wall_s + time.perf_counter() - start}
+                   "pretrain_wall_s": self.wall_s(start)}
         if curves["heldout"]:
             summary["pretrain_heldout_loss"] = float(curves["heldout"][-1][1])
         return summary

@@ -88,7 +88,7 @@ def pretrained_model(spec: ModelSpec, root: Path, scenario: Scenario, *,
                                           models=models or {}, checkpoint=path.with_suffix(".partial.npz"),
                                           log=log))
     summary = {f"pretrain_{k}" if not k.startswith("pretrain") else k: float(v) for k, v in summary.items()}
-    summary["pretrain_wall_s"] = algo.earlier_wall_s + time.perf_counter() - start  # every leg's
+    summary["pretrain_wall_s"] = algo.wall_s(start)  # every leg's, and loading
     check_finite(summary, f"{spec.algorithm} seed {spec.seed} pre-training")
     algo.save(path)
     path.with_suffix(".summary.json").write_text(json.dumps(summary, sort_keys=True))

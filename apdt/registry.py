@@ -16,10 +16,12 @@ Observations and actions carry a leading batch axis (one row per env of a `Batch
 from __future__ import annotations
 
 import abc
+import contextlib
 import dataclasses
 import importlib
 import json
 import math
+import os
 import time
 import typing
 from collections.abc import Callable
@@ -198,23 +200,30 @@ class Algorithm(abc.ABC):
 
     def resume(self, checkpoint: str | Path | None) -> Path | None:
         """The checkpoint path of an interruptible phase; loads it first if one was saved there."""
+        self.resumed_from, self.earlier_wall_s = None, 0.0
         if checkpoint is None:
             return None
         path = Path(checkpoint)
         if path.exists() and manifest_path(path).exists():
             self.load(path)
             self.resumed_from = path
-            clock = clock_path(path)
-            self.earlier_wall_s = float(json.loads(clock.read_text())["wall_s"]) if clock.exists() else 0.0
+            with contextlib.suppress(OSError, ValueError, KeyError, TypeError):  # a lost clock counts 0 s
+                self.earlier_wall_s = float(json.loads(clock_path(path).read_text())["wall_s"])
         return path
+
+    def wall_s(self, started: float) -> float:
+        """Seconds of an interruptible phase over all its legs (`started`: this leg's `perf_counter()`)."""
+        return self.earlier_wall_s + time.perf_counter() - started
 
     def checkpoint(self, path: Path, started: float) -> None:
         """Save an interruptible phase's progress, and beside it the seconds its legs have spent on it
-        (`started`: this leg's `time.perf_counter()`), so that a resumed phase reports its whole time. The
-        clock stays out of the checkpoint itself: the finished model's file is the same for the same seed."""
+        (`wall_s`), so that a resumed phase reports its whole time. The clock stays out of the checkpoint
+        itself: the finished model's file is the same for the same seed."""
         self.save(path)
-        spent = self.earlier_wall_s + time.perf_counter() - started
-        clock_path(path).write_text(json.dumps({"wall_s": spent}))
+        clock = clock_path(path)
+        partial = clock.with_name(clock.name + ".tmp")  # replaced whole: a kill never leaves half a clock
+        partial.write_text(json.dumps({"wall_s": self.wall_s(started)}))
+        os.replace(partial, clock)
 
     def load(self, path: str | Path) -> None:
         arrays, meta = load_arrays(path)

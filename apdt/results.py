@@ -144,9 +144,12 @@ def check_db(uri: str, reading: bool) -> None:
                     raise sqlite3.DatabaseError("quick_check failed")
                 db.execute("SELECT count(*) FROM experiments").fetchone()
         except sqlite3.Error as error:
+            journal = Path(f"{path}-journal")
+            hint = (f"; {journal.name} beside it needs write access to the folder to roll back"
+                    if journal.exists() else "")
             raise ResultsUnavailableError(
-                f"{path}: not a readable MLflow DB ({error}); restore it, or move it aside to start a new "
-                "one") from None
+                f"{path}: not a readable MLflow DB ({error}{hint}); restore it, or move it aside to start a "
+                "new one") from None
         return
     if uri.startswith(("http://", "https://")):
         try:

@@ -104,6 +104,7 @@ def controls(results: Results, density: float) -> list[Control]:
         hovering = {r.seed: r.summary for r in results.select(HOVERING, density)}
         hover = ((mean(hovering, "eval_aoi"), mean(hovering, "eval_energy_kj"))
                  if set(seeds) <= set(hovering) and teacher != HOVERING else (None, None))
+        hover = tuple(None if v is None or not np.isfinite(v) else v for v in hover)  # not known: not read
         out.append(Control(row, stack, teacher, len(seeds),
                            mean(mine, "eval_aoi"), mean(theirs, "eval_aoi"), mean(mine, "eval_energy_kj"),
                            mean(theirs, "eval_energy_kj"), *hover))
@@ -135,7 +136,8 @@ def failing_note(found: list[Control], read: set[str] | None = None) -> str:
     stacks it reads ('' where every control of those stacks passes and none fails elsewhere). `read`: the
     stacks of the experiment's DT and APDT rows (None: every stack of `found`); a failing control of a
     stack no such row uses is named apart, and the passing controls of the read stacks stand beside; where
-    the read stacks' controls pass only as hovering would, the note says that they cannot tell."""
+    a read stack's control passes only as hovering would, the note says that it cannot tell (the same rule
+    as reports.readme's check: every control of the read stacks must show learning)."""
     read = {c.stack for c in found} if read is None else read
     used = [c for c in found if c.stack in read]
     failed = [c for c in used if not c.passes]
@@ -146,11 +148,12 @@ def failing_note(found: list[Control], read: set[str] | None = None) -> str:
         stacks = "that stack" if len({c.stack for c in failed}) == 1 else "those stacks"
         parts.append(f"positive control fails: {_described(failed)}: no model in {stacks} reproduces its "
                      "teacher here, so this reading is about the suite's models, not the paper's mechanism")
-    elif blind and not any(c.shows_learning for c in used):
-        parts.append(f"positive control cannot tell: {_described(blind)}, but {HOVERING} "
-                     f"({blind[0].hover_aoi:.2f}) is as near its teacher here, so a model that only hovers "
-                     "passes: nothing shows that the DT and APDT models learn more than hovering, and this "
-                     "reading is about the suite's models, not the paper's mechanism")
+    elif blind:
+        hover = "; ".join(f"{c.hover_aoi:.2f}, ratio {c.hover_aoi / c.teacher_aoi:.2f}" for c in blind)
+        parts.append(f"positive control cannot tell: {_described(blind)}, but {HOVERING} ({hover}) is also "
+                     "within 10 % of its teacher here, so a model that only hovers passes: nothing shows "
+                     "that the DT and APDT models learn more than hovering, and this reading is about the "
+                     "suite's models, not the paper's mechanism")
     elif read and not used:
         parts.append(f"no positive control ran in the {' and '.join(sorted(read))} stack of the DT and APDT "
                      "rows here: nothing shows that they can learn what their data hold, so this reading is "

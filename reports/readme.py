@@ -91,7 +91,7 @@ def models_checked(folder: Path, claim_id: str) -> str:
     reached = sum(r["plateau reached"] == "yes" for r in curves)
     fails = "fails" if len(left) == 1 else "fail"
     parts = [(f"controls {passing} of {len(controls)} pass" if controls else "no positive control ran")
-             + (f" ({blind} more only as hovering would)" if blind else "")
+             + (f" ({blind} {'passes' if blind == 1 else 'pass'} only as hovering would)" if blind else "")
              + (f" ({', '.join(left)}, of a stack no DT or APDT row here uses, {fails})" if left else "")]
     if curves:
         named = ", ".join(m for m in read if m not in unmeasured)

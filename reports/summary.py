@@ -72,6 +72,7 @@ def verdict_summary(results: Results, table: Sequence, found: Sequence = ()) -> 
                 f"against {c.teacher} {c.teacher_aoi:.2f})" for c in found]
         failing = any(not c.shows_learning for c in found)
         lines.append("Positive controls: " + "; ".join(said)
-                     + ("; the claims that read DT or APDT say so in their notes." if failing else "."))
+                     + ("; the claims that read DT or APDT name those of their stacks in their notes."
+                        if failing else "."))
     lines.append("Each claim's value, CI and note: the claims page; the rules: docs/protocol.md §5.2.")
     return lines[:MAX_LINES]

@@ -85,7 +85,7 @@ def test_a_control_passes_within_ten_percent_of_aoi_and_energy_and_says_so_in_th
     lines = verdict_summary(Results("e", []), [], [good, bad])
     assert lines[-2] == ("Positive controls: bc-paced passes (35.00 against paced-oldest 33.00); "
                          "bc-paced-paper fails (51.20 against paced-oldest 33.60); the claims that read DT "
-                         "or APDT say so in their notes.")
+                         "or APDT name those of their stacks in their notes.")
     table = with_control_notes([claim("C0-td3-lag"), claim("C3", "DT 20.8"), claim("C9"), claim("C0-dt"),
                                 claim("C0-apdt-pointer")], [good, bad])
     assert table[0].note == ""  # C0 of a DRL method reads no sequence model
@@ -128,18 +128,45 @@ def test_a_pass_that_hovering_would_get_too_shows_no_learning_and_the_notes_say_
     assert far.passes and far.hovering_passes is False and far.shows_learning
     assert near.cells()[-3:] == ["yes", "yes", "yes"] and far.cells()[-1] == "no"
     assert failing_note([far], {"paper"}) == ""
-    assert failing_note([near], {"paper"}) == (
-        "positive control cannot tell: bc-expert-paper (paper stack) 47.50 against td3-lag-frozen's 47.70, "
-        "but hover-oldest (50.60) is as near its teacher here, so a model that only hovers passes: nothing "
-        "shows that the DT and APDT models learn more than hovering, and this reading is about the suite's "
-        "models, not the paper's mechanism")
-    assert failing_note([near, far], {"paper"}) == ""  # one control that shows learning is enough
+    blind = ("positive control cannot tell: bc-expert-paper (paper stack) 47.50 against "
+             "td3-lag-frozen's 47.70, but hover-oldest (50.60, ratio 1.06) is also within 10 % of its "
+             "teacher here, so a model that only hovers passes: nothing shows that the DT and APDT models "
+             "learn more than hovering, and this reading is about the suite's models, not the paper's "
+             "mechanism")
+    assert failing_note([near], {"paper"}) == blind
+    # every control of a read stack must show learning (as the README's check counts them)
+    assert failing_note([near, far], {"paper"}) == (
+        f"{blind}; bc-expert-paper (paper stack) passes, 18.00 against td3-lag-frozen's 19.00")
+    assert failing_note([near], {"extension"}) .startswith("no positive control ran in the extension stack")
 
     from reports.summary import verdict_summary
 
     assert verdict_summary(Results("e", []), [], [near])[-2] == (
         "Positive controls: bc-expert-paper passes only as hovering would (47.50 against td3-lag-frozen "
-        "47.70); the claims that read DT or APDT say so in their notes.")
+        "47.70); the claims that read DT or APDT name those of their stacks in their notes.")
+
+
+def test_the_readme_check_counts_a_pass_that_hovering_gets_too_as_no_learning(tmp_path):
+    """reports.readme reads a published folder's controls.md: 'hovering passes too' = yes takes the pass
+    away; a folder published before that column counts its passes as they read."""
+    from reports.readme import models_checked
+
+    header = ["control", "stack", "teacher", "seeds", "eval AoI", "teacher eval AoI", "AoI ratio",
+              "eval energy kJ", "teacher energy kJ", "energy ratio", "passes", "DT/APDT stack here"]
+    row = ["bc-expert-paper", "paper", "td3-lag-frozen", "5", "47.5", "47.7", "0.996", "40.35", "40.2",
+           "1.004", "yes", "yes"]
+
+    def table(columns: list[str], cells: list[str]) -> str:
+        return "\n".join("| " + " | ".join(r) + " |" for r in (columns, ["---"] * len(columns), cells)) + "\n"
+
+    (tmp_path / "claims.md").write_text(table(["id", "note"], ["C2", "rule: threshold"]))
+    (tmp_path / "pretraining.md").write_text(table(["row", "seed", "plateau reached"], ["apdt", "0", "yes"]))
+    (tmp_path / "controls.md").write_text(table(header, row))
+    plateau = "plateau reached by 1 of 1 models (apdt)"
+    assert models_checked(tmp_path, "C2") == f"yes: controls 1 of 1 pass, {plateau}"
+    (tmp_path / "controls.md").write_text(table([*header, "hovering passes too"], [*row, "yes"]))
+    assert models_checked(tmp_path, "C2") == (
+        f"**no**: controls 0 of 1 pass (1 passes only as hovering would), {plateau}")
 
 
 def test_the_stacks_read_are_those_of_the_dt_and_apdt_rows():

@@ -3,6 +3,7 @@ targets' decrement, the prompt buffer, checkpoints and determinism."""
 
 import copy
 import functools
+import json
 import tempfile
 import time
 from pathlib import Path
@@ -520,6 +521,7 @@ def test_interrupted_pretraining_resumes_exactly_and_counts_both_legs(name, data
     with pytest.raises(KeyboardInterrupt):
         first.pretrain(PretrainSetup(TRAIN, seed=0, datasets=datasets, models=models, checkpoint=ckpt,
                                      log=stop_at_the_end))
+    assert 0 < json.loads(registry.clock_path(ckpt).read_text())["wall_s"] < 1000  # the first leg's
     registry.clock_path(ckpt).write_text('{"wall_s": 1000.0}')
     lines: list[str] = []
     resumed = registry.make(name, tiny(name), scenario=TARGET, seed=0)

@@ -277,4 +277,4 @@ def pretrain_in_scenarios(algo: OnlineLearner, setup: PretrainSetup) -> dict[str
             "pretrain_greedy_violation": last["violation"],
             "pretrain_final_aoi": float(np.mean([r["aoi"] for r in block])),
             "pretrain_final_violation": float(np.mean([r["violation"] for r in block])),
-            "pretrain_wall_s": algo.earlier_wall_s + time.perf_counter() - start}
+            "pretrain_wall_s": algo.wall_s(start)}
