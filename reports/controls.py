@@ -151,9 +151,9 @@ def failing_note(found: list[Control], read: set[str] | None = None) -> str:
     elif blind:
         hover = "; ".join(f"{c.hover_aoi:.2f}, ratio {c.hover_aoi / c.teacher_aoi:.2f}" for c in blind)
         parts.append(f"positive control cannot tell: {_described(blind)}, but {HOVERING} ({hover}) is also "
-                     "within 10 % of its teacher here, so a model that only hovers passes: nothing shows "
-                     "that the DT and APDT models learn more than hovering, and this reading is about the "
-                     "suite's models, not the paper's mechanism")
+                     f"within {CONTROL_TOLERANCE * 100:g} % of its teacher here, so a model that only hovers "
+                     "passes: nothing shows that the DT and APDT models learn more than hovering, and this "
+                     "reading is about the suite's models, not the paper's mechanism")
     elif read and not used:
         parts.append(f"no positive control ran in the {' and '.join(sorted(read))} stack of the DT and APDT "
                      "rows here: nothing shows that they can learn what their data hold, so this reading is "
