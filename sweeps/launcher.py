@@ -38,7 +38,7 @@ from apdt.checkpoint import IntegrityError
 from apdt.results import EnvironmentFaultError, ResultsDB, StageClock, check_cluster, tracking_uri
 from apdt.wording import count
 from sweeps import pipeline, progress
-from sweeps.progress import JobProgress
+from sweeps.progress import JobProgress, Stage
 from sweeps.spec import Sweep, SweepError, parse, register_plugins
 
 STAGES = ("prepare", "pretrain", "online", "online-after")
@@ -452,6 +452,14 @@ def run_stage(sweep: Sweep, raw: dict[str, Any], root: Path, stage: str, resume:
         del _SINKS[key]
 
 
+def unfinished_words(indices: list[int], planned: Stage | None) -> str:
+    """The trials an interrupt left, as the progress line counts them: those the plan found done (a cached
+    model, the datasets), which Tune had not yet run, are named apart, since they take no time."""
+    cached = sum(1 for i in indices if planned is not None and i in planned.finished)
+    words = f"{count(len(indices) - cached, 'trial')} unfinished"
+    return words + (f" (and {cached} found done, which Tune had not yet reached)" if cached else "")
+
+
 LOST_CHECKPOINT = "does not exist on storage anymore"
 """What Ray Tune says when a restored trial's recorded checkpoint is missing."""
 
@@ -504,8 +512,10 @@ def _run_grid(sweep: Sweep, raw: dict[str, Any], root: Path, stage: str, grid: l
                for r in results if r.error is None and "non_finite" in (r.metrics or {})]
     unfinished = [r for r in results if r.error is None and not (r.metrics or {}).get("done")]
     if unfinished:  # Tune stopped early (Ctrl-C): the next stage must not start
-        log(f"[{stage}] interrupted with {count(len(unfinished), 'trial')} unfinished; "
-            "continue with `apdt sweep FILE --resume`")
+        job = _job(key)
+        left = unfinished_words([grid.index(r.config["cell"]) for r in unfinished],
+                                job.stages[key] if job else None)
+        log(f"[{stage}] interrupted with {left}; continue with `apdt sweep FILE --resume`")
         raise KeyboardInterrupt
     lost = [line for _, line in errors if LOST_CHECKPOINT in line]
     if restored and lost:  # Tune's state named a checkpoint a SIGKILL left unwritten or half-replaced

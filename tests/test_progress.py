@@ -132,3 +132,20 @@ def test_where_only_some_remaining_trials_have_an_estimate_the_eta_is_their_time
     clock.now = 60.0
     # 540 + 600 over 2 cores = 570 s, at least the 600 s of the one not started: 10 min, and more
     assert job.line("x:pretrain") == "[pretrain 0/3, 1m00s, ETA >10m00s | job 0/3, 1m00s, ETA >10m00s]"
+
+
+def test_an_interrupt_names_apart_the_trials_the_plan_found_done():
+    """The 9/70 of the last progress line and the interrupt's count agree: of the 66 trials Tune had not
+    finished, 5 were cached models (skips in the plan), so 61 are left to do."""
+    from sweeps.launcher import unfinished_words
+
+    job = JobProgress(2, clock=lambda: 0.0)
+    job.plan("e:pretrain", [SKIP] * 5 + ["pretrain apdt"] * 65)
+    for index in range(5, 9):  # four trained in this leg
+        job.trial_started("e:pretrain", index)
+        job.trial_finished("e:pretrain", index)
+    left = list(range(5)) + list(range(9, 70))
+    assert unfinished_words(left, job.stages["e:pretrain"]) == (
+        "61 trials unfinished (and 5 found done, which Tune had not yet reached)")
+    assert unfinished_words(list(range(9, 70)), job.stages["e:pretrain"]) == "61 trials unfinished"
+    assert unfinished_words([3], None) == "1 trial unfinished"
