@@ -91,7 +91,8 @@ def code_line(results) -> str:
     parts = [f"{sha} (seeds {', '.join(map(str, sorted(seeds)))})" for sha, seeds in sorted(
         seeds_of.items(), key=lambda item: (min(item[1]), item[0]))]
     return (f"- code: git {'; '.join(parts)}: one protocol ({PROTOCOL}), which rises with every commit that "
-            "changes a number, so no commit between them changed one")
+            "changes what a config computes, so no commit between them changed a number of a run whose "
+            "config stayed the same (a changed config, a budget, is a run of its own)")
 
 
 def publish(root: Path, experiment: str, dest: Path, log: Callable[[str], None] = print,

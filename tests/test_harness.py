@@ -207,16 +207,18 @@ def test_every_sweep_reading_a_sequence_model_measures_its_held_out_loss_beside_
 
 
 def test_a_budgets_file_is_merged_over_the_tuned_values_and_under_the_files_own_config():
-    """`budgets/paper.toml` is the one place of the measured paper-scale budgets: the tuned file's dropout
-    stays, its lr gives way to the budgets', and a sweep's own `[config]` wins over both."""
+    """`budgets/paper.toml` is the one place of the measured paper-scale budgets: the tuned file's values
+    give way to the budgets' (lr, and DT's dropout), stay where the budgets say nothing (APDT's dropout), and
+    a sweep's own `[config]` wins over both."""
     raw = {"experiment": "x", "profile": "smoke", "preset": "binding", "algorithms": ["dt", "apdt"],
            "densities": [20.0], "seeds": [0], "online_episodes": 2, "tuned": "tuned/binding.toml",
            "budgets": "budgets/paper.toml", "config": {"apdt": {"lr": 1e-3}}}
     sweep = parse(raw, "f.toml")
-    assert sweep.algorithm_config("dt") == {"lr": 4e-3, "target_quantile": 0.694625, "dropout": 0.0466264,
-                                            "pretrain_steps": 8000, "finetune_lr": 3e-4, "warmup_steps": 200,
+    assert sweep.algorithm_config("dt") == {"lr": 1.6e-2, "target_quantile": 0.694625, "dropout": 0.0,
+                                            "pretrain_steps": 12000, "finetune_lr": 3e-4, "warmup_steps": 200,
                                             "lr_decay": "cosine", "holdout": 0.1}
     assert sweep.algorithm_config("apdt")["lr"] == 1e-3 and sweep.algorithm_config("apdt")["holdout"] == 0.1
+    assert sweep.algorithm_config("apdt")["dropout"] == 0.0466264
     assert sweep.budgets == "budgets/paper.toml" and sweep.config["bc"] == {"steps": 6000}
 
 
