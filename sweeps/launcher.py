@@ -452,10 +452,11 @@ def run_stage(sweep: Sweep, raw: dict[str, Any], root: Path, stage: str, resume:
         del _SINKS[key]
 
 
-def unfinished_words(indices: list[int], planned: Stage | None) -> str:
+def unfinished_words(indices: list[int | None], planned: Stage | None) -> str:
     """The trials an interrupt left, as the progress line counts them: those the plan found done (a cached
-    model, the datasets), which Tune had not yet run, are named apart, since they take no time."""
-    cached = sum(1 for i in indices if planned is not None and i in planned.finished)
+    model, the datasets), which Tune had not yet run, are named apart, since they take no time. An index is
+    None for a trial Tune never started (its result has no config): counted as left."""
+    cached = sum(1 for i in indices if planned is not None and i is not None and i in planned.finished)
     words = f"{count(len(indices) - cached, 'trial')} unfinished"
     return words + (f" (and {cached} found done, which Tune had not yet reached)" if cached else "")
 
@@ -513,7 +514,7 @@ def _run_grid(sweep: Sweep, raw: dict[str, Any], root: Path, stage: str, grid: l
     unfinished = [r for r in results if r.error is None and not (r.metrics or {}).get("done")]
     if unfinished:  # Tune stopped early (Ctrl-C): the next stage must not start
         job = _job(key)
-        left = unfinished_words([grid.index(r.config["cell"]) for r in unfinished],
+        left = unfinished_words([grid.index(r.config["cell"]) if r.config else None for r in unfinished],
                                 job.stages[key] if job else None)
         log(f"[{stage}] interrupted with {left}; continue with `apdt sweep FILE --resume`")
         raise KeyboardInterrupt

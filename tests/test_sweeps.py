@@ -81,8 +81,10 @@ def test_an_interrupted_sweep_resumes_with_no_run_lost_or_duplicated(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(REPO), "RAY_USAGE_STATS_ENABLED": "0"}
     env.pop("MLFLOW_TRACKING_URI", None)
     command = [sys.executable, "-m", "apdt_bench.cli", "--results", str(root), "sweep", str(path)]
-    first = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                             start_new_session=True)
+    first_log = tmp_path / "first.log"
+    with first_log.open("w") as out:
+        first = subprocess.Popen(command, env=env, stdout=out, stderr=subprocess.STDOUT,
+                                 start_new_session=True)
     deadline = time.monotonic() + 240
     db_file = root / "mlflow.db"
     # one run done and one in flight (on a loaded machine the next trials may still be starting, with no
@@ -92,6 +94,8 @@ def test_an_interrupted_sweep_resumes_with_no_run_lost_or_duplicated(tmp_path):
         time.sleep(0.5)
     os.killpg(first.pid, signal.SIGINT)  # Ctrl-C mid-sweep
     first.wait(timeout=120)
+    said = first_log.read_text()  # one line of what is left, never a traceback (trials never started too)
+    assert "interrupted with " in said and "Traceback" not in said, said[-2000:]
     db = ResultsDB.at(root)
     before = finished_steps(db, "tiny")
     assert 0 < len(before) < 6, f"the interruption came too late or too early: {len(before)} finished"
