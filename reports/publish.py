@@ -82,7 +82,8 @@ def readme_table(dest: Path) -> str:
 def code_line(results) -> str:
     """The commit(s) the runs came from. A sweep made in parts or resumed across commits names each commit
     with the seeds it made; they all follow one protocol (publish refuses others), and a commit that
-    changes a number raises the protocol (docs/protocol.md), so the commits between them change none."""
+    changes what a config computes raises the protocol (docs/protocol.md), so between them the same config
+    gives the same numbers (a changed budget is a changed config: runs of their own)."""
     seeds_of: dict[str, set[int]] = {}
     for run in results.runs:
         seeds_of.setdefault(run.git_sha, set()).add(run.seed)

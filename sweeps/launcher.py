@@ -452,13 +452,22 @@ def run_stage(sweep: Sweep, raw: dict[str, Any], root: Path, stage: str, resume:
         del _SINKS[key]
 
 
-def unfinished_words(indices: list[int | None], planned: Stage | None) -> str:
-    """The trials an interrupt left, as the progress line counts them: those the plan found done (a cached
-    model, the datasets), which Tune had not yet run, are named apart, since they take no time. An index is
-    None for a trial Tune never started (its result has no config): counted as left."""
-    cached = sum(1 for i in indices if planned is not None and i is not None and i in planned.finished)
-    words = f"{count(len(indices) - cached, 'trial')} unfinished"
+def unfinished_words(left: list[int], planned: Stage | None) -> str:
+    """The grid indices an interrupt left, counted as the progress line counts them: those the plan
+    found done (a cached model, the datasets), which Tune had not yet reached, are named apart, since they
+    take no time."""
+    cached = sum(1 for i in left if planned is not None and i in planned.finished)
+    if cached == len(left):
+        return f"only {count(cached, 'trial')} found done, which Tune had not yet reached"
+    words = f"{count(len(left) - cached, 'trial')} unfinished"
     return words + (f" (and {cached} found done, which Tune had not yet reached)" if cached else "")
+
+
+def stage_fingerprint(sweep: Sweep, raw: dict[str, Any], grid: list[dict[str, Any]]) -> dict[str, Any]:
+    """What a stage's stored Tune experiment was started with, which a resume must find unchanged: the
+    sweep file, the per-algorithm config it resolves to (a budgets or tuned file it names may have changed
+    since, which the file's own text does not show) and the stage's grid."""
+    return json.loads(json.dumps({"sweep": raw, "config": sweep.config, "grid": grid}))
 
 
 LOST_CHECKPOINT = "does not exist on storage anymore"
@@ -477,10 +486,9 @@ def _run_grid(sweep: Sweep, raw: dict[str, Any], root: Path, stage: str, grid: l
     trainable = tune.with_resources(stage_trial, {"cpu": 1})
     log(f"[{stage}] {count(len(grid), 'trial')} on {count(int(_cpus()), 'CPU')}")
     path = storage / name
-    # what the stored Tune experiment was started with: the sweep file and the stage's grid (a stage of an
-    # earlier layout, with other trials, starts afresh; FINISHED runs and cached models are kept)
+    # a stage of an earlier layout or config starts afresh; FINISHED runs and cached models are kept
     fingerprint = storage / f"{name}.sweep.json"
-    started = json.loads(json.dumps({"sweep": raw, "grid": grid}))
+    started = stage_fingerprint(sweep, raw, grid)
     same = fingerprint.exists() and json.loads(fingerprint.read_text()) == started
     # inside banners: restoring reads the trials' files and warns of each one an interrupt left unwritten
     # (Ray's warnings, silenced without --verbose)
@@ -513,8 +521,11 @@ def _run_grid(sweep: Sweep, raw: dict[str, Any], root: Path, stage: str, grid: l
                for r in results if r.error is None and "non_finite" in (r.metrics or {})]
     unfinished = [r for r in results if r.error is None and not (r.metrics or {}).get("done")]
     if unfinished:  # Tune stopped early (Ctrl-C): the next stage must not start
+        # a trial Tune never started has no config in its result: what is left is what did not end
+        ended = {grid.index(r.config["cell"]) for r in results
+                 if r.config and (r.error is not None or (r.metrics or {}).get("done"))}
         job = _job(key)
-        left = unfinished_words([grid.index(r.config["cell"]) if r.config else None for r in unfinished],
+        left = unfinished_words([i for i in range(len(grid)) if i not in ended],
                                 job.stages[key] if job else None)
         log(f"[{stage}] interrupted with {left}; continue with `apdt sweep FILE --resume`")
         raise KeyboardInterrupt

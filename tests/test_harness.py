@@ -206,6 +206,22 @@ def test_every_sweep_reading_a_sequence_model_measures_its_held_out_loss_beside_
     assert all(sweep.algorithm_config(a)["teacher"] in sweep.algorithms for a in controls), name
 
 
+def test_a_resume_starts_a_stage_afresh_when_a_budgets_file_it_names_changed(tmp_path):
+    """The sweep file's text does not show a change of the budgets file it names; the stage's fingerprint
+    holds the config it resolves to, so a resume does not restore trials made under the budget before."""
+    from sweeps.launcher import stage_fingerprint
+
+    budgets = tmp_path / "budgets.toml"
+    budgets.write_text("[dt]\npretrain_steps = 8000\n")
+    raw = {"experiment": "x", "profile": "smoke", "preset": "binding", "algorithms": ["dt"],
+           "densities": [20.0], "seeds": [0], "online_episodes": 2, "budgets": str(budgets)}
+    grid = [{"algorithm": "dt", "seed": 0}]
+    first = stage_fingerprint(parse(raw, "f.toml"), raw, grid)
+    assert stage_fingerprint(parse(raw, "f.toml"), raw, grid) == first
+    budgets.write_text("[dt]\npretrain_steps = 12000\n")
+    assert stage_fingerprint(parse(raw, "f.toml"), raw, grid) != first
+
+
 def test_a_budgets_file_is_merged_over_the_tuned_values_and_under_the_files_own_config():
     """`budgets/paper.toml` is the one place of the measured paper-scale budgets: the tuned file's values
     give way to the budgets' (lr, and DT's dropout), stay where the budgets say nothing (APDT's dropout), and

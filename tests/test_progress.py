@@ -149,6 +149,5 @@ def test_an_interrupt_names_apart_the_trials_the_plan_found_done():
         "61 trials unfinished (and 5 found done, which Tune had not yet reached)")
     assert unfinished_words(list(range(9, 70)), job.stages["e:pretrain"]) == "61 trials unfinished"
     assert unfinished_words([3], None) == "1 trial unfinished"
-    # a trial Tune never started has no config, so no index: it is left, never found done
-    assert unfinished_words([None, 0], job.stages["e:pretrain"]) == (
-        "1 trial unfinished (and 1 found done, which Tune had not yet reached)")
+    assert unfinished_words([0, 1], job.stages["e:pretrain"]) == (
+        "only 2 trials found done, which Tune had not yet reached")
