@@ -457,10 +457,11 @@ def unfinished_words(left: list[int], planned: Stage | None) -> str:
     found done (a cached model, the datasets), which Tune had not yet reached, are named apart, since they
     take no time."""
     cached = sum(1 for i in left if planned is not None and i in planned.finished)
+    skipped = "found done, which Tune had not yet reached"
     if cached == len(left):
-        return f"only {count(cached, 'trial')} found done, which Tune had not yet reached"
+        return f"only {count(cached, 'trial')} {skipped}"
     words = f"{count(len(left) - cached, 'trial')} unfinished"
-    return words + (f" (and {cached} found done, which Tune had not yet reached)" if cached else "")
+    return f"{words} (and {cached} {skipped})" if cached else words
 
 
 def stage_fingerprint(sweep: Sweep, raw: dict[str, Any], grid: list[dict[str, Any]]) -> dict[str, Any]:
