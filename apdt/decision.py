@@ -135,10 +135,14 @@ class SequenceConfig:
     finetune_lr: float = 0.0
     """AdamW step size of online fine-tuning (0: `lr`, as before this field). A model pre-trained at a
     large lr to the end of a decaying schedule would otherwise fine-tune at the schedule's peak."""
+    list_in_view: bool = False
+    """With `representation = "extension"`: every user's encoding and the state also read the paper's flat
+    state, the list as it is laid out (BC's field of the same name; docs/sequence_models.md)."""
     online_only: ClassVar[tuple[str, ...]] = ("online_learning", "target_behaviour", "teacher", "finetune_lr")
     may_be_zero: ClassVar[tuple[str, ...]] = ("warmup_steps",)
     added_later: ClassVar[tuple[str, ...]] = ("holdout", "eval_every", "warmup_steps", "lr_decay",
-                                              "representation", "target_behaviour", "teacher", "finetune_lr")
+                                              "representation", "target_behaviour", "teacher", "finetune_lr",
+                                              "list_in_view")
     """Left out of the run's and the model's identity while at their defaults (protocol 6's numbers)."""
 
 
@@ -176,6 +180,8 @@ class DecisionAgent(Algorithm):
 
     def __init__(self, config: SequenceConfig, scenario: Scenario, seed: int) -> None:
         super().__init__(config, scenario, seed)
+        if config.list_in_view and config.representation != "extension":
+            raise ValueError(f"{self.name}.config.list_in_view: only with representation = 'extension'")
         torch.set_num_threads(config.torch_threads)
         self.rng = np.random.default_rng(derive_seed(seed, f"sample:{self.name}"))
         self.torch_rng = torch.Generator().manual_seed(derive_seed(seed, f"torch:{self.name}"))
@@ -200,7 +206,7 @@ class DecisionAgent(Algorithm):
         return DecisionModel(d_model=c.d_model, d_k=c.d_k,
                              user_head=EXTENSION[1] if extension else c.user_head,
                              state_encoder=EXTENSION[0] if extension else self.state_encoder,
-                             cost_token=self.cost_token,
+                             cost_token=self.cost_token, list_in_view=c.list_in_view,
                              prompt=self.uses_prompt, flat_dim=flat_dim(self.scenario),
                              horizon=self.scenario.horizon, transformer=self.transformer_config)
 

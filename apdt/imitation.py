@@ -75,7 +75,12 @@ class BCConfig:
     """Share of the cloned episodes held out; their loss is measured every `eval_every` steps."""
     eval_every: int = 250
     """Steps between two measurements."""
+    list_in_view: bool = False
+    """`extension` only: every user's encoding and the state also read the paper's flat state, the list
+    as it is laid out, so that a user's score can depend on its place in the list and on the other rows
+    (the TD3-Lag expert's user is a list position: docs/sequence_models.md)."""
     online_only: ClassVar[tuple[str, ...]] = ("teacher",)
+    added_later: ClassVar[tuple[str, ...]] = ("list_in_view",)
 
 
 class FlatPolicy(nn.Module):
@@ -94,9 +99,9 @@ class SetPolicy(nn.Module):
     """The extension's stack: `SetEncoder` over the slot's users and own features (its place, where the
     episode stands), then `RelativeHead` (apdt/extension.py)."""
 
-    def __init__(self, hidden: int) -> None:
+    def __init__(self, own: int, hidden: int) -> None:
         super().__init__()
-        self.encoder = SetEncoder(GLOBAL_FEATURES + PROGRESS_FEATURES, hidden)
+        self.encoder = SetEncoder(own, hidden)
         self.head = RelativeHead(hidden, hidden, hidden)
 
     def forward(self, users: torch.Tensor, glob: torch.Tensor, mask: torch.Tensor) -> RelativeMove:
@@ -117,13 +122,22 @@ class BehaviourCloning(Algorithm):
 
     def __init__(self, config: BCConfig, scenario: Scenario, seed: int) -> None:
         super().__init__(config, scenario, seed)
+        if config.list_in_view and config.stack != "extension":
+            raise ValueError(f"{self.name}.config.list_in_view: only with stack = 'extension' (the paper's "
+                             "stack reads the flat state already)")
         self.torch_rng = torch.Generator().manual_seed(derive_seed(seed, "torch:bc"))
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(derive_seed(seed, "torch-init:bc"))
             self.model = (FlatPolicy(flat_dim(scenario) + PROGRESS_FEATURES, config.hidden)
-                          if config.stack == "paper" else SetPolicy(config.hidden))
+                          if config.stack == "paper" else SetPolicy(self.own_features(), config.hidden))
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.lr)
         self.progress: dict[str, Any] = {"step": 0, "curves": {"train": [], "heldout": []}}
+
+    def own_features(self) -> int:
+        """Width of the slot's own features in the extension: the UAV's, where the episode stands, and
+        with `list_in_view` the flat state."""
+        flat = flat_dim(self.scenario) if self.config.list_in_view else 0
+        return GLOBAL_FEATURES + PROGRESS_FEATURES + flat
 
     # ------------------------------------------------------------------ data
     def slots(self, data: Dataset) -> dict[str, np.ndarray]:
@@ -154,7 +168,8 @@ class BehaviourCloning(Algorithm):
         if self.config.stack == "paper":
             return {"flat": np.concatenate([flatten(obs, self.scenario), progress], axis=1)}
         users, glob = user_set_features(obs["uav"], obs["users"], obs["mask"], self.scenario)
-        return {"users": users, "glob": np.concatenate([glob, progress], axis=1), "mask": obs["mask"]}
+        own = [glob, progress] + ([flatten(obs, self.scenario)] if self.config.list_in_view else [])
+        return {"users": users, "glob": np.concatenate(own, axis=1), "mask": obs["mask"]}
 
     def cloned(self, data: Dataset) -> Dataset:
         """The episodes of `behaviour` (every episode with none set)."""

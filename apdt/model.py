@@ -164,15 +164,21 @@ class DecisionModel(nn.Module):
     of this one model; the ablations are the settings in between."""
 
     def __init__(self, *, d_model: int, d_k: int, user_head: str, state_encoder: str, cost_token: bool,
-                 prompt: bool, flat_dim: int, horizon: int, transformer: TransformerConfig) -> None:
+                 prompt: bool, flat_dim: int, horizon: int, transformer: TransformerConfig,
+                 list_in_view: bool = False) -> None:
         super().__init__()
         if (state_encoder, user_head).count("set") + (state_encoder, user_head).count("relative") == 1:
             raise ValueError(f"state_encoder={state_encoder!r}, user_head={user_head!r}: the extension's "
                              f"{' and '.join(map(repr, EXTENSION))} go together")
+        if list_in_view and state_encoder != "set":
+            raise ValueError("list_in_view: only with the extension's set encoder (representation = "
+                             "'extension')")
+        self.list_in_view = list_in_view
         pooled = state_encoder == "pooling"
         self.tokens = slot_tokens(cost_token)
         self.pool = UserPooling(d_k) if pooled else None
-        self.set_encoder = SetEncoder(GLOBAL_FEATURES, d_model) if state_encoder == "set" else None
+        own = GLOBAL_FEATURES + (flat_dim if list_in_view else 0)
+        self.set_encoder = SetEncoder(own, d_model) if state_encoder == "set" else None
         state_dim = d_k if pooled else d_model if self.set_encoder is not None else flat_dim
         self.embed = SlotEmbedding(d_model, state_dim, pooled, cost_token, horizon)
         self.embed_prompt = SlotEmbedding(d_model, state_dim, pooled, cost_token, horizon) if prompt else None
@@ -197,6 +203,8 @@ class DecisionModel(nn.Module):
         k = present_rows(w.mask)
         mask = w.mask[..., :k]
         per, own = set_features(w.uav, w.users[..., :k, :], mask, max_users=w.users.shape[-2])
+        if self.list_in_view:  # the paper's flat state beside the slot's own features
+            own = torch.cat([own, w.uav, w.users.flatten(-2)], -1)
         encoded, state = self.set_encoder(per, own, mask)
         return per, encoded, state, mask
 

@@ -43,10 +43,14 @@ def component_errors(algo, probe) -> list[float]:
 
 
 def settings(items: list[str]) -> dict[str, Any]:
-    """`--set field=value` items as config overrides: the value as a Python literal, else as a string."""
+    """`--set field=value` items as config overrides: true / false as in a sweep file, else the value as a
+    Python literal, else as a string."""
     config: dict[str, Any] = {}
     for item in items:
         field, _, value = item.partition("=")
+        if value in ("true", "false"):
+            config[field] = value == "true"
+            continue
         try:
             config[field] = ast.literal_eval(value)
         except (ValueError, SyntaxError):

@@ -417,3 +417,37 @@ def test_dt_at_one_behaviours_return_reads_that_behaviours_mean_return_per_user(
     with pytest.raises(ValueError, match=r"target_behaviour='paced-oldest': no such episodes .*hover-oldest"):
         unknown.initial_targets(target)
     assert registry.pretrains_as("dt-ext-paced") == registry.pretrains_as("dt-ext")  # its model is dt-ext's
+
+
+def test_the_list_in_view_sets_the_papers_flat_state_beside_a_slots_own_features_and_nothing_else(tmp_path):
+    from apdt.features import flat_dim
+    from apdt.model import DecisionModel
+    from apdt.pretrained import ModelSpec
+
+    scenario = Scenario.preset("binding", num_users=3, horizon=20)
+    half = scenario.half_width_m
+    k = scenario.max_users
+    obs = {"uav": np.array([[10.0, -20.0]]), "users": np.zeros((1, k, 3)), "mask": np.arange(k)[None] < 2}
+    obs["users"][0, :2] = [[3.0, 4.0, 2.0], [-6.0, 8.0, 5.0]]
+    progress = np.array([[0.25, 0.5, 0.3]], np.float32)
+    plain = registry.make("bc", scenario=scenario).features(obs, progress)
+    listed = registry.make("bc", {"list_in_view": True}, scenario=scenario).features(obs, progress)
+    np.testing.assert_array_equal(listed["users"], plain["users"])
+    # the UAV's own 3 and the progress 3 as before, then the flat state: the UAV / half width, each row's
+    # (x / half, y / half, AoI / 10), the K_max - 2 absent rows zero
+    flat = [10 / half, -20 / half, 3 / half, 4 / half, 0.2, -6 / half, 8 / half, 0.5, *[0] * 3 * (k - 2)]
+    np.testing.assert_allclose(listed["glob"][0], [*plain["glob"][0], *flat], rtol=1e-6)
+    assert len(flat) == flat_dim(scenario)
+    with pytest.raises(ValueError, match=r"^bc.config.list_in_view: only with stack = 'extension'"):
+        registry.make("bc-expert-paper", {"list_in_view": True}, scenario=scenario)
+    with pytest.raises(ValueError, match=r"^dt.config.list_in_view: only with representation = 'extension'"):
+        registry.make("dt", {"list_in_view": True}, scenario=scenario)
+    # DT's and APDT's set encoder reads the same flat state beside the UAV's own features
+    model = registry.make("dt-ext", {"list_in_view": True}, scenario=scenario).model
+    assert isinstance(model, DecisionModel) and model.list_in_view
+    first = model.set_encoder.user[0][0]
+    assert first.in_features == 9 + 3 + flat_dim(scenario)
+    # at its default it is left out of a model's key: the published rows keep theirs
+    spec = ModelSpec("bc-expert", {}, 0, (scenario,))
+    assert spec.key == ModelSpec("bc-expert", {"list_in_view": False}, 0, (scenario,)).key
+    assert spec.key != ModelSpec("bc-expert", {"list_in_view": True}, 0, (scenario,)).key
