@@ -178,10 +178,14 @@ class DecisionAgent(Algorithm):
                                                      "representation": REPRESENTATIONS}
     shares: ClassVar[tuple[str, ...]] = ("holdout",)
 
+    @classmethod
+    def check_config(cls, config: Any) -> None:
+        super().check_config(config)
+        if config.list_in_view and config.representation != "extension":
+            raise ValueError(f"{cls.name}.config.list_in_view=True: only with representation = 'extension'")
+
     def __init__(self, config: SequenceConfig, scenario: Scenario, seed: int) -> None:
         super().__init__(config, scenario, seed)
-        if config.list_in_view and config.representation != "extension":
-            raise ValueError(f"{self.name}.config.list_in_view: only with representation = 'extension'")
         torch.set_num_threads(config.torch_threads)
         self.rng = np.random.default_rng(derive_seed(seed, f"sample:{self.name}"))
         self.torch_rng = torch.Generator().manual_seed(derive_seed(seed, f"torch:{self.name}"))

@@ -120,11 +120,15 @@ class BehaviourCloning(Algorithm):
     choices: ClassVar[dict[str, tuple[str, ...]]] = {"stack": STACKS}
     shares: ClassVar[tuple[str, ...]] = ("holdout",)
 
+    @classmethod
+    def check_config(cls, config: Any) -> None:
+        super().check_config(config)
+        if config.list_in_view and config.stack != "extension":
+            raise ValueError(f"{cls.name}.config.list_in_view=True: only with stack = 'extension' (the "
+                             "paper's stack reads the flat state already)")
+
     def __init__(self, config: BCConfig, scenario: Scenario, seed: int) -> None:
         super().__init__(config, scenario, seed)
-        if config.list_in_view and config.stack != "extension":
-            raise ValueError(f"{self.name}.config.list_in_view: only with stack = 'extension' (the paper's "
-                             "stack reads the flat state already)")
         self.torch_rng = torch.Generator().manual_seed(derive_seed(seed, "torch:bc"))
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(derive_seed(seed, "torch-init:bc"))

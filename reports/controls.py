@@ -145,9 +145,9 @@ def failing_note(found: list[Control], read: set[str] | None = None) -> str:
     blind = [c for c in used if c.passes and not c.shows_learning]
     parts = []
     if failed:
-        stacks = "that stack" if len({c.stack for c in failed}) == 1 else "those stacks"
-        parts.append(f"positive control fails: {_described(failed)}: no model in {stacks} reproduces its "
-                     "teacher here, so this reading is about the suite's models, not the paper's mechanism")
+        which = "it does" if len(failed) == 1 else "they do"
+        parts.append(f"positive control fails: {_described(failed)}: {which} not reproduce the teacher here, "
+                     "so this reading is about the suite's models, not the paper's mechanism")
     elif blind:
         hover = "; ".join(f"{c.hover_aoi:.2f}, ratio {c.hover_aoi / c.teacher_aoi:.2f}" for c in blind)
         parts.append(f"positive control cannot tell: {_described(blind)}, but {HOVERING} ({hover}) is also "

@@ -420,9 +420,10 @@ def test_dt_at_one_behaviours_return_reads_that_behaviours_mean_return_per_user(
 
 
 def test_the_list_in_view_sets_the_papers_flat_state_beside_a_slots_own_features_and_nothing_else(tmp_path):
-    from apdt.features import flat_dim
+    from apdt.features import flat_dim, flatten
     from apdt.model import DecisionModel
     from apdt.pretrained import ModelSpec
+    from apdt.windows import Window
 
     scenario = Scenario.preset("binding", num_users=3, horizon=20)
     half = scenario.half_width_m
@@ -438,15 +439,23 @@ def test_the_list_in_view_sets_the_papers_flat_state_beside_a_slots_own_features
     flat = [10 / half, -20 / half, 3 / half, 4 / half, 0.2, -6 / half, 8 / half, 0.5, *[0] * 3 * (k - 2)]
     np.testing.assert_allclose(listed["glob"][0], [*plain["glob"][0], *flat], rtol=1e-6)
     assert len(flat) == flat_dim(scenario)
-    with pytest.raises(ValueError, match=r"^bc.config.list_in_view: only with stack = 'extension'"):
+    with pytest.raises(ValueError, match=r"^bc.config.list_in_view=True: only with stack = 'extension'"):
         registry.make("bc-expert-paper", {"list_in_view": True}, scenario=scenario)
-    with pytest.raises(ValueError, match=r"^dt.config.list_in_view: only with representation = 'extension'"):
+    with pytest.raises(ValueError, match=r"^dt.config.list_in_view=True: only with representation ="):
         registry.make("dt", {"list_in_view": True}, scenario=scenario)
     # DT's and APDT's set encoder reads the same flat state beside the UAV's own features
     model = registry.make("dt-ext", {"list_in_view": True}, scenario=scenario).model
     assert isinstance(model, DecisionModel) and model.list_in_view
     first = model.set_encoder.user[0][0]
     assert first.in_features == 9 + 3 + flat_dim(scenario)
+    window = Window(rtg=np.zeros((1, 1)), ctg=np.zeros((1, 1)), uav=obs["uav"][:, None] / half,
+                    users=normalised_users(obs["users"], obs["mask"], scenario)[:, None],
+                    mask=obs["mask"][:, None], actions=np.zeros((1, 1, 3)),
+                    timesteps=np.zeros((1, 1), np.int64), padding=np.zeros((1, 1), bool)).to_torch()
+    seen = []
+    model.set_encoder.register_forward_hook(lambda _m, args, _out: seen.append(args[1]))
+    model.encode_users(window)
+    np.testing.assert_allclose(seen[0][0, 0, 3:].numpy(), flatten(obs, scenario)[0], rtol=1e-6)
     # at its default it is left out of a model's key: the published rows keep theirs
     spec = ModelSpec("bc-expert", {}, 0, (scenario,))
     assert spec.key == ModelSpec("bc-expert", {"list_in_view": False}, 0, (scenario,)).key

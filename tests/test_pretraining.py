@@ -185,6 +185,15 @@ def test_adding_the_pretraining_fields_changed_no_published_run_identity(monkeyp
     assert {"apdt", "dt", "apdt-pointer", "dt-pointer"} <= checked
 
 
+def test_a_sweep_file_that_sets_the_list_in_view_outside_the_extension_is_refused_before_anything_runs():
+    from sweeps.spec import SweepError, parse, read_table, resolve
+
+    raw = read_table(resolve("smoke"))
+    raw["config"] = {**raw["config"], "dt": {**raw["config"]["dt"], "list_in_view": True}}
+    with pytest.raises(SweepError, match=r"dt.config.list_in_view=True: only with representation ="):
+        parse(raw, "smoke.toml")
+
+
 def test_a_sweep_file_with_an_unknown_schedule_is_refused_before_anything_runs():
     from sweeps.spec import SweepError, parse, read_table, resolve
 
