@@ -419,7 +419,7 @@ def test_dt_at_one_behaviours_return_reads_that_behaviours_mean_return_per_user(
     assert registry.pretrains_as("dt-ext-paced") == registry.pretrains_as("dt-ext")  # its model is dt-ext's
 
 
-def test_the_list_in_view_sets_the_papers_flat_state_beside_a_slots_own_features_and_nothing_else(tmp_path):
+def test_the_list_in_view_sets_the_papers_flat_state_beside_a_slots_own_features_and_nothing_else():
     from apdt.features import flat_dim, flatten
     from apdt.model import DecisionModel
     from apdt.pretrained import ModelSpec
