@@ -25,7 +25,13 @@ from matplotlib.backends.backend_pdf import PdfPages  # noqa: E402
 from apdt.results import ResultsDB  # noqa: E402
 from apdt.wording import count  # noqa: E402
 from reports.claims import COLUMNS, Claim, claims  # noqa: E402
-from reports.controls import CONTROL_TOLERANCE, controls, sequence_stacks  # noqa: E402
+from reports.controls import (  # noqa: E402
+    CONTROL_TOLERANCE,
+    MODEL_HEADER,
+    controls,
+    model_controls,
+    sequence_stacks,
+)
 from reports.controls import HEADER as CONTROL_HEADER  # noqa: E402
 from reports.data import ReportError, Results, attention, dataset_episodes, load  # noqa: E402
 from reports.data_page import figure_datasets  # noqa: E402
@@ -519,6 +525,22 @@ def build_report(root: Path, experiment: str, log: Callable[[str], None] = print
                     "C9's control, is read in C9's note and on the frontier page."]))]
     else:
         for stale in ("controls.csv", "controls.md"):
+            (out / stale).unlink(missing_ok=True)
+    themselves = [c.model_cells() for c in model_controls(results, d3)]
+    if themselves:
+        _csv(out / "model_controls.csv", MODEL_HEADER, themselves)
+        (out / "model_controls.md").write_text(_markdown(MODEL_HEADER, themselves))
+        pages += [("model_controls", table_pages(
+            f"Each DT and APDT model against the expert it learnt from, deployed frozen, rho = {d3:g}",
+            MODEL_HEADER, themselves, [15, 8, 12, 4, 7, 7, 6, 7, 7, 6, 5, 7],
+            legend=["Evaluation episodes, mean over the seeds both ran, by the positive controls' rule: "
+                    f"within {CONTROL_TOLERANCE:.0%} of the teacher's AoI and energy, where hover-oldest "
+                    "would not be. Read only where the data are one expert's episodes. A model whose "
+                    "held-out loss still falls at the end of its budget but which passes here has learnt "
+                    "what its data show of AoI and energy; the README's check counts it as shown to "
+                    "learn."]))]
+    else:
+        for stale in ("model_controls.csv", "model_controls.md"):
             (out / stale).unlink(missing_ok=True)
     pretraining = figure_pretraining(results, d3)
     if pretraining is not None:

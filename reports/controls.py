@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from apdt.registry import FROZEN_SUFFIX
 from reports.data import Results
 
 CONTROL_TOLERANCE = 0.10
@@ -27,8 +28,7 @@ SEQUENCE_MODELS = ("dt", "apdt")
 def reads_sequence_models(cid: str) -> bool:
     if cid in READS_SEQUENCE_MODELS:
         return True
-    row = cid.removeprefix("C0-")
-    return cid.startswith("C0-") and any(row == m or row.startswith(f"{m}-") for m in SEQUENCE_MODELS)
+    return cid.startswith("C0-") and is_sequence_row(cid.removeprefix("C0-"))
 HEADER = ["control", "stack", "teacher", "seeds", "eval AoI", "teacher eval AoI", "AoI ratio",
           "eval energy kJ", "teacher energy kJ", "energy ratio", "passes", "DT/APDT stack here",
           "hovering passes too"]
@@ -36,6 +36,9 @@ HEADER = ["control", "stack", "teacher", "seeds", "eval AoI", "teacher eval AoI"
 read; reports.readme counts only those controls). `hovering passes too`: whether `hover-oldest` on the same
 seeds is within the tolerance of the teacher as well (then a pass shows nothing; '-' where it did not run)."""
 HOVERING = "hover-oldest"
+MODEL_HEADER = [h if h != "control" else "model" for h in HEADER if h != "DT/APDT stack here"]
+"""model_controls.md: a DT or APDT row's frozen deployment against its data's expert (no stack column: the
+row is itself a DT or APDT row)."""
 
 
 @dataclass(frozen=True)
@@ -81,6 +84,33 @@ class Control:
                 "yes" if read is None or self.stack in read else "no",
                 {None: "-", True: "yes", False: "no"}[self.hovering_passes]]
 
+    def model_cells(self) -> list[str]:
+        """The row of MODEL_HEADER."""
+        cells = self.cells()
+        return cells[:HEADER.index("DT/APDT stack here")] + cells[HEADER.index("DT/APDT stack here") + 1:]
+
+
+def _against(results: Results, row: str, teacher: str, density: float) -> Control | None:
+    """`row` read against `teacher` over the seeds both ran at `density` (None where they share none)."""
+    runs, theirs_runs = results.select(row, density), results.select(teacher, density)
+    mine = {r.seed: r.summary for r in runs}
+    theirs = {r.seed: r.summary for r in theirs_runs}
+    seeds = sorted(set(mine) & set(theirs))
+    if not seeds:
+        return None
+
+    def mean(summaries: dict, key: str) -> float:
+        return float(np.mean([summaries[s].get(key, np.nan) for s in seeds]))
+
+    config = runs[0].config.get("config", {})
+    stack = config.get("stack") or config.get("representation") or "paper"
+    hovering = {r.seed: r.summary for r in results.select(HOVERING, density)}
+    hover = ((mean(hovering, "eval_aoi"), mean(hovering, "eval_energy_kj"))
+             if set(seeds) <= set(hovering) and teacher != HOVERING else (None, None))
+    hover = tuple(None if v is None or not np.isfinite(v) else v for v in hover)  # not known: not read
+    return Control(row, stack, teacher, len(seeds), mean(mine, "eval_aoi"), mean(theirs, "eval_aoi"),
+                   mean(mine, "eval_energy_kj"), mean(theirs, "eval_energy_kj"), *hover)
+
 
 def controls(results: Results, density: float) -> list[Control]:
     """Every control row that ran at `density` beside its teacher, read over the seeds both have."""
@@ -88,26 +118,36 @@ def controls(results: Results, density: float) -> list[Control]:
     for row in results.algorithms():
         runs = results.select(row, density)
         teacher = runs[0].config.get("config", {}).get("teacher", "") if runs else ""
-        if not teacher or not results.select(teacher, density):
-            continue
-        mine = {r.seed: r.summary for r in runs}
-        theirs = {r.seed: r.summary for r in results.select(teacher, density)}
-        seeds = sorted(set(mine) & set(theirs))
-        if not seeds:
-            continue
+        found = _against(results, row, teacher, density) if teacher else None
+        if found is not None:
+            out.append(found)
+    return out
 
-        def mean(summaries: dict, key: str, seeds: list[int] = seeds) -> float:
-            return float(np.mean([summaries[s].get(key, np.nan) for s in seeds]))
 
-        config = runs[0].config.get("config", {})
-        stack = config.get("stack") or config.get("representation") or "paper"
-        hovering = {r.seed: r.summary for r in results.select(HOVERING, density)}
-        hover = ((mean(hovering, "eval_aoi"), mean(hovering, "eval_energy_kj"))
-                 if set(seeds) <= set(hovering) and teacher != HOVERING else (None, None))
-        hover = tuple(None if v is None or not np.isfinite(v) else v for v in hover)  # not known: not read
-        out.append(Control(row, stack, teacher, len(seeds),
-                           mean(mine, "eval_aoi"), mean(theirs, "eval_aoi"), mean(mine, "eval_energy_kj"),
-                           mean(theirs, "eval_energy_kj"), *hover))
+def is_sequence_row(row: str) -> bool:
+    """DT, APDT and the rows built on them (`dt-pointer`, `apdt-frozen`, ...)."""
+    return any(row == m or row.startswith(f"{m}-") for m in SEQUENCE_MODELS)
+
+
+def model_controls(results: Results, density: float) -> list[Control]:
+    """Each DT and APDT model read as a control of itself: its frozen deployment (`<row>-frozen`) against
+    the expert whose episodes alone it learnt from (`<expert>-frozen`, where the data hold no mixture),
+    by the same rule as a cloner. A model whose held-out loss still falls but whose frozen deployment
+    already ends within CONTROL_TOLERANCE of its teacher (where hovering would not) has learnt what its
+    data show of AoI and energy; one at its plateau that does not has learnt what it can. Under a
+    mixture there is no one teacher, and nothing is read."""
+    out = []
+    for row in results.algorithms():
+        runs = results.select(row, density)
+        if not runs or not row.endswith(FROZEN_SUFFIX) or not is_sequence_row(row):
+            continue
+        data = runs[0].config.get("data", {})
+        expert = data.get("expert")
+        if not expert or data.get("mixture"):
+            continue
+        found = _against(results, row, f"{expert}{FROZEN_SUFFIX}", density)
+        if found is not None:
+            out.append(found)
     return out
 
 
@@ -120,7 +160,7 @@ def sequence_stacks(results: Results) -> set[str]:
     """The stacks ('paper', 'extension') of the DT and APDT rows in `results`: what their claims read."""
     out = set()
     for row in results.algorithms():
-        if any(row == m or row.startswith(f"{m}-") for m in SEQUENCE_MODELS):
+        if is_sequence_row(row):
             run = next(r for r in results.runs if r.algorithm == row)
             out.add(run.config.get("config", {}).get("representation") or "paper")
     return out

@@ -19,7 +19,8 @@ from apdt.wording import count
 from reports.build import build_report, dirty_line, left_out_line
 from reports.data import ReportError, load
 
-PUBLISHED = ("claims.md", "per_density.md", "online_effect.md", "pretraining.md", "controls.md", "fig3.png",
+PUBLISHED = ("claims.md", "per_density.md", "online_effect.md", "pretraining.md", "controls.md",
+             "model_controls.md", "fig3.png",
              "learning.png",
              "pretraining.png", "energy.png",
              "data.png", "frontier.png", "fig4.png", "attention.png")

@@ -13,6 +13,7 @@ import io
 import re
 from pathlib import Path
 
+from apdt.registry import FROZEN_SUFFIX
 from reports.claims import FRONTIER_BAR
 from reports.controls import reads_sequence_models
 from reports.publish import claim_rows
@@ -71,7 +72,8 @@ def models_checked(folder: Path, claim_id: str) -> str:
     """Whether the DT and APDT models a claim reads were shown able to learn, from the published folder:
     its positive controls (controls.md: every cloner within 10 % of its teacher, where hovering is not)
     and the pre-training curves of the rows the claim reads (pretraining.md, `claim_models`: every one at
-    its held-out plateau). 'yes' only when both ran and all pass."""
+    its held-out plateau, or, where it is not, whose frozen deployment reproduces its data's expert:
+    model_controls.md). 'yes' only when both ran and all pass."""
     if not reads_sequence_models(claim_id):
         return "reads no DT or APDT"
     note = claim_note(folder, claim_id)
@@ -89,6 +91,13 @@ def models_checked(folder: Path, claim_id: str) -> str:
     blind = sum(r["passes"] == "yes" and r.get("hovering passes too") == "yes" for r in controls)
     passing = sum(r["passes"] == "yes" for r in controls) - blind
     reached = sum(r["plateau reached"] == "yes" for r in curves)
+    # a model whose held-out loss still falls but whose frozen deployment already reproduces its data's
+    # expert (model_controls.md, where hovering would not) has learnt what its data show of AoI and energy
+    themselves = {r["model"].removesuffix(FROZEN_SUFFIX): r
+                  for r in _table_rows(folder / "model_controls.md")}
+    short = [m for m in read if any(r["row"] == m and r["plateau reached"] != "yes" for r in curves)]
+    reproduce = [m for m in short if m in themselves and themselves[m]["passes"] == "yes"
+                 and themselves[m].get("hovering passes too") != "yes"]
     fails = "fails" if len(left) == 1 else "fail"
     parts = [(f"controls {passing} of {len(controls)} pass" if controls else "no positive control ran")
              + (f" ({blind} {'passes' if blind == 1 else 'pass'} only as hovering would)" if blind else "")
@@ -96,6 +105,16 @@ def models_checked(folder: Path, claim_id: str) -> str:
     if curves:
         named = ", ".join(m for m in read if m not in unmeasured)
         parts.append(f"plateau reached by {reached} of {len(curves)} models ({named})")
+    for m in short:
+        if m in themselves:
+            r = themselves[m]
+            ratios = f"(AoI ratio {r['AoI ratio']}, energy ratio {r['energy ratio']})"
+            if m in reproduce:
+                parts.append(f"{r['model']} reproduces {r['teacher']} {ratios}")
+            elif r["passes"] == "yes":
+                parts.append(f"{r['model']} matches {r['teacher']} only as hovering would {ratios}")
+            else:
+                parts.append(f"{r['model']} does not reproduce {r['teacher']} {ratios}")
     if unmeasured:
         parts.append(f"held-out loss not measured{'' if not curves else ' for ' + ', '.join(unmeasured)}")
     steering = re.search(r"bc-cost \(positive control[^)]*\): (\S+) \[", note)
@@ -105,7 +124,7 @@ def models_checked(folder: Path, claim_id: str) -> str:
         parts.append(f"steering control `bc-cost` reads {steering.group(1)}"
                      + ("" if steers else " (does not steer)"))
     passed = (controls and passing == len(controls) and curves and not unmeasured
-              and reached == len(curves) and steers)
+              and set(short) <= set(reproduce) and steers)
     return ("yes: " if passed else "**no**: ") + ", ".join(parts)
 
 

@@ -460,3 +460,69 @@ def test_the_list_in_view_sets_the_papers_flat_state_beside_a_slots_own_features
     spec = ModelSpec("bc-expert", {}, 0, (scenario,))
     assert spec.key == ModelSpec("bc-expert", {"list_in_view": False}, 0, (scenario,)).key
     assert spec.key != ModelSpec("bc-expert", {"list_in_view": True}, 0, (scenario,)).key
+
+
+def test_each_frozen_dt_and_apdt_model_is_read_against_the_expert_of_its_data_and_only_there():
+    """`paper`'s case by hand: `dt-frozen` 19.8 / 19.2 = 1.031 of `td3-lag-frozen`'s AoI at 40.4 / 40.4 kJ
+    passes, `apdt-frozen` 23.2 / 19.2 = 1.208 fails; hovering (10.4 / 19.2 = 0.54) would not pass. A row
+    that learns online, a cloner and a model trained on a mixture are not read."""
+    from reports.controls import MODEL_HEADER, model_controls
+    from reports.data import Run
+
+    def run(row, seed, aoi, energy, mixture=()):
+        data = {"expert": "td3-lag", "mixture": list(mixture)}
+        return Run(f"{row}{seed}", row, 20.0, seed, "k", "sha", {"eval_aoi": aoi, "eval_energy_kj": energy},
+                   {}, {"config": {}, "data": data}, {})
+
+    runs = [run("td3-lag-frozen", s, 19.0 + 0.4 * s, 40.4) for s in (0, 1)]
+    runs += [run("hover-oldest", s, 10.4, 40.0) for s in (0, 1)]
+    runs += [run("dt-frozen", s, 19.6 + 0.4 * s, 40.4) for s in (0, 1)]
+    runs += [run("apdt-frozen", s, 23.2, 41.0) for s in (0, 1)]
+    runs += [run("dt", s, 19.0, 40.4) for s in (0, 1)]  # learns online: not a frozen deployment
+    runs += [run("bc-expert-frozen", s, 19.0, 40.4) for s in (0, 1)]  # not a DT or APDT row
+    found = {c.row: c for c in model_controls(Results("e", runs), 20.0)}
+    assert set(found) == {"dt-frozen", "apdt-frozen"}
+    dt, apdt = found["dt-frozen"], found["apdt-frozen"]
+    assert dt.teacher == "td3-lag-frozen" and dt.teacher_aoi == pytest.approx(19.2)
+    assert dt.passes and dt.shows_learning and not apdt.passes
+    assert dt.model_cells() == ["dt-frozen", "paper", "td3-lag-frozen", "2", "19.800", "19.200", "1.031",
+                                "40.40", "40.40", "1.000", "yes", "no"]
+    assert len(MODEL_HEADER) == len(dt.model_cells()) and MODEL_HEADER[0] == "model"
+    mixed = [run(r.algorithm, r.seed, r.summary["eval_aoi"], r.summary["eval_energy_kj"], ("hover-oldest",))
+             for r in runs]
+    assert model_controls(Results("e", mixed), 20.0) == []
+
+
+def test_the_readme_check_counts_a_model_short_of_its_plateau_that_reproduces_its_expert(tmp_path):
+    """A DT whose held-out loss still falls (plateau not reached) but whose frozen deployment ends within
+    10 % of its expert, where hovering would not, counts as shown to learn; one that does not reproduce it,
+    or that hovering would match too, does not; a model at its plateau is read from its curves alone."""
+    from reports.readme import models_checked
+
+    def table(columns: list[str], *rows: list[str]) -> str:
+        return "\n".join("| " + " | ".join(r) + " |" for r in (columns, ["---"] * len(columns), *rows)) + "\n"
+
+    (tmp_path / "claims.md").write_text(table(["id", "note"], ["C3", "rule: threshold"]))
+    (tmp_path / "controls.md").write_text(table(["control", "passes"], ["bc-expert-paper", "yes"]))
+    (tmp_path / "pretraining.md").write_text(table(["row", "seed", "plateau reached"], ["apdt", "0", "yes"],
+                                                   ["dt", "0", "no"]))
+    columns = ["model", "teacher", "AoI ratio", "energy ratio", "passes", "hovering passes too"]
+    plateau = "controls 1 of 1 pass, plateau reached by 1 of 2 models (apdt, dt)"
+    assert models_checked(tmp_path, "C3") == f"**no**: {plateau}"  # nothing read of the model itself
+    (tmp_path / "model_controls.md").write_text(table(
+        columns, ["dt-frozen", "td3-lag-frozen", "1.031", "1.000", "yes", "no"],
+        ["apdt-frozen", "td3-lag-frozen", "1.208", "1.015", "no", "no"]))
+    assert models_checked(tmp_path, "C3") == (
+        f"yes: {plateau}, dt-frozen reproduces td3-lag-frozen (AoI ratio 1.031, energy ratio 1.000)")
+    assert models_checked(tmp_path, "C2") == (
+        "yes: controls 1 of 1 pass, plateau reached by 1 of 1 models (apdt)")
+    (tmp_path / "model_controls.md").write_text(table(
+        columns, ["dt-frozen", "td3-lag-frozen", "1.031", "1.000", "yes", "yes"]))
+    assert models_checked(tmp_path, "C3") == (
+        f"**no**: {plateau}, dt-frozen matches td3-lag-frozen only as hovering would (AoI ratio 1.031, "
+        "energy ratio 1.000)")
+    (tmp_path / "model_controls.md").write_text(table(
+        columns, ["dt-frozen", "td3-lag-frozen", "1.208", "1.000", "no", "no"]))
+    assert models_checked(tmp_path, "C0-dt") == (
+        "**no**: controls 1 of 1 pass, plateau reached by 0 of 1 models (dt), dt-frozen does not reproduce "
+        "td3-lag-frozen (AoI ratio 1.208, energy ratio 1.000)")
