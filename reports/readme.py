@@ -101,7 +101,7 @@ def models_checked(folder: Path, claim_id: str) -> str:
     fails = "fails" if len(left) == 1 else "fail"
     parts = [(f"controls {passing} of {len(controls)} pass" if controls else "no positive control ran")
              + (f" ({blind} {'passes' if blind == 1 else 'pass'} only as hovering would)" if blind else "")
-             + (f" ({', '.join(left)}, of a stack no DT or APDT row here uses, {fails})" if left else "")]
+             + (f" ({', '.join(left)} {fails}, in a stack unused here)" if left else "")]
     if curves:
         named = ", ".join(m for m in read if m not in unmeasured)
         parts.append(f"plateau reached by {reached} of {len(curves)} models ({named})")

@@ -163,7 +163,7 @@ def test_a_verdict_reads_as_checked_only_when_its_controls_pass_and_its_models_r
     (tmp_path / "pretraining.md").write_text("| row | plateau reached |\n|---|---|\n| apdt | yes |\n"
                                              "| dt | yes |\n")
     assert readme.models_checked(tmp_path, "C3") == (
-        "yes: controls 1 of 1 pass (bc-expert, of a stack no DT or APDT row here uses, fails), plateau "
+        "yes: controls 1 of 1 pass (bc-expert fails, in a stack unused here), plateau "
         "reached by 2 of 2 models (apdt, dt)")
     (tmp_path / "controls.md").write_text(
         "| control | stack | passes | DT/APDT stack here |\n|---|---|---|---|\n"
