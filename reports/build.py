@@ -526,19 +526,19 @@ def build_report(root: Path, experiment: str, log: Callable[[str], None] = print
     else:
         for stale in ("controls.csv", "controls.md"):
             (out / stale).unlink(missing_ok=True)
-    themselves = [c.model_cells() for c in model_controls(results, d3)]
+    themselves = [c.model_cells(d) for d, c in model_controls(results)]
     if themselves:
         _csv(out / "model_controls.csv", MODEL_HEADER, themselves)
         (out / "model_controls.md").write_text(_markdown(MODEL_HEADER, themselves))
         pages += [("model_controls", table_pages(
-            f"Each DT and APDT model against the expert it learnt from, deployed frozen, rho = {d3:g}",
-            MODEL_HEADER, themselves, [15, 8, 12, 4, 7, 7, 6, 7, 7, 6, 5, 7],
+            "Each DT and APDT model against the expert it learnt from, deployed frozen, per density",
+            MODEL_HEADER, themselves, [15, 4, 8, 12, 4, 7, 7, 6, 7, 7, 6, 5, 7],
             legend=["Evaluation episodes, mean over the seeds both ran, by the positive controls' rule: "
                     f"within {CONTROL_TOLERANCE:.0%} of the teacher's AoI and energy, where hover-oldest "
-                    "would not be. Read only where the data are one expert's episodes. A model whose "
-                    "held-out loss still falls at the end of its budget but which passes here has learnt "
-                    "what its data show of AoI and energy; the README's check counts it as shown to "
-                    "learn."]))]
+                    "would not be. Read only where the data are one expert's episodes. A model that fails "
+                    "here has not learnt what its data show, whatever its held-out loss; one whose held-out "
+                    "loss still falls but which passes at every density has little left to gain as an "
+                    "imitator of these data. The README's check reads it both ways."]))]
     else:
         for stale in ("model_controls.csv", "model_controls.md"):
             (out / stale).unlink(missing_ok=True)

@@ -36,9 +36,9 @@ HEADER = ["control", "stack", "teacher", "seeds", "eval AoI", "teacher eval AoI"
 read; reports.readme counts only those controls). `hovering passes too`: whether `hover-oldest` on the same
 seeds is within the tolerance of the teacher as well (then a pass shows nothing; '-' where it did not run)."""
 HOVERING = "hover-oldest"
-MODEL_HEADER = [h if h != "control" else "model" for h in HEADER if h != "DT/APDT stack here"]
-"""model_controls.md: a DT or APDT row's frozen deployment against its data's expert (no stack column: the
-row is itself a DT or APDT row)."""
+MODEL_HEADER = ["model", "rho", *[h for h in HEADER[1:] if h != "DT/APDT stack here"]]
+"""model_controls.md: a DT or APDT row's frozen deployment against its data's expert at one density (no
+stack-here column: the row is itself a DT or APDT row)."""
 
 
 @dataclass(frozen=True)
@@ -84,10 +84,11 @@ class Control:
                 "yes" if read is None or self.stack in read else "no",
                 {None: "-", True: "yes", False: "no"}[self.hovering_passes]]
 
-    def model_cells(self) -> list[str]:
-        """The row of MODEL_HEADER."""
+    def model_cells(self, density: float) -> list[str]:
+        """The row of MODEL_HEADER at `density`."""
         cells = self.cells()
-        return cells[:HEADER.index("DT/APDT stack here")] + cells[HEADER.index("DT/APDT stack here") + 1:]
+        del cells[HEADER.index("DT/APDT stack here")]
+        return [cells[0], f"{density:g}", *cells[1:]]
 
 
 def _against(results: Results, row: str, teacher: str, density: float) -> Control | None:
@@ -125,29 +126,30 @@ def controls(results: Results, density: float) -> list[Control]:
 
 
 def is_sequence_row(row: str) -> bool:
-    """DT, APDT and the rows built on them (`dt-pointer`, `apdt-frozen`, ...)."""
+    """DT, APDT and the rows named after them (`dt-pointer`, `apdt-frozen`, ...)."""
     return any(row == m or row.startswith(f"{m}-") for m in SEQUENCE_MODELS)
 
 
-def model_controls(results: Results, density: float) -> list[Control]:
-    """Each DT and APDT model read as a control of itself: its frozen deployment (`<row>-frozen`) against
-    the expert whose episodes alone it learnt from (`<expert>-frozen`, where the data hold no mixture),
-    by the same rule as a cloner. A model whose held-out loss still falls but whose frozen deployment
-    already ends within CONTROL_TOLERANCE of its teacher (where hovering would not) has learnt what its
-    data show of AoI and energy; one at its plateau that does not has learnt what it can. Under a
-    mixture there is no one teacher, and nothing is read."""
+def model_controls(results: Results) -> list[tuple[float, Control]]:
+    """Each DT and APDT model read as a control of itself, at every density: its frozen deployment
+    (`<row>-frozen`, a row whose base algorithm is DT or APDT) against the expert whose episodes alone it
+    learnt from (`<expert>-frozen`, where the data hold no mixture), by the same rule as a cloner. A
+    model that fails here has not learnt what its data show, at its plateau or not; one whose held-out
+    loss still falls but which passes here has little left to gain as an imitator of those data. Under
+    a mixture there is no one teacher, and nothing is read."""
     out = []
     for row in results.algorithms():
-        runs = results.select(row, density)
-        if not runs or not row.endswith(FROZEN_SUFFIX) or not is_sequence_row(row):
+        runs = [r for r in results.runs if r.algorithm == row]
+        if not row.endswith(FROZEN_SUFFIX) or runs[0].tags.get("base_algorithm") not in SEQUENCE_MODELS:
             continue
         data = runs[0].config.get("data", {})
         expert = data.get("expert")
         if not expert or data.get("mixture"):
             continue
-        found = _against(results, row, f"{expert}{FROZEN_SUFFIX}", density)
-        if found is not None:
-            out.append(found)
+        for density in sorted({r.density for r in runs}):
+            found = _against(results, row, f"{expert}{FROZEN_SUFFIX}", density)
+            if found is not None:
+                out.append((density, found))
     return out
 
 

@@ -72,8 +72,9 @@ def models_checked(folder: Path, claim_id: str) -> str:
     """Whether the DT and APDT models a claim reads were shown able to learn, from the published folder:
     its positive controls (controls.md: every cloner within 10 % of its teacher, where hovering is not)
     and the pre-training curves of the rows the claim reads (pretraining.md, `claim_models`: every one at
-    its held-out plateau, or, where it is not, whose frozen deployment reproduces its data's expert:
-    model_controls.md). 'yes' only when both ran and all pass."""
+    its held-out plateau) and, where a model is also read against its data's expert (model_controls.md),
+    that reading: a fail is a no, a pass stands for a plateau not reached. 'yes' only when both ran and
+    all pass."""
     if not reads_sequence_models(claim_id):
         return "reads no DT or APDT"
     note = claim_note(folder, claim_id)
@@ -91,13 +92,17 @@ def models_checked(folder: Path, claim_id: str) -> str:
     blind = sum(r["passes"] == "yes" and r.get("hovering passes too") == "yes" for r in controls)
     passing = sum(r["passes"] == "yes" for r in controls) - blind
     reached = sum(r["plateau reached"] == "yes" for r in curves)
-    # a model whose held-out loss still falls but whose frozen deployment already reproduces its data's
-    # expert (model_controls.md, where hovering would not) has learnt what its data show of AoI and energy
-    themselves = {r["model"].removesuffix(FROZEN_SUFFIX): r
-                  for r in _table_rows(folder / "model_controls.md")}
+    # each model read against its data's expert, deployed frozen (model_controls.md, every density): a
+    # fail is a model that did not learn what its data show, at its plateau or not; a pass at every density,
+    # over every seed its curves have and where hovering would not pass, stands for a plateau not reached
+    themselves: dict[str, list[dict[str, str]]] = {}
+    for r in _table_rows(folder / "model_controls.md"):
+        themselves.setdefault(r["model"].removesuffix(FROZEN_SUFFIX), []).append(r)
+    seeds = {m: sum(r["row"] == m for r in curves) for m in read}
+    checked = {m: all(r["passes"] == "yes" and r.get("hovering passes too") == "no"
+                      and int(r.get("seeds", "0")) >= seeds[m] for r in themselves[m])
+               for m in read if m in themselves}
     short = [m for m in read if any(r["row"] == m and r["plateau reached"] != "yes" for r in curves)]
-    reproduce = [m for m in short if m in themselves and themselves[m]["passes"] == "yes"
-                 and themselves[m].get("hovering passes too") != "yes"]
     fails = "fails" if len(left) == 1 else "fail"
     parts = [(f"controls {passing} of {len(controls)} pass" if controls else "no positive control ran")
              + (f" ({blind} {'passes' if blind == 1 else 'pass'} only as hovering would)" if blind else "")
@@ -105,16 +110,16 @@ def models_checked(folder: Path, claim_id: str) -> str:
     if curves:
         named = ", ".join(m for m in read if m not in unmeasured)
         parts.append(f"plateau reached by {reached} of {len(curves)} models ({named})")
-    for m in short:
-        if m in themselves:
-            r = themselves[m]
-            ratios = f"(AoI ratio {r['AoI ratio']}, energy ratio {r['energy ratio']})"
-            if m in reproduce:
-                parts.append(f"{r['model']} reproduces {r['teacher']} {ratios}")
-            elif r["passes"] == "yes":
-                parts.append(f"{r['model']} matches {r['teacher']} only as hovering would {ratios}")
-            else:
-                parts.append(f"{r['model']} does not reproduce {r['teacher']} {ratios}")
+    for m, ok in checked.items():
+        rows = themselves[m]
+        ratios = sorted(float(r["AoI ratio"]) for r in rows)
+        span = f"{ratios[0]:.2f}" + (f"-{ratios[-1]:.2f} over {len(rows)} rho" if len(rows) > 1 else "")
+        hovering = {r.get("hovering passes too") for r in rows}
+        how = ("passes" if ok else "fails" if any(r["passes"] != "yes" for r in rows)
+               else "passes only as hovering would" if "yes" in hovering
+               else "passes, hovering not read" if hovering != {"no"}
+               else "passes on fewer seeds than its curves")
+        parts.append(f"{rows[0]['model']} {how} against {rows[0]['teacher']} (AoI ratio {span})")
     if unmeasured:
         parts.append(f"held-out loss not measured{'' if not curves else ' for ' + ', '.join(unmeasured)}")
     steering = re.search(r"bc-cost \(positive control[^)]*\): (\S+) \[", note)
@@ -124,7 +129,7 @@ def models_checked(folder: Path, claim_id: str) -> str:
         parts.append(f"steering control `bc-cost` reads {steering.group(1)}"
                      + ("" if steers else " (does not steer)"))
     passed = (controls and passing == len(controls) and curves and not unmeasured
-              and set(short) <= set(reproduce) and steers)
+              and all(checked.get(m, m not in short) for m in read) and steers)
     return ("yes: " if passed else "**no**: ") + ", ".join(parts)
 
 

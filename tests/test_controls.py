@@ -463,40 +463,47 @@ def test_the_list_in_view_sets_the_papers_flat_state_beside_a_slots_own_features
 
 
 def test_each_frozen_dt_and_apdt_model_is_read_against_the_expert_of_its_data_and_only_there():
-    """`paper`'s case by hand: `dt-frozen` 19.8 / 19.2 = 1.031 of `td3-lag-frozen`'s AoI at 40.4 / 40.4 kJ
-    passes, `apdt-frozen` 23.2 / 19.2 = 1.208 fails; hovering (10.4 / 19.2 = 0.54) would not pass. A row
-    that learns online, a cloner and a model trained on a mixture are not read."""
+    """`paper`'s case by hand: at rho = 20 `dt-frozen` 19.8 / 19.2 = 1.031 of `td3-lag-frozen`'s AoI at
+    40.4 / 40.4 kJ passes, `apdt-frozen` 23.2 / 19.2 = 1.208 fails; hovering (10.4 / 19.2 = 0.54) would not
+    pass; each density is read on its own (at 25 `dt-frozen` 24.0 / 21.0 = 1.143 fails). A row that learns
+    online, a frozen row of another base algorithm (even one named `dt-...`) and a model trained on a
+    mixture are not read."""
     from reports.controls import MODEL_HEADER, model_controls
     from reports.data import Run
 
-    def run(row, seed, aoi, energy, mixture=()):
+    def run(row, seed, aoi, energy, base, density=20.0, mixture=()):
         data = {"expert": "td3-lag", "mixture": list(mixture)}
-        return Run(f"{row}{seed}", row, 20.0, seed, "k", "sha", {"eval_aoi": aoi, "eval_energy_kj": energy},
-                   {}, {"config": {}, "data": data}, {})
+        return Run(f"{row}{seed}{density}", row, density, seed, "k", "sha",
+                   {"eval_aoi": aoi, "eval_energy_kj": energy}, {}, {"config": {}, "data": data},
+                   {"base_algorithm": base})
 
-    runs = [run("td3-lag-frozen", s, 19.0 + 0.4 * s, 40.4) for s in (0, 1)]
-    runs += [run("hover-oldest", s, 10.4, 40.0) for s in (0, 1)]
-    runs += [run("dt-frozen", s, 19.6 + 0.4 * s, 40.4) for s in (0, 1)]
-    runs += [run("apdt-frozen", s, 23.2, 41.0) for s in (0, 1)]
-    runs += [run("dt", s, 19.0, 40.4) for s in (0, 1)]  # learns online: not a frozen deployment
-    runs += [run("bc-expert-frozen", s, 19.0, 40.4) for s in (0, 1)]  # not a DT or APDT row
-    found = {c.row: c for c in model_controls(Results("e", runs), 20.0)}
-    assert set(found) == {"dt-frozen", "apdt-frozen"}
-    dt, apdt = found["dt-frozen"], found["apdt-frozen"]
+    runs = [run("td3-lag-frozen", s, 19.0 + 0.4 * s, 40.4, "td3-lag") for s in (0, 1)]
+    runs += [run("hover-oldest", s, 10.4, 40.0, "hover-oldest") for s in (0, 1)]
+    runs += [run("dt-frozen", s, 19.6 + 0.4 * s, 40.4, "dt") for s in (0, 1)]
+    runs += [run("apdt-frozen", s, 23.2, 41.0, "apdt") for s in (0, 1)]
+    runs += [run("dt", s, 19.0, 40.4, "dt") for s in (0, 1)]  # learns online: not a frozen deployment
+    runs += [run("dt-like-frozen", s, 19.0, 40.4, "bc") for s in (0, 1)]  # a cloner named like DT
+    runs += [run("td3-lag-frozen", s, 21.0, 40.4, "td3-lag", 25.0) for s in (0, 1)]
+    runs += [run("dt-frozen", s, 24.0, 40.4, "dt", 25.0) for s in (0, 1)]
+    found = {(c.row, d): c for d, c in model_controls(Results("e", runs))}
+    assert set(found) == {("dt-frozen", 20.0), ("apdt-frozen", 20.0), ("dt-frozen", 25.0)}
+    dt, apdt = found["dt-frozen", 20.0], found["apdt-frozen", 20.0]
     assert dt.teacher == "td3-lag-frozen" and dt.teacher_aoi == pytest.approx(19.2)
-    assert dt.passes and dt.shows_learning and not apdt.passes
-    assert dt.model_cells() == ["dt-frozen", "paper", "td3-lag-frozen", "2", "19.800", "19.200", "1.031",
-                                "40.40", "40.40", "1.000", "yes", "no"]
-    assert len(MODEL_HEADER) == len(dt.model_cells()) and MODEL_HEADER[0] == "model"
-    mixed = [run(r.algorithm, r.seed, r.summary["eval_aoi"], r.summary["eval_energy_kj"], ("hover-oldest",))
-             for r in runs]
-    assert model_controls(Results("e", mixed), 20.0) == []
+    assert dt.passes and dt.shows_learning and not apdt.passes and not found["dt-frozen", 25.0].passes
+    assert found["dt-frozen", 25.0].hover_aoi is None  # no hovering run at 25: not known there
+    assert dt.model_cells(20.0) == ["dt-frozen", "20", "paper", "td3-lag-frozen", "2", "19.800", "19.200",
+                                    "1.031", "40.40", "40.40", "1.000", "yes", "no"]
+    assert len(MODEL_HEADER) == len(dt.model_cells(20.0)) and MODEL_HEADER[:2] == ["model", "rho"]
+    mixed = [run(r.algorithm, r.seed, r.summary["eval_aoi"], r.summary["eval_energy_kj"],
+                 r.tags["base_algorithm"], r.density, ("hover-oldest",)) for r in runs]
+    assert model_controls(Results("e", mixed)) == []
 
 
-def test_the_readme_check_counts_a_model_short_of_its_plateau_that_reproduces_its_expert(tmp_path):
-    """A DT whose held-out loss still falls (plateau not reached) but whose frozen deployment ends within
-    10 % of its expert, where hovering would not, counts as shown to learn; one that does not reproduce it,
-    or that hovering would match too, does not; a model at its plateau is read from its curves alone."""
+def test_the_readme_check_reads_each_model_against_its_expert_both_ways(tmp_path):
+    """A DT whose held-out loss still falls but whose frozen deployment ends within 10 % of its expert at
+    every density, on every seed its curves have and where hovering would not, counts as shown to learn;
+    an APDT at its plateau that fails there does not; so does not a pass that hovering would get, that no
+    hovering run checks, or that covers fewer seeds than the curves."""
     from reports.readme import models_checked
 
     def table(columns: list[str], *rows: list[str]) -> str:
@@ -504,25 +511,31 @@ def test_the_readme_check_counts_a_model_short_of_its_plateau_that_reproduces_it
 
     (tmp_path / "claims.md").write_text(table(["id", "note"], ["C3", "rule: threshold"]))
     (tmp_path / "controls.md").write_text(table(["control", "passes"], ["bc-expert-paper", "yes"]))
-    (tmp_path / "pretraining.md").write_text(table(["row", "seed", "plateau reached"], ["apdt", "0", "yes"],
-                                                   ["dt", "0", "no"]))
-    columns = ["model", "teacher", "AoI ratio", "energy ratio", "passes", "hovering passes too"]
-    plateau = "controls 1 of 1 pass, plateau reached by 1 of 2 models (apdt, dt)"
-    assert models_checked(tmp_path, "C3") == f"**no**: {plateau}"  # nothing read of the model itself
-    (tmp_path / "model_controls.md").write_text(table(
-        columns, ["dt-frozen", "td3-lag-frozen", "1.031", "1.000", "yes", "no"],
-        ["apdt-frozen", "td3-lag-frozen", "1.208", "1.015", "no", "no"]))
-    assert models_checked(tmp_path, "C3") == (
-        f"yes: {plateau}, dt-frozen reproduces td3-lag-frozen (AoI ratio 1.031, energy ratio 1.000)")
+    curves = [["apdt", "0", "yes"], ["apdt", "1", "yes"], ["dt", "0", "no"], ["dt", "1", "yes"]]
+    (tmp_path / "pretraining.md").write_text(table(["row", "seed", "plateau reached"], *curves))
+    columns = ["model", "rho", "teacher", "seeds", "AoI ratio", "passes", "hovering passes too"]
+    plateau = "controls 1 of 1 pass, plateau reached by 3 of 4 models (apdt, dt)"
+    assert models_checked(tmp_path, "C3") == f"**no**: {plateau}"  # nothing read of the models themselves
+    dt = [["dt-frozen", "15", "td3-lag-frozen", "2", "0.962", "yes", "no"],
+          ["dt-frozen", "20", "td3-lag-frozen", "2", "1.031", "yes", "no"]]
+    (tmp_path / "model_controls.md").write_text(table(columns, *dt))
+    dt_passes = "dt-frozen passes against td3-lag-frozen (AoI ratio 0.96-1.03 over 2 rho)"
+    assert models_checked(tmp_path, "C3") == f"yes: {plateau}, {dt_passes}"
     assert models_checked(tmp_path, "C2") == (
-        "yes: controls 1 of 1 pass, plateau reached by 1 of 1 models (apdt)")
+        "yes: controls 1 of 1 pass, plateau reached by 2 of 2 models (apdt)")
+    # APDT at its plateau but far from its expert: no, and named
     (tmp_path / "model_controls.md").write_text(table(
-        columns, ["dt-frozen", "td3-lag-frozen", "1.031", "1.000", "yes", "yes"]))
+        columns, ["apdt-frozen", "20", "td3-lag-frozen", "2", "1.213", "no", "no"], *dt))
+    assert models_checked(tmp_path, "C2") == (
+        "**no**: controls 1 of 1 pass, plateau reached by 2 of 2 models (apdt), apdt-frozen fails against "
+        "td3-lag-frozen (AoI ratio 1.21)")
     assert models_checked(tmp_path, "C3") == (
-        f"**no**: {plateau}, dt-frozen matches td3-lag-frozen only as hovering would (AoI ratio 1.031, "
-        "energy ratio 1.000)")
-    (tmp_path / "model_controls.md").write_text(table(
-        columns, ["dt-frozen", "td3-lag-frozen", "1.208", "1.000", "no", "no"]))
-    assert models_checked(tmp_path, "C0-dt") == (
-        "**no**: controls 1 of 1 pass, plateau reached by 0 of 1 models (dt), dt-frozen does not reproduce "
-        "td3-lag-frozen (AoI ratio 1.208, energy ratio 1.000)")
+        f"**no**: {plateau}, apdt-frozen fails against td3-lag-frozen (AoI ratio 1.21), {dt_passes}")
+    for hovering, seeds, how in (("yes", "2", "passes only as hovering would"),
+                                 ("-", "2", "passes, hovering not read"),
+                                 ("no", "1", "passes on fewer seeds than its curves")):
+        (tmp_path / "model_controls.md").write_text(table(
+            columns, ["dt-frozen", "20", "td3-lag-frozen", seeds, "1.031", "yes", hovering]))
+        assert models_checked(tmp_path, "C0-dt") == (
+            "**no**: controls 1 of 1 pass, plateau reached by 1 of 2 models (dt), dt-frozen "
+            f"{how} against td3-lag-frozen (AoI ratio 1.03)"), how
