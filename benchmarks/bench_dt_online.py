@@ -29,8 +29,9 @@ def stacked_finetune_gain(pool: Dataset, target: Scenario, seeds: int = 5, steps
                           ) -> tuple[float, float]:
     """(ms per seed-step) of DT's fine-tuning steps run seed by seed, and with `seeds` models stacked
     into one (`torch.func`: vmap over the stacked parameters, one AdamW over them, no clipping, so
-    it does less than the real step): what batching the seeds of a (dt, density) would gain."""
-    agents = [registry.make("dt", None, scenario=target, seed=s) for s in range(seeds)]
+    it does less than the real step): what batching the seeds of a (dt, density) would gain. Without
+    dropout, as the measured budgets train DT (`sweeps/budgets/paper.toml`)."""
+    agents = [registry.make("dt", {"dropout": 0.0}, scenario=target, seed=s) for s in range(seeds)]
     for agent in agents:
         agent.finetune(pool, 2)
     start = time.perf_counter()

@@ -7,8 +7,11 @@
    per-tensor Adam, a Python loop over the target parameters), one thread for both.
 2. IPO's rollout: env-steps/s through the batched simulator with one batched policy call per slot,
    against a loop over gymnasium envs with one policy call per env.
-3. TD3-Lag's update math with the 5 seeds of a profile stacked into one batched model, against the
-   real update: the gain the seed-batching lever could bring (a prototype here, not in the harness).
+3. TD3-Lag's update with the 5 seeds of a profile stacked into one batched model, against the real
+   update: its math alone (an upper bound), and the real learners' networks, optimizers and random
+   streams stacked with each seed's loss kept apart, checked bit for bit against the seeds' own updates:
+   the gain the seed-batching lever could bring, and whether it keeps the numbers (benchmarks/README.md:
+   it does not, so it is not in the harness).
 4. From the measured rates: the time of one pre-training and one online run at the budgets of
    `sweeps/paper.toml` (the whole profile: `benchmarks/estimate_profile.py`).
 """
@@ -174,6 +177,120 @@ def stacked_td3_update(seeds: int, seconds: float) -> float:
     return rate(one, seconds) * s
 
 
+class _StackedLinear(torch.nn.Module):
+    """The `nn.Linear` of several learners as one (S, out, in) weight, whose slices their own layers then
+    read: a stacked step moves every learner's own weights."""
+
+    def __init__(self, layers: list[torch.nn.Linear]) -> None:
+        super().__init__()
+        self.weight = torch.nn.Parameter(torch.stack([layer.weight.detach() for layer in layers]))
+        self.bias = torch.nn.Parameter(torch.stack([layer.bias.detach() for layer in layers]))
+        for i, layer in enumerate(layers):
+            layer.weight.data, layer.bias.data = self.weight.data[i], self.bias.data[i]
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.baddbmm(self.bias.unsqueeze(1), x, self.weight.transpose(1, 2))
+
+
+def _stacked(modules: list[torch.nn.Module]) -> torch.nn.Module:
+    """One module of the same structure as each of `modules`, every `nn.Linear` stacked over them."""
+    out = copy.deepcopy(modules[0])
+    for name, layer in modules[0].named_modules():
+        if isinstance(layer, torch.nn.Linear):
+            parent, _, attr = name.rpartition(".")
+            setattr(out.get_submodule(parent) if parent else out, attr,
+                    _StackedLinear([m.get_submodule(name) for m in modules]))
+    return out
+
+
+def _stacked_adam(optimizers: list[torch.optim.Adam], stacked: list[torch.nn.Parameter]) -> torch.optim.Adam:
+    """One Adam over the stacked parameters, with the learners' hyperparameters (their states are empty
+    here: the learners have not stepped yet)."""
+    group = optimizers[0].param_groups[0]
+    return torch.optim.Adam(stacked, lr=group["lr"], betas=group["betas"], eps=group["eps"], foreach=True)
+
+
+def stacked_learner_update(seeds: int, updates: int, block_size: int = 50) -> tuple[float, bool]:
+    """(stacked / seed-by-seed update rate, the median over interleaved blocks of `block_size` updates;
+    bit for bit?) of real TD3-Lag learners, one per seed, past
+    their warm-up: the same sampled batches and each learner's own noise stream, once through each
+    learner's own `learn` and once through one stacked step whose critic and actor losses stay one per
+    seed (each seed's mean, its own multiplier), as a batched harness would have to run them."""
+    fresh = [warmed("td3-lag")[0] for _ in range(seeds)]
+    for seed, algo in enumerate(fresh):  # the same warm-up data, seeds apart by their own streams
+        algo.torch_rng.manual_seed(seed)
+    batches = [[{k: torch.from_numpy(v) for k, v in a.buffer.sample(a.config.batch_size, a.rng).items()}
+                for _ in range(updates)] for a in fresh]
+    alone, together = copy.deepcopy(fresh), copy.deepcopy(fresh)
+
+    def seed_by_seed(k: int) -> None:
+        for algo, own in zip(alone, batches, strict=True):
+            algo.learn(own[k])
+    names = ("actor", "actor_target", "q_reward", "q_cost", "q_reward_target", "q_cost_target")
+    nets = {n: _stacked([getattr(a, n) for a in together]) for n in names}
+    critic_opt = _stacked_adam([a.critic_opt for a in together],
+                               [*nets["q_reward"].parameters(), *nets["q_cost"].parameters()])
+    actor_opt = _stacked_adam([a.actor_opt for a in together], list(nets["actor"].parameters()))
+    c = together[0].config
+
+    def twin(q, obs, act):
+        x = torch.cat([obs, act], -1)
+        return q.q1(x).squeeze(-1), q.q2(x).squeeze(-1)
+
+    def cost(q, obs, act):
+        return q(torch.cat([obs, act], -1)).squeeze(-1)
+
+    def step(k: int) -> None:
+        b = {key: torch.stack([own[k][key] for own in batches]) for key in batches[0][k]}
+        obs, act, nxt = b["obs"], b["action"], b["next_obs"]
+        with torch.no_grad():
+            noise = torch.stack([torch.randn(act.shape[1:], generator=a.torch_rng) for a in together])
+            noise = (noise * c.policy_noise).clamp(-c.noise_clip, c.noise_clip)
+            next_act = (nets["actor_target"](nxt) + noise).clamp(-1.0, 1.0)
+            target_r = b["reward"] + c.gamma * torch.min(*twin(nets["q_reward_target"], nxt, next_act))
+            target_c = b["cost"] + c.gamma * cost(nets["q_cost_target"], nxt, next_act)
+        q1, q2 = twin(nets["q_reward"], obs, act)
+        qc = cost(nets["q_cost"], obs, act)
+        loss = torch.stack([F.mse_loss(q1[i], target_r[i]) + F.mse_loss(q2[i], target_r[i])
+                            + F.mse_loss(qc[i], target_c[i]) for i in range(seeds)]).sum()
+        critic_opt.zero_grad()
+        loss.backward()
+        critic_opt.step()
+        if together[0].updates % c.policy_delay == 0:
+            critics = [*nets["q_reward"].parameters(), *nets["q_cost"].parameters()]
+            for p in critics:
+                p.requires_grad_(False)
+            pi = nets["actor"](obs)
+            q_r, q_c = twin(nets["q_reward"], obs, pi)[0], cost(nets["q_cost"], obs, pi)
+            lams = [float(a.multiplier.value) for a in together]
+            actor_loss = torch.stack([((-q_r[i] + lam * q_c[i]) / (1.0 + lam)).mean()
+                                      for i, lam in enumerate(lams)]).sum()
+            actor_opt.zero_grad()
+            actor_loss.backward()
+            for p in critics:
+                p.requires_grad_(True)
+            actor_opt.step()
+            with torch.no_grad():
+                for target, source in (("actor_target", "actor"), ("q_reward_target", "q_reward"),
+                                       ("q_cost_target", "q_cost")):
+                    torch._foreach_lerp_(list(nets[target].parameters()), list(nets[source].parameters()),
+                                         c.tau)
+        for a in together:
+            a.updates += 1
+    ratios = []
+    for block in range(0, updates, block_size):  # the two sides interleaved, block by block
+        seconds = []
+        for run in (seed_by_seed, step):
+            start = time.perf_counter()
+            for k in range(block, min(block + block_size, updates)):
+                run(k)
+            seconds.append(time.perf_counter() - start)
+        ratios.append(seconds[0] / seconds[1])
+    same = all(torch.equal(p, q) for a, t in zip(alone, together, strict=True) for n in names
+               for p, q in zip(getattr(a, n).parameters(), getattr(t, n).parameters(), strict=True))
+    return float(np.median(ratios[1:])), same  # the first block warms both sides up
+
+
 def checkpoint_seconds(marked: bool, pretrained: int = 192_000, added: int = 18_000) -> tuple[float, int]:
     """(seconds, bytes) of one online checkpoint of TD3-Lag at the paper's sizes (a pre-trained buffer of
     1 920 episodes x 100 slots, then 180 online episodes), with the buffer marked at the start of the
@@ -252,7 +369,10 @@ def main() -> None:
           f"{updates['td3-lag'] / reference:.2f}x")
     stacked = stacked_td3_update(5, args.seconds)
     print(f"  {'TD3-Lag, 5 seeds stacked':<24}{stacked:>8,.0f} seed-updates/s   stacked / td3-lag = "
-          f"{stacked / updates['td3-lag']:.2f}x (the seed-batching lever, not yet in the harness)")
+          f"{stacked / updates['td3-lag']:.2f}x (its math alone: an upper bound)")
+    gain, same = stacked_learner_update(5, 500)
+    print(f"  {'the real learners stacked, losses per seed':<44} stacked / seed by seed = {gain:.2f}x, "
+          f"{'the same' if same else 'not the same'} weights bit for bit after 500 updates")
     (whole, whole_bytes), (added, added_bytes) = checkpoint_seconds(False), checkpoint_seconds(True)
     print(f"TD3-Lag online checkpoint at the paper's sizes: whole buffer {whole:.2f} s "
           f"({whole_bytes >> 20} MB), only the transitions added online {added:.2f} s "
