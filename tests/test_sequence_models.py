@@ -532,3 +532,27 @@ def test_interrupted_pretraining_resumes_exactly_and_counts_both_legs(name, data
     assert 1000 < summary["pretrain_wall_s"] < 1000 + time.perf_counter() - start
     for (key, x), (_, y) in zip(whole.state()[0].items(), resumed.state()[0].items(), strict=True):
         np.testing.assert_array_equal(x, y, err_msg=key)
+
+
+def test_the_pooled_state_is_the_value_map_of_a_weighted_mean_of_the_users():
+    """APDT's pooled state carries three numbers of the users, whatever its weights: W_V applied to the
+    weighted mean of their (x, y, AoI). Two present users (0, 0, 1) and (1, 0, 3), a zero query, so equal
+    weights: the mean (0.5, 0, 2) through W_V; an absent third row changes nothing."""
+    torch.manual_seed(0)
+    pool = UserPooling(4)
+    users = torch.tensor([[[0.0, 0.0, 1.0], [1.0, 0.0, 3.0], [9.0, 9.0, 9.0]]])
+    mask = torch.tensor([[True, True, False]])
+    pooled, weights = pool(torch.zeros(1, 2), users, mask)
+    torch.testing.assert_close(weights, torch.tensor([[0.5, 0.5, 0.0]]))
+    torch.testing.assert_close(pooled, pool.w_v(torch.tensor([[0.5, 0.0, 2.0]])))
+
+
+def test_the_pooling_diagnostic_reads_uniform_weights_as_one_and_one_user_as_zero():
+    """scripts/pooling_diagnostic.py's entropy share, by hand: (0.5, 0.5) over 2 users and four quarters
+    over 4 read 1; all weight on one of 3 reads 0; (0.5, 0.25, 0.25) reads (0.5 ln 2 + 0.5 ln 4) / ln 3 =
+    1.0397 / 1.0986 = 0.9464."""
+    from scripts.pooling_diagnostic import entropy_share
+
+    weights = np.array([[0.5, 0.5, 0.0, 0.0], [0.25] * 4, [1.0, 0.0, 0.0, 0.0], [0.5, 0.25, 0.25, 0.0]])
+    np.testing.assert_allclose(entropy_share(weights, np.array([2, 4, 3, 3])), [1.0, 1.0, 0.0, 0.9464],
+                               atol=1e-4)
