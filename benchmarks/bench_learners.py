@@ -50,10 +50,10 @@ def rate(fn, seconds: float) -> float:
     return calls / (time.perf_counter() - start)
 
 
-def warmed(name: str):
+def warmed(name: str, seed: int = 0):
     """A learner after one learning episode in a training scenario: the replay buffer holds a
     batched episode (off-policy), or one PPO update has run (IPO)."""
-    algo = registry.make(name, scenario=TRAIN[1], seed=0)
+    algo = registry.make(name, scenario=TRAIN[1], seed=seed)
     env = BatchedUavAoi(TRAIN[1], algo.config.num_envs, seed=0)
     rollout(env, algo)
     return algo, env
@@ -210,17 +210,20 @@ def _stacked_adam(optimizers: list[torch.optim.Adam], stacked: list[torch.nn.Par
     return torch.optim.Adam(stacked, lr=group["lr"], betas=group["betas"], eps=group["eps"], foreach=True)
 
 
-def stacked_learner_update(seeds: int, updates: int, block_size: int = 50) -> tuple[float, bool]:
+def stacked_learner_update(seeds: int, updates: int, block_size: int = 50) -> tuple[float, float]:
     """(stacked / seed-by-seed update rate, the median over interleaved blocks of `block_size` updates;
-    bit for bit?) of real TD3-Lag learners, one per seed, past
-    their warm-up: the same sampled batches and each learner's own noise stream, once through each
-    learner's own `learn` and once through one stacked step whose critic and actor losses stay one per
-    seed (each seed's mean, its own multiplier), as a batched harness would have to run them."""
-    fresh = [warmed("td3-lag")[0] for _ in range(seeds)]
-    for seed, algo in enumerate(fresh):  # the same warm-up data, seeds apart by their own streams
-        algo.torch_rng.manual_seed(seed)
+    the largest weight difference between the two sides at the end, 0.0 when bit for bit) of real
+    TD3-Lag learners of seeds 0 .. seeds-1, each after one batched episode of its own (its buffer
+    filled, no update yet: one episode is below the warm-up), fed the same batches and their own noise
+    streams, once through each learner's own `learn` and once through one stacked step whose critic and
+    actor losses stay one per seed (each seed's mean, its own multiplier: 0 here, since the multiplier
+    moves once per episode), as a batched harness would have to run them."""
+    fresh = [warmed("td3-lag", seed)[0] for seed in range(seeds)]
     batches = [[{k: torch.from_numpy(v) for k, v in a.buffer.sample(a.config.batch_size, a.rng).items()}
                 for _ in range(updates)] for a in fresh]
+    for algo in fresh:
+        assert algo.updates == 0 and not algo.critic_opt.state  # the stacked Adam starts empty too
+        algo.buffer = None  # sampled: no need to copy it twice
     alone, together = copy.deepcopy(fresh), copy.deepcopy(fresh)
 
     def seed_by_seed(k: int) -> None:
@@ -277,18 +280,20 @@ def stacked_learner_update(seeds: int, updates: int, block_size: int = 50) -> tu
                                          c.tau)
         for a in together:
             a.updates += 1
+    if updates < 2 * block_size:
+        raise ValueError(f"updates={updates}: at least two blocks of {block_size} (the first warms up)")
     ratios = []
-    for block in range(0, updates, block_size):  # the two sides interleaved, block by block
-        seconds = []
-        for run in (seed_by_seed, step):
+    for i, block in enumerate(range(0, updates, block_size)):  # the sides interleaved, in turn first
+        seconds = {}
+        for run in ((seed_by_seed, step) if i % 2 == 0 else (step, seed_by_seed)):
             start = time.perf_counter()
             for k in range(block, min(block + block_size, updates)):
                 run(k)
-            seconds.append(time.perf_counter() - start)
-        ratios.append(seconds[0] / seconds[1])
-    same = all(torch.equal(p, q) for a, t in zip(alone, together, strict=True) for n in names
-               for p, q in zip(getattr(a, n).parameters(), getattr(t, n).parameters(), strict=True))
-    return float(np.median(ratios[1:])), same  # the first block warms both sides up
+            seconds[run] = time.perf_counter() - start
+        ratios.append(seconds[seed_by_seed] / seconds[step])
+    apart = max(float((p - q).abs().max()) for a, t in zip(alone, together, strict=True) for n in names
+                for p, q in zip(getattr(a, n).parameters(), getattr(t, n).parameters(), strict=True))
+    return float(np.median(ratios[1:])), apart  # the first block warms both sides up
 
 
 def checkpoint_seconds(marked: bool, pretrained: int = 192_000, added: int = 18_000) -> tuple[float, int]:
@@ -370,9 +375,11 @@ def main() -> None:
     stacked = stacked_td3_update(5, args.seconds)
     print(f"  {'TD3-Lag, 5 seeds stacked':<24}{stacked:>8,.0f} seed-updates/s   stacked / td3-lag = "
           f"{stacked / updates['td3-lag']:.2f}x (its math alone: an upper bound)")
-    gain, same = stacked_learner_update(5, 500)
-    print(f"  {'the real learners stacked, losses per seed':<44} stacked / seed by seed = {gain:.2f}x, "
-          f"{'the same' if same else 'not the same'} weights bit for bit after 500 updates")
+    for seeds in (5, 2, 1):
+        gain, apart = stacked_learner_update(seeds, 500)
+        same = "the same weights bit for bit" if apart == 0.0 else f"weights up to {apart:.1e} apart"
+        print(f"  the real learners, {seeds} stacked, losses per seed: stacked / seed by seed = {gain:.2f}x, "
+              f"{same} after 500 updates")
     (whole, whole_bytes), (added, added_bytes) = checkpoint_seconds(False), checkpoint_seconds(True)
     print(f"TD3-Lag online checkpoint at the paper's sizes: whole buffer {whole:.2f} s "
           f"({whole_bytes >> 20} MB), only the transitions added online {added:.2f} s "

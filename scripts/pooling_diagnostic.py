@@ -5,6 +5,8 @@ for DT, which has no pooling, its action errors alone.
 
     python scripts/pooling_diagnostic.py --model R/models/apdt-KEY.npz --dataset R/datasets/NAME.npz
 
+R: a results folder, e.g. that of `apdt sweep scripts/apdt_check.toml` (docs/sequence_models.md).
+
 A model whose pooled state weighs every user alike carries the users' mean (x, y, AoI) and nothing that
 names a row, which the scalar user head needs to choose a user (docs/sequence_models.md).
 """
@@ -12,13 +14,13 @@ names a row, which the scalar user head needs to choose a user (docs/sequence_mo
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from apdt import registry
+from apdt.checkpoint import read_meta
 from apdt.datasets import Dataset
 from apdt.env.actions import user_row
 
@@ -40,7 +42,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=12345, help="of the windows drawn")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    meta = json.loads(Path(f"{args.model}.json").read_text())["meta"]
+    meta = read_meta(args.model)
     data = Dataset.load(args.dataset)
     scenario = data.scenario()
     agent = registry.make(meta["algorithm"], meta["config"], scenario=scenario, seed=0)

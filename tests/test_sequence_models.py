@@ -536,8 +536,9 @@ def test_interrupted_pretraining_resumes_exactly_and_counts_both_legs(name, data
 
 def test_the_pooled_state_is_the_value_map_of_a_weighted_mean_of_the_users():
     """APDT's pooled state carries three numbers of the users, whatever its weights: W_V applied to the
-    weighted mean of their (x, y, AoI). Two present users (0, 0, 1) and (1, 0, 3), a zero query, so equal
-    weights: the mean (0.5, 0, 2) through W_V; an absent third row changes nothing."""
+    weighted mean of their (x, y, AoI). By hand first: two present users (0, 0, 1) and (1, 0, 3) and a
+    zero query weigh alike, so the state is W_V (0.5, 0, 2), and an absent third row changes nothing;
+    then for random queries and users, W_V of the mean under the weights the pooling returns."""
     torch.manual_seed(0)
     pool = UserPooling(4)
     users = torch.tensor([[[0.0, 0.0, 1.0], [1.0, 0.0, 3.0], [9.0, 9.0, 9.0]]])
@@ -545,6 +546,11 @@ def test_the_pooled_state_is_the_value_map_of_a_weighted_mean_of_the_users():
     pooled, weights = pool(torch.zeros(1, 2), users, mask)
     torch.testing.assert_close(weights, torch.tensor([[0.5, 0.5, 0.0]]))
     torch.testing.assert_close(pooled, pool.w_v(torch.tensor([[0.5, 0.0, 2.0]])))
+    users, mask = torch.randn(6, 5, 3), torch.rand(6, 5) < 0.7
+    mask[:, :2] = True  # two users or more in every row
+    pooled, weights = pool(torch.randn(6, 2), users, mask)
+    assert (weights.max(-1).values < 0.999).all()  # not one user's row: the weights vary
+    torch.testing.assert_close(pooled, pool.w_v((weights[..., None] * users).sum(-2)))
 
 
 def test_the_pooling_diagnostic_reads_uniform_weights_as_one_and_one_user_as_zero():
