@@ -8,10 +8,10 @@
 2. IPO's rollout: env-steps/s through the batched simulator with one batched policy call per slot,
    against a loop over gymnasium envs with one policy call per env.
 3. TD3-Lag's update with the 5 seeds of a profile stacked into one batched model, against the real
-   update: its math alone (an upper bound), and the real learners' networks, optimizers and random
-   streams stacked with each seed's loss kept apart, checked bit for bit against the seeds' own updates:
-   the gain the seed-batching lever could bring, and whether it keeps the numbers (benchmarks/README.md:
-   it does not, so it is not in the harness).
+   update: its math alone (an upper bound), and 5, 2 and 1 real learners' networks, optimizers and random
+   streams stacked with each seed's loss kept apart, against the seeds' own updates, with how far apart
+   their weights end: the gain the seed-batching lever could bring, and whether it keeps the numbers
+   (benchmarks/README.md: for two seeds or more it does not, so it is not in the harness).
 4. From the measured rates: the time of one pre-training and one online run at the budgets of
    `sweeps/paper.toml` (the whole profile: `benchmarks/estimate_profile.py`).
 """
@@ -291,8 +291,9 @@ def stacked_learner_update(seeds: int, updates: int, block_size: int = 50) -> tu
                 run(k)
             seconds[run] = time.perf_counter() - start
         ratios.append(seconds[seed_by_seed] / seconds[step])
-    apart = max(float((p - q).abs().max()) for a, t in zip(alone, together, strict=True) for n in names
-                for p, q in zip(getattr(a, n).parameters(), getattr(t, n).parameters(), strict=True))
+    with torch.no_grad():
+        apart = max(float((p - q).abs().max()) for a, t in zip(alone, together, strict=True) for n in names
+                    for p, q in zip(getattr(a, n).parameters(), getattr(t, n).parameters(), strict=True))
     return float(np.median(ratios[1:])), apart  # the first block warms both sides up
 
 
