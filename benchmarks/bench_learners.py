@@ -34,6 +34,7 @@ from apdt.features import flatten
 from apdt.rollout import rollout, run_episodes
 from apdt.scenario import Scenario
 from baselines.common.nets import DeterministicActor, TwinQ, mlp
+from baselines.common.offpolicy import OffPolicyLearner
 from sweeps.spec import load as load_sweep
 
 TRAIN = tuple(Scenario.preset("binding", num_users=n) for n in (11, 13, 15))
@@ -234,14 +235,7 @@ def stacked_learner_update(seeds: int, updates: int, block_size: int = 50) -> tu
     critic_opt = _stacked_adam([a.critic_opt for a in together],
                                [*nets["q_reward"].parameters(), *nets["q_cost"].parameters()])
     actor_opt = _stacked_adam([a.actor_opt for a in together], list(nets["actor"].parameters()))
-    c = together[0].config
-
-    def twin(q, obs, act):
-        x = torch.cat([obs, act], -1)
-        return q.q1(x).squeeze(-1), q.q2(x).squeeze(-1)
-
-    def cost(q, obs, act):
-        return q(torch.cat([obs, act], -1)).squeeze(-1)
+    c, cost = together[0].config, OffPolicyLearner.cost_value  # the learners' own critics' forms
 
     def step(k: int) -> None:
         b = {key: torch.stack([own[k][key] for own in batches]) for key in batches[0][k]}
@@ -250,9 +244,9 @@ def stacked_learner_update(seeds: int, updates: int, block_size: int = 50) -> tu
             noise = torch.stack([torch.randn(act.shape[1:], generator=a.torch_rng) for a in together])
             noise = (noise * c.policy_noise).clamp(-c.noise_clip, c.noise_clip)
             next_act = (nets["actor_target"](nxt) + noise).clamp(-1.0, 1.0)
-            target_r = b["reward"] + c.gamma * torch.min(*twin(nets["q_reward_target"], nxt, next_act))
+            target_r = b["reward"] + c.gamma * torch.min(*nets["q_reward_target"](nxt, next_act))
             target_c = b["cost"] + c.gamma * cost(nets["q_cost_target"], nxt, next_act)
-        q1, q2 = twin(nets["q_reward"], obs, act)
+        q1, q2 = nets["q_reward"](obs, act)
         qc = cost(nets["q_cost"], obs, act)
         loss = torch.stack([F.mse_loss(q1[i], target_r[i]) + F.mse_loss(q2[i], target_r[i])
                             + F.mse_loss(qc[i], target_c[i]) for i in range(seeds)]).sum()
@@ -264,7 +258,7 @@ def stacked_learner_update(seeds: int, updates: int, block_size: int = 50) -> tu
             for p in critics:
                 p.requires_grad_(False)
             pi = nets["actor"](obs)
-            q_r, q_c = twin(nets["q_reward"], obs, pi)[0], cost(nets["q_cost"], obs, pi)
+            q_r, q_c = nets["q_reward"](obs, pi)[0], cost(nets["q_cost"], obs, pi)
             lams = [float(a.multiplier.value) for a in together]
             actor_loss = torch.stack([((-q_r[i] + lam * q_c[i]) / (1.0 + lam)).mean()
                                       for i, lam in enumerate(lams)]).sum()

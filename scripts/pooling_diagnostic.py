@@ -50,7 +50,6 @@ def main() -> None:
     agent.model.eval()
     agent.rng = np.random.default_rng(args.seed)
     window, prompt = agent.sample_batch(data, scenario, args.windows)
-    window = window if torch.is_tensor(window.uav) else window.to_torch()
     with torch.no_grad():
         out = agent.model(window, prompt)
     mask = window.mask[:, -1].numpy()                    # the slot decided: the window's last
@@ -62,9 +61,10 @@ def main() -> None:
     pooled = out.pooling is not None  # DT's flat state has none: its errors alone, beside APDT's
     weights = out.pooling[:, -1].numpy()[keep] if pooled else np.full(mask.shape, np.nan)[keep]
     chosen = np.array([user_row(a, n) for a, n in zip(expert[:, 2], present, strict=True)])
-    picked = np.array([user_row(a, n) for a, n in zip(predicted[:, 2], present, strict=True)])
-    if out.row_logp is not None:
+    if out.row_logp is not None:  # the pointer head names its row; the scalar head's a3 decodes to one
         picked = out.row_logp[:, -1].argmax(-1).numpy()[keep]
+    else:
+        picked = np.array([user_row(a, n) for a, n in zip(predicted[:, 2], present, strict=True)])
     squared = (predicted - expert) ** 2
     share = entropy_share(weights, present)
     on_chosen = weights[np.arange(len(chosen)), chosen]

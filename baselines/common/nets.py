@@ -38,8 +38,9 @@ class TwinQ(nn.Module):
         self.q2 = mlp(obs_dim + act_dim, hidden, 1)
 
     def forward(self, obs: torch.Tensor, act: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        x = torch.cat([obs, act], dim=1)
-        return self.q1(x).squeeze(1), self.q2(x).squeeze(1)
+        """(..., obs_dim), (..., act_dim) -> two (...) values, for any leading axes (batch, seeds x batch)."""
+        x = torch.cat([obs, act], dim=-1)
+        return self.q1(x).squeeze(-1), self.q2(x).squeeze(-1)
 
 
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0

@@ -89,7 +89,7 @@ class OffPolicyLearner(OnlineLearner):
 
     @staticmethod
     def cost_value(q_cost: torch.nn.Module, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
-        return q_cost(torch.cat([obs, act], 1)).squeeze(1)
+        return q_cost(torch.cat([obs, act], -1)).squeeze(-1)  # any leading axes, as TwinQ
 
     def critic_step(self, batch: dict[str, torch.Tensor], next_act: torch.Tensor,
                     next_bonus: torch.Tensor | float = 0.0) -> torch.Tensor:
