@@ -229,7 +229,7 @@ def _sweep_rows(experiment: str) -> tuple[str, ...] | None:
 
 
 def _run_sweeps(names: list[str], root: Path, resume: bool, verbose: bool = False,
-                seeds: tuple[int, ...] | None = None) -> int:
+                seeds: tuple[int, ...] | None = None, rows: tuple[str, ...] | None = None) -> int:
     from apdt.results import ResultsDB, check_cluster, check_db, tracking_uri
     from apdt.wording import count
     from sweeps.launcher import banners, init_ray, plan, run_sweep, shutdown_ray
@@ -239,6 +239,8 @@ def _run_sweeps(names: list[str], root: Path, resume: bool, verbose: bool = Fals
     loaded = [_load_sweep(name) for name in names]  # every file valid before anything runs
     if seeds is not None:
         loaded = [_only_seeds(sweep, raw, seeds) for sweep, raw in loaded]
+    if rows is not None:
+        loaded = [_only_rows(sweep, raw, rows) for sweep, raw in loaded]
     try:
         check_cluster(tracking_uri(root), os.environ.get("RAY_ADDRESS"))
     except ValueError as error:
@@ -301,6 +303,31 @@ def _only_seeds(sweep, raw: dict, seeds: tuple[int, ...]):
     return parse(part, sweep.source), part
 
 
+def _row_list(text: str) -> tuple[str, ...]:
+    """`--rows dt,dt-frozen`: distinct row names, in the order given."""
+    rows = tuple(part.strip() for part in text.split(","))
+    if not all(rows):
+        raise argparse.ArgumentTypeError(f"{text!r}: a comma-separated list of row names")
+    if len(set(rows)) != len(rows):
+        raise argparse.ArgumentTypeError(f"{text!r}: a row given twice")
+    return rows
+
+
+def _only_rows(sweep, raw: dict, rows: tuple[str, ...]):
+    """The sweep restricted to some of its rows: the rows whose config changed (a new budget), run again
+    beside the rest of an imported record. The same cells, so the same run identities and numbers, as the
+    whole sweep makes for those rows; a row whose helper's recordings are not there plays its helper live,
+    to the same numbers (docs/harness.md)."""
+    from sweeps.spec import parse
+
+    missing = [r for r in rows if r not in sweep.algorithms]
+    if missing:
+        raise UsageError(f"--rows {','.join(rows)}: {sweep.source} has no row {', '.join(missing)} "
+                         f"(its rows: {', '.join(sweep.algorithms)})")
+    part = {**raw, "algorithms": [a for a in sweep.algorithms if a in rows]}
+    return parse(part, sweep.source), part
+
+
 def _cores() -> int:
     """The CPUs Ray gives the trials (one each)."""
     import ray
@@ -310,7 +337,7 @@ def _cores() -> int:
 
 def _sweep(args: argparse.Namespace) -> int:
     root = results_dir(args)
-    status = _run_sweeps([args.sweep_file], root, args.resume, args.verbose, args.seeds)
+    status = _run_sweeps([args.sweep_file], root, args.resume, args.verbose, args.seeds, args.rows)
     if status != NOTHING_TO_DO:
         experiment = _load_sweep(args.sweep_file)[0].experiment
         where = f"--results {root} " if args.results else ""
@@ -606,6 +633,9 @@ def build_parser() -> argparse.ArgumentParser:
     swp.add_argument("--seeds", type=_seed_list, metavar="S,S",
                      help="run only these of the file's seeds (a part of the sweep; the rest later, or on "
                           "another machine: docs/harness.md)")
+    swp.add_argument("--rows", type=_row_list, metavar="A,A",
+                     help="run only these of the file's rows (e.g. the rows whose budget changed, beside "
+                          "an imported record of the rest: docs/harness.md)")
     swp.set_defaults(run=_sweep)
 
     rep = verb("reproduce", help="the whole pipeline: data, pre-training, sweeps, report",

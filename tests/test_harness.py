@@ -1001,6 +1001,32 @@ def test_the_runs_keep_the_datasets_energy_and_the_data_page_draws_it(tmp_path):
     assert fig.axes[0].get_title() == "u3: 4 episodes, 75% in budget"  # 9, 9.5, 10 of 4
 
 
+def test_a_part_by_rows_has_the_whole_sweeps_cells_and_run_identities(tmp_path):
+    """`apdt sweep FILE --rows dt,dt-frozen` (the rows whose budget changed, run beside an imported record
+    of the rest): the part's cells are the whole sweep's for those rows, in the file's order, with the
+    same run identities, though the part lacks the row whose recordings DT replays (it plays its helper
+    live, to the same numbers); a row the file lacks is refused in one line."""
+    import tomllib
+
+    from apdt_bench.cli import UsageError, _only_rows
+
+    whole, root, _ = prepared(tmp_path, algorithms=("hover-oldest", "td3-lag", "dt", "dt-frozen", "apdt"))
+    raw = tomllib.loads(Path(whole.source).read_text())
+    part, _ = _only_rows(whole, raw, ("dt-frozen", "dt"))
+    assert part.algorithms == ("dt", "dt-frozen")
+    assert part.cells() == [c for c in whole.cells() if c[0] in ("dt", "dt-frozen")]
+    assert len(part.cells()) == 2
+
+    def identities(sweep) -> list[str]:
+        return [pipeline.run_identity(sweep, pipeline.Cell(a, d, s), root)[0] for a, d, s in part.cells()]
+
+    assert identities(part) == identities(whole)
+    assert pipeline.recorded_bases(whole, "dt") == ["td3-lag"] and pipeline.recorded_bases(part, "dt") == []
+    with pytest.raises(UsageError, match=r"^--rows dt,sac-lag: .*tiny.toml has no row sac-lag \(its rows: "
+                                         r"hover-oldest, td3-lag, dt, dt-frozen, apdt\)$"):
+        _only_rows(whole, raw, ("dt", "sac-lag"))
+
+
 def test_a_sweep_split_over_two_results_folders_and_joined_by_export_and_import_reports_as_one(tmp_path):
     """Seed 0 in one folder (`--seeds 0`: the whole sweep's cells), exported; imported into a second
     folder, which then runs seed 1: the same claims and per-density tables as one folder that ran both,

@@ -120,6 +120,8 @@ def test_an_interrupted_sweep_resumes_with_no_run_lost_or_duplicated(tmp_path):
     (["reproduce", "--profile", "huge"], "invalid choice: 'huge'"),
     (["sweep", "smoke", "--colour"], "unrecognized arguments: --colour"),
     (["sweep", "smoke", "--seeds", "0,7"], "--seeds 0,7: "),
+    (["sweep", "smoke", "--rows", "dt,no-such-row"], "--rows dt,no-such-row: "),
+    (["sweep", "smoke", "--rows", "dt,dt"], "'dt,dt': a row given twice"),
     (["import", "no-such-record.npz"], "no-such-record.npz: not a readable run record"),
     (["export", "--experiment", "paper", "paper.npz"], "no results DB"),
     (["export", "paper.txt"], "paper.txt: a record is written as a .npz file"),
