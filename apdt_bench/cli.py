@@ -290,17 +290,28 @@ def _seed_list(text: str) -> tuple[int, ...]:
     return seeds
 
 
+def _part(sweep, raw: dict, option: str, chosen: tuple, have: tuple, noun: str, part: dict):
+    """A part of the sweep (`part`: its raw table with `option`'s selection), parsed, or one line naming
+    what the file lacks; the file's own checks still apply to the part, and a part they refuse is refused
+    in one line too."""
+    from sweeps.spec import SweepError, parse
+
+    given = ",".join(map(str, chosen))
+    missing = [c for c in chosen if c not in have]
+    if missing:
+        raise UsageError(f"--{option} {given}: {sweep.source} has no {noun} {', '.join(map(str, missing))} "
+                         f"(its {noun}s: {', '.join(map(str, have))})")
+    try:
+        return parse(part, sweep.source), part
+    except SweepError as error:
+        raise UsageError(f"--{option} {given}: {error}") from None
+
+
 def _only_seeds(sweep, raw: dict, seeds: tuple[int, ...]):
     """The sweep restricted to some of its seeds (a part of it, for a session or a machine): the same
     cells, so the same run identities and numbers, as the whole sweep makes for those seeds."""
-    from sweeps.spec import parse
-
-    missing = [s for s in seeds if s not in sweep.seeds]
-    if missing:
-        raise UsageError(f"--seeds {','.join(map(str, seeds))}: {sweep.source} has no seed "
-                         f"{', '.join(map(str, missing))} (its seeds: {', '.join(map(str, sweep.seeds))})")
-    part = {**raw, "seeds": [s for s in sweep.seeds if s in seeds]}
-    return parse(part, sweep.source), part
+    return _part(sweep, raw, "seeds", seeds, sweep.seeds, "seed",
+                 {**raw, "seeds": [s for s in sweep.seeds if s in seeds]})
 
 
 def _row_list(text: str) -> tuple[str, ...]:
@@ -314,18 +325,25 @@ def _row_list(text: str) -> tuple[str, ...]:
 
 
 def _only_rows(sweep, raw: dict, rows: tuple[str, ...]):
-    """The sweep restricted to some of its rows: the rows whose config changed (a new budget), run again
-    beside the rest of an imported record. The same cells, so the same run identities and numbers, as the
-    whole sweep makes for those rows; a row whose helper's recordings are not there plays its helper live,
-    to the same numbers (docs/harness.md)."""
-    from sweeps.spec import parse
+    """The sweep restricted to some of the rows its file lists: the rows whose config changed (a new
+    budget), run again beside an imported record of the rest. The same cells, so the same run identities
+    and numbers, as the whole sweep makes for those rows (a frontier's targets come with their row, and a
+    frontier setting no chosen row has is left out of the part; no identity reads it). A row whose helper
+    row is not in the part plays its helper live, to the same numbers (docs/harness.md)."""
+    from apdt import registry
 
-    missing = [r for r in rows if r not in sweep.algorithms]
-    if missing:
-        raise UsageError(f"--rows {','.join(rows)}: {sweep.source} has no row {', '.join(missing)} "
-                         f"(its rows: {', '.join(sweep.algorithms)})")
-    part = {**raw, "algorithms": [a for a in sweep.algorithms if a in rows]}
-    return parse(part, sweep.source), part
+    listed = tuple(raw["algorithms"])
+    targets = [r for r in rows if r in sweep.algorithms and r not in listed]
+    if targets:
+        raise UsageError(f"--rows {','.join(rows)}: {', '.join(targets)} runs with its row "
+                         f"{', '.join(dict.fromkeys(registry.parent(t) for t in targets))}: give that row")
+    part = {**raw, "algorithms": [a for a in listed if a in rows]}
+    for knob in registry.FRONTIER_KNOBS:
+        values = getattr(sweep, f"{knob}s")
+        if values and not any(registry.frontier_row(r, values[0], knob) in sweep.algorithms
+                              for r in part["algorithms"]):
+            part.pop(f"{knob}s", None)
+    return _part(sweep, raw, "rows", rows, listed, "row", part)
 
 
 def _cores() -> int:

@@ -1,17 +1,19 @@
 """Check what `apdt reproduce` left in a results folder: every grid cell FINISHED exactly once with every
-episode logged once, the tags of docs/protocol.md §6, the report's files with every claim, and no stationary
-row (heuristic, `random`, frozen control) that reads as learning (§5.3). Used by
-CI after the smoke profile. Usage: python scripts/check_results.py RESULTS SWEEP [SEEDS] (SEEDS, e.g. 0,1: a
-part run with `apdt sweep --seeds`; exit 1 with the reasons).
+episode logged once (a cell re-run under a changed config, e.g. with `apdt sweep --rows`, is read by its
+newest run, as the report reads it; one config FINISHED twice is a fault), the tags of docs/protocol.md
+§6, the report's files with every claim, and no stationary row (heuristic, `random`, frozen control) that
+reads as learning (§5.3). Used by CI after the smoke profile. Usage: python scripts/check_results.py
+RESULTS SWEEP [SEEDS] (SEEDS, e.g. 0,1: a part run with `apdt sweep --seeds`; exit 1 with the reasons).
 """
 
 from __future__ import annotations
 
 import csv
 import sys
+from collections import Counter
 from pathlib import Path
 
-from apdt.results import RUN_TAGS, ResultsDB, datasets_read
+from apdt.results import RUN_TAGS, ResultsDB, datasets_read, newest_per_cell
 from reports.claims import FROZEN, LEARNED, TEXTS
 from reports.data import load as load_results
 from reports.learning import false_positives
@@ -23,7 +25,10 @@ def problems(root: Path, sweep_name: str, seeds: tuple[int, ...] | None = None) 
     sweep = load(sweep_name)
     db = ResultsDB.at(root)
     found: list[str] = []
-    runs = db.runs(sweep.experiment)
+    every = db.runs(sweep.experiment)
+    repeated = Counter(r.data.tags.get("config_hash") for r in every)
+    found += [f"config_hash {key}: FINISHED {n} times" for key, n in sorted(repeated.items()) if n > 1]
+    runs = newest_per_cell(every)  # what the report reads; the older runs of a re-run cell are superseded
     found += [f"seed {s} is not one of the sweep's" for s in seeds or () if s not in sweep.seeds]
     expected = {f"{a}-rho{d:g}-s{s}" for a, d, s in sweep.cells() if seeds is None or s in seeds}
     names = [r.info.run_name for r in runs]

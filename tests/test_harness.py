@@ -1005,26 +1005,33 @@ def test_a_part_by_rows_has_the_whole_sweeps_cells_and_run_identities(tmp_path):
     """`apdt sweep FILE --rows dt,dt-frozen` (the rows whose budget changed, run beside an imported record
     of the rest): the part's cells are the whole sweep's for those rows, in the file's order, with the
     same run identities, though the part lacks the row whose recordings DT replays (it plays its helper
-    live, to the same numbers); a row the file lacks is refused in one line."""
+    live, to the same numbers); a frontier's targets come with their row, and a frontier setting that no
+    chosen row has is left out; a row the file lacks, or a frontier target named alone, is refused in one
+    line."""
     import tomllib
 
     from apdt_bench.cli import UsageError, _only_rows
 
-    whole, root, _ = prepared(tmp_path, algorithms=("hover-oldest", "td3-lag", "dt", "dt-frozen", "apdt"))
+    whole, root, _ = prepared(tmp_path, algorithms=("hover-oldest", "td3-lag", "dt", "dt-frozen", "apdt"),
+                              top="target_returns = [0.8, 1.2]\ntarget_costs = [0.9, 1.1]")
     raw = tomllib.loads(Path(whole.source).read_text())
-    part, _ = _only_rows(whole, raw, ("dt-frozen", "dt"))
-    assert part.algorithms == ("dt", "dt-frozen")
-    assert part.cells() == [c for c in whole.cells() if c[0] in ("dt", "dt-frozen")]
-    assert len(part.cells()) == 2
+    part, part_raw = _only_rows(whole, raw, ("dt-frozen", "dt"))
+    assert part.algorithms == ("dt", "dt-frozen", "dt-r0.8", "dt-r1.2")
+    assert part.target_returns == (0.8, 1.2) and part.target_costs == () and "target_costs" not in part_raw
+    cells = part.cells()
+    assert cells == [c for c in whole.cells() if c[0] in part.algorithms] and len(cells) == 4
 
     def identities(sweep) -> list[str]:
-        return [pipeline.run_identity(sweep, pipeline.Cell(a, d, s), root)[0] for a, d, s in part.cells()]
+        return [pipeline.run_identity(sweep, pipeline.Cell(a, d, s), root)[0] for a, d, s in cells]
 
     assert identities(part) == identities(whole)
     assert pipeline.recorded_bases(whole, "dt") == ["td3-lag"] and pipeline.recorded_bases(part, "dt") == []
     with pytest.raises(UsageError, match=r"^--rows dt,sac-lag: .*tiny.toml has no row sac-lag \(its rows: "
                                          r"hover-oldest, td3-lag, dt, dt-frozen, apdt\)$"):
         _only_rows(whole, raw, ("dt", "sac-lag"))
+    with pytest.raises(UsageError, match=r"^--rows apdt-c0.9: apdt-c0.9 runs with its row apdt: give that "
+                                         r"row$"):
+        _only_rows(whole, raw, ("apdt-c0.9",))
 
 
 def test_a_sweep_split_over_two_results_folders_and_joined_by_export_and_import_reports_as_one(tmp_path):
@@ -1100,6 +1107,10 @@ def test_a_sweep_split_over_two_results_folders_and_joined_by_export_and_import_
     db_b.client.set_tag(reader.info.run_id, "dataset_sha256", "elsewhere")  # a part that read other data
     assert any("2 sets of datasets" in line for line in problems(root_b, second.source))
     assert pipeline.other_datasets(second, root_b, db_b) == {"elsewhere": 1}  # what a sweep here notes
+    twin = next(r for r in db_b.runs("tiny") if r.info.run_name == "random-rho4-s1")
+    db_b.client.set_tag(twin.info.run_id, "config_hash", reader.data.tags["config_hash"])  # one config twice
+    twice = f"config_hash {reader.data.tags['config_hash']}: FINISHED 2 times"
+    assert twice in problems(root_b, second.source)
 
     payload = read_record(record)
     assert payload.experiment == "tiny" and len(payload.runs) == 3

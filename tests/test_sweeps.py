@@ -122,6 +122,7 @@ def test_an_interrupted_sweep_resumes_with_no_run_lost_or_duplicated(tmp_path):
     (["sweep", "smoke", "--seeds", "0,7"], "--seeds 0,7: "),
     (["sweep", "smoke", "--rows", "dt,no-such-row"], "--rows dt,no-such-row: "),
     (["sweep", "smoke", "--rows", "dt,dt"], "'dt,dt': a row given twice"),
+    (["sweep", "smoke", "--rows", "dt,,"], "'dt,,': a comma-separated list of row names"),
     (["import", "no-such-record.npz"], "no-such-record.npz: not a readable run record"),
     (["export", "--experiment", "paper", "paper.npz"], "no results DB"),
     (["export", "paper.txt"], "paper.txt: a record is written as a .npz file"),
