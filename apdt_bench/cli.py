@@ -335,8 +335,9 @@ def _only_rows(sweep, raw: dict, rows: tuple[str, ...]):
     listed = tuple(raw["algorithms"])
     targets = [r for r in rows if r in sweep.algorithms and r not in listed]
     if targets:
-        raise UsageError(f"--rows {','.join(rows)}: {', '.join(targets)} runs with its row "
-                         f"{', '.join(dict.fromkeys(registry.parent(t) for t in targets))}: give that row")
+        parents = ", ".join(dict.fromkeys(registry.parent(t) for t in targets))
+        raise UsageError(f"--rows {','.join(rows)}: {', '.join(targets)} comes with its row {parents}: "
+                         "give the row alone")
     part = {**raw, "algorithms": [a for a in listed if a in rows]}
     for knob in registry.FRONTIER_KNOBS:
         values = getattr(sweep, f"{knob}s")

@@ -17,6 +17,7 @@ from apdt.results import RUN_TAGS, ResultsDB, datasets_read, newest_per_cell
 from reports.claims import FROZEN, LEARNED, TEXTS
 from reports.data import load as load_results
 from reports.learning import false_positives
+from sweeps import pipeline
 from sweeps.spec import load
 
 
@@ -26,9 +27,10 @@ def problems(root: Path, sweep_name: str, seeds: tuple[int, ...] | None = None) 
     db = ResultsDB.at(root)
     found: list[str] = []
     every = db.runs(sweep.experiment)
-    repeated = Counter(r.data.tags.get("config_hash") for r in every)
+    repeated = Counter(r.data.tags.get("config_hash") for r in every if r.data.tags.get("config_hash"))
     found += [f"config_hash {key}: FINISHED {n} times" for key, n in sorted(repeated.items()) if n > 1]
     runs = newest_per_cell(every)  # what the report reads; the older runs of a re-run cell are superseded
+    found += stale(sweep, root, runs)
     found += [f"seed {s} is not one of the sweep's" for s in seeds or () if s not in sweep.seeds]
     expected = {f"{a}-rho{d:g}-s{s}" for a, d, s in sweep.cells() if seeds is None or s in seeds}
     names = [r.info.run_name for r in runs]
@@ -63,6 +65,26 @@ def problems(root: Path, sweep_name: str, seeds: tuple[int, ...] | None = None) 
             found.append(f"claims.csv ids {ids}")
     results = load_results(db, sweep.experiment)
     found += [f"stationary row improves: {line}" for line in false_positives(results)]
+    return found
+
+
+def stale(sweep, root: Path, runs) -> list[str]:
+    """The newest runs whose config is not the one the sweep file gives their cell now: e.g. a re-run of a
+    row under a new budget (`apdt sweep --rows`) stopped part-way, which would leave the row's other cells
+    on the old budget, and the report reading both."""
+    paths = pipeline.data_paths(sweep, root)
+    if not all(p.exists() for p in paths.values()):
+        return []  # no datasets here to know the identities by (the grid check still reads the cells)
+    digests = pipeline.dataset_digests(paths)
+    cells = {pipeline.Cell(*cell) for cell in sweep.cells()}
+    found = []
+    for run in runs:
+        tags = run.data.tags
+        cell = pipeline.Cell(tags["algorithm"], float(tags["density"]), int(tags["seed"]))
+        now = pipeline.run_identity(sweep, cell, root, digests)[0] if cell in cells else None
+        if now is not None and tags.get("config_hash") != now:
+            found.append(f"{run.info.run_name}: config_hash {tags.get('config_hash')} is not {now}, the one "
+                         "the sweep file gives it now (a run of another config: run the row again)")
     return found
 
 

@@ -1029,8 +1029,8 @@ def test_a_part_by_rows_has_the_whole_sweeps_cells_and_run_identities(tmp_path):
     with pytest.raises(UsageError, match=r"^--rows dt,sac-lag: .*tiny.toml has no row sac-lag \(its rows: "
                                          r"hover-oldest, td3-lag, dt, dt-frozen, apdt\)$"):
         _only_rows(whole, raw, ("dt", "sac-lag"))
-    with pytest.raises(UsageError, match=r"^--rows apdt-c0.9: apdt-c0.9 runs with its row apdt: give that "
-                                         r"row$"):
+    with pytest.raises(UsageError, match=r"^--rows apdt-c0.9: apdt-c0.9 comes with its row apdt: give the "
+                                         r"row alone$"):
         _only_rows(whole, raw, ("apdt-c0.9",))
 
 
@@ -1103,6 +1103,11 @@ def test_a_sweep_split_over_two_results_folders_and_joined_by_export_and_import_
         assert numbers(a.summary) == numbers(b.summary)
         assert all(np.array_equal(a.curves[k], b.curves[k]) for k in a.curves)
     assert problems(root_b, second.source) == [] and problems(root_a, part.source, (0,)) != []  # no report
+    moved = next(r for r in db_b.runs("tiny") if r.info.run_name == "hover-oldest-rho4-s1")
+    db_b.client.set_tag(moved.info.run_id, "config_hash", "oldbudget")  # a run the file no longer makes
+    assert any(line.startswith("hover-oldest-rho4-s1: config_hash oldbudget is not ")
+               for line in problems(root_b, second.source))
+    db_b.client.set_tag(moved.info.run_id, "config_hash", moved.data.tags["config_hash"])
     reader = next(r for r in db_b.runs("tiny") if r.info.run_name == "apdt-pointer-rho4-s1")
     db_b.client.set_tag(reader.info.run_id, "dataset_sha256", "elsewhere")  # a part that read other data
     assert any("2 sets of datasets" in line for line in problems(root_b, second.source))
