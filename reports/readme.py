@@ -138,11 +138,20 @@ def claim_note(folder: Path, claim_id: str) -> str:
     return next((r["note"] for r in _table_rows(folder / "claims.md") if r["id"] == claim_id), "")
 
 
+def also_learned(folder: Path, claim_id: str) -> str:
+    """A second reading's answer to the fifth column, in a word ('' where the claim reads no DT or APDT):
+    the same `models_checked` reading, so that a verdict read elsewhere on a model not shown to learn says
+    so too."""
+    if not reads_sequence_models(claim_id):
+        return ""
+    return "; shown to learn: " + ("yes" if models_checked(folder, claim_id).startswith("yes") else "no")
+
+
 def verdict_table(results_dir: Path) -> str:
     """One row per claim id (C0 one per method), read from the first experiment of CLAIM_SOURCES that
     has it, with whether the DT and APDT models it reads were shown able to learn there
     (`models_checked`); the other experiments that read the same id follow in the last column with their
-    verdict. An experiment not published yet says so."""
+    verdict and the same answer in a word (`also_learned`). An experiment not published yet says so."""
     results_dir = Path(results_dir)
     published = {name: claim_rows(results_dir / name) for name in {e for v in CLAIM_SOURCES.values()
                                                                     for e in v}
@@ -161,8 +170,8 @@ def verdict_table(results_dir: Path) -> str:
             readings = [(e, next(r for r in published[e] if r["id"] == rid)) for e in experiments
                         if any(r["id"] == rid for r in published.get(e, []))]
             (first, row), others = readings[0], readings[1:]
-            also = "; ".join(f"[{e}](docs/results/{e}/claims.md): {r['verdict']} ({r['value']})"
-                             for e, r in others)
+            also = "; ".join(f"[{e}](docs/results/{e}/claims.md): {r['verdict']} ({r['value']}"
+                             f"{also_learned(results_dir / e, rid)})" for e, r in others)
             out.append(f"| {rid}: {row['claim']} | **{row['verdict']}** | {row['value']} "
                        f"[{row['low']}, {row['high']}] | [{first}](docs/results/{first}/claims.md) | "
                        f"{models_checked(results_dir / first, rid)} | {also} |")

@@ -504,7 +504,7 @@ def test_the_readme_check_reads_each_model_against_its_expert_both_ways(tmp_path
     every density, on every seed its curves have and where hovering would not, counts as shown to learn;
     an APDT at its plateau that fails there does not; so does not a pass that hovering would get, that no
     hovering run checks, or that covers fewer seeds than the curves."""
-    from reports.readme import models_checked
+    from reports.readme import also_learned, models_checked
 
     def table(columns: list[str], *rows: list[str]) -> str:
         return "\n".join("| " + " | ".join(r) + " |" for r in (columns, ["---"] * len(columns), *rows)) + "\n"
@@ -521,6 +521,9 @@ def test_the_readme_check_reads_each_model_against_its_expert_both_ways(tmp_path
     (tmp_path / "model_controls.md").write_text(table(columns, *dt))
     dt_passes = "dt-frozen passes against td3-lag-frozen (AoI ratio 0.96-1.03 over 2 rho)"
     assert models_checked(tmp_path, "C3") == f"yes: {plateau}, {dt_passes}"
+    # a second reading in the README's last column gives the same answer in a word
+    assert also_learned(tmp_path, "C3") == "; shown to learn: yes"
+    assert also_learned(tmp_path, "C0-td3-lag") == ""  # reads no DT or APDT
     assert models_checked(tmp_path, "C2") == (
         "yes: controls 1 of 1 pass, plateau reached by 2 of 2 models (apdt)")
     # APDT at its plateau but far from its expert: no, and named
@@ -529,6 +532,7 @@ def test_the_readme_check_reads_each_model_against_its_expert_both_ways(tmp_path
     assert models_checked(tmp_path, "C2") == (
         "**no**: controls 1 of 1 pass, plateau reached by 2 of 2 models (apdt), apdt-frozen fails against "
         "td3-lag-frozen (AoI ratio 1.21)")
+    assert also_learned(tmp_path, "C2") == "; shown to learn: no"
     assert models_checked(tmp_path, "C3") == (
         f"**no**: {plateau}, apdt-frozen fails against td3-lag-frozen (AoI ratio 1.21), {dt_passes}")
     for hovering, seeds, how in (("yes", "2", "passes only as hovering would"),
