@@ -3,27 +3,41 @@ episode logged once (a cell re-run under a changed config, e.g. with `apdt sweep
 newest run, as the report reads it; one config FINISHED twice is a fault), the tags of docs/protocol.md
 §6, the report's files with every claim, and no stationary row (heuristic, `random`, frozen control) that
 reads as learning (§5.3). Used by CI after the smoke profile. Usage: python scripts/check_results.py
-RESULTS SWEEP [SEEDS] (SEEDS, e.g. 0,1: a part run with `apdt sweep --seeds`; exit 1 with the reasons).
+RESULTS SWEEP [SEEDS] [--rows A,B] (SEEDS, e.g. 0,1, and ROWS: a part run with `apdt sweep --seeds` or
+`--rows` in a folder of its own; exit 1 with the reasons, 2 on bad input).
 """
 
 from __future__ import annotations
 
+import argparse
 import csv
 import sys
 from collections import Counter
 from pathlib import Path
 
+from apdt import registry
 from apdt.results import RUN_TAGS, ResultsDB, datasets_read, newest_per_cell
 from reports.claims import FROZEN, LEARNED, TEXTS
 from reports.data import load as load_results
 from reports.learning import false_positives
 from sweeps import pipeline
-from sweeps.spec import load
+from sweeps.spec import load, read_table, resolve
 
 
-def problems(root: Path, sweep_name: str, seeds: tuple[int, ...] | None = None) -> list[str]:
-    """What is wrong with the folder's runs of the sweep (of `seeds` only, for a part run with them)."""
+def in_part(listed: tuple[str, ...], algorithm: str, rows: tuple[str, ...] | None) -> bool:
+    """Whether a row of the sweep (`listed`: the rows its file names) is in a part run with `--rows`, as
+    `apdt sweep --rows` makes it: a frontier target comes with its row."""
+    if rows is None:
+        return True
+    return algorithm in rows or (algorithm not in listed and registry.parent(algorithm) in rows)
+
+
+def problems(root: Path, sweep_name: str, seeds: tuple[int, ...] | None = None,
+             rows: tuple[str, ...] | None = None) -> list[str]:
+    """What is wrong with the folder's runs of the sweep (of `seeds` and `rows` only, for a part run with
+    them)."""
     sweep = load(sweep_name)
+    listed = tuple(read_table(resolve(sweep_name))["algorithms"])
     db = ResultsDB.at(root)
     found: list[str] = []
     every = db.runs(sweep.experiment)
@@ -32,7 +46,9 @@ def problems(root: Path, sweep_name: str, seeds: tuple[int, ...] | None = None) 
     runs = newest_per_cell(every)  # what the report reads; the older runs of a re-run cell are superseded
     found += stale(sweep, root, runs)
     found += [f"seed {s} is not one of the sweep's" for s in seeds or () if s not in sweep.seeds]
-    expected = {f"{a}-rho{d:g}-s{s}" for a, d, s in sweep.cells() if seeds is None or s in seeds}
+    found += [f"row {r} is not one the sweep file lists" for r in rows or () if r not in listed]
+    expected = {f"{a}-rho{d:g}-s{s}" for a, d, s in sweep.cells()
+                if (seeds is None or s in seeds) and in_part(listed, a, rows)}
     names = [r.info.run_name for r in runs]
     if sorted(names) != sorted(expected):
         found.append(f"FINISHED runs {sorted(names)} != grid {sorted(expected)}")
@@ -60,7 +76,8 @@ def problems(root: Path, sweep_name: str, seeds: tuple[int, ...] | None = None) 
     if (folder / "claims.csv").is_file():
         with open(folder / "claims.csv") as handle:
             ids = [row["id"] for row in csv.DictReader(handle)]
-        c0 = [f"C0-{m}" for m in LEARNED if m in sweep.algorithms and m + FROZEN in sweep.algorithms]
+        ran = [a for a in sweep.algorithms if in_part(listed, a, rows)]
+        c0 = [f"C0-{m}" for m in LEARNED if m in ran and m + FROZEN in ran]
         if ids != c0 + [c for c in TEXTS if c != "C0"]:
             found.append(f"claims.csv ids {ids}")
     results = load_results(db, sweep.experiment)
@@ -115,18 +132,25 @@ def fairness(sweep, runs) -> list[str]:
     return found
 
 
-def main() -> int:
-    root, sweep_name = Path(sys.argv[1]).resolve(), sys.argv[2]
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="check_results.py", description=__doc__.split("\n\n")[0])
+    parser.add_argument("results", type=Path)
+    parser.add_argument("sweep")
+    parser.add_argument("seeds", nargs="?", help="a part run with --seeds: e.g. 0,1")
+    parser.add_argument("--rows", help="a part run with --rows: e.g. dt,dt-frozen")
+    args = parser.parse_args(argv)
     try:
-        seeds = tuple(int(s) for s in sys.argv[3].split(",")) if len(sys.argv) > 3 else None
+        seeds = tuple(int(s) for s in args.seeds.split(",")) if args.seeds else None
     except ValueError:
-        print(f"check_results: SEEDS={sys.argv[3]!r}: a comma-separated list of integers", file=sys.stderr)
+        print(f"check_results: SEEDS={args.seeds!r}: a comma-separated list of integers", file=sys.stderr)
         return 2
-    found = problems(root, sweep_name, seeds)
+    rows = tuple(r.strip() for r in args.rows.split(",")) if args.rows else None
+    found = problems(args.results.resolve(), args.sweep, seeds, rows)
     for line in found:
         print(f"check_results: {line}", file=sys.stderr)
     if not found:
-        print(f"check_results: {sweep_name} in {root}: every run FINISHED once, episodes complete, report OK")
+        print(f"check_results: {args.sweep} in {args.results.resolve()}: every run FINISHED once, episodes "
+              "complete, report OK")
     return 1 if found else 0
 
 

@@ -1116,6 +1116,15 @@ def test_a_sweep_split_over_two_results_folders_and_joined_by_export_and_import_
     db_b.client.set_tag(twin.info.run_id, "config_hash", reader.data.tags["config_hash"])  # one config twice
     twice = f"config_hash {reader.data.tags['config_hash']}: FINISHED 2 times"
     assert twice in problems(root_b, second.source)
+    # a part by rows, in a folder of its own, checks as that part (and not as the whole grid)
+    rows, root_r, db_r = folder("r")
+    for seed in (0, 1):
+        for algorithm in ("hover-oldest", "random"):
+            pipeline.online_run(rows, pipeline.Cell(algorithm, 4.0, seed), root_r, db_r, log=quiet)
+    build_report(root_r, "tiny", log=quiet)
+    assert problems(root_r, rows.source, rows=("hover-oldest", "random")) == []
+    assert any(line.startswith("FINISHED runs ") for line in problems(root_r, rows.source))
+    assert "row dt is not one the sweep file lists" in problems(root_r, rows.source, rows=("random", "dt"))
 
     payload = read_record(record)
     assert payload.experiment == "tiny" and len(payload.runs) == 3
