@@ -240,7 +240,7 @@ def _run_sweeps(names: list[str], root: Path, resume: bool, verbose: bool = Fals
     if seeds is not None:
         loaded = [_only_seeds(sweep, raw, seeds) for sweep, raw in loaded]
     if rows is not None:
-        loaded = [_only_rows(sweep, raw, rows) for sweep, raw in loaded]
+        loaded = [only_rows(sweep, raw, rows) for sweep, raw in loaded]
     try:
         check_cluster(tracking_uri(root), os.environ.get("RAY_ADDRESS"))
     except ValueError as error:
@@ -314,7 +314,7 @@ def _only_seeds(sweep, raw: dict, seeds: tuple[int, ...]):
                  {**raw, "seeds": [s for s in sweep.seeds if s in seeds]})
 
 
-def _row_list(text: str) -> tuple[str, ...]:
+def row_list(text: str) -> tuple[str, ...]:
     """`--rows dt,dt-frozen`: distinct row names, in the order given."""
     rows = tuple(part.strip() for part in text.split(","))
     if not all(rows):
@@ -324,12 +324,13 @@ def _row_list(text: str) -> tuple[str, ...]:
     return rows
 
 
-def _only_rows(sweep, raw: dict, rows: tuple[str, ...]):
+def only_rows(sweep, raw: dict, rows: tuple[str, ...]):
     """The sweep restricted to some of the rows its file lists: the rows whose config changed (a new
     budget), run again beside an imported record of the rest. The same cells, so the same run identities
     and numbers, as the whole sweep makes for those rows (a frontier's targets come with their row, and a
     frontier setting no chosen row has is left out of the part; no identity reads it). A row whose helper
-    row is not in the part plays its helper live, to the same numbers (docs/harness.md)."""
+    row is not in the part plays its helper live, to the same numbers (docs/harness.md). Also what
+    scripts/check_results.py expects of such a part."""
     from apdt import registry
 
     listed = tuple(raw["algorithms"])
@@ -652,7 +653,7 @@ def build_parser() -> argparse.ArgumentParser:
     swp.add_argument("--seeds", type=_seed_list, metavar="S,S",
                      help="run only these of the file's seeds (a part of the sweep; the rest later, or on "
                           "another machine: docs/harness.md)")
-    swp.add_argument("--rows", type=_row_list, metavar="A,A",
+    swp.add_argument("--rows", type=row_list, metavar="A,A",
                      help="run only these of the file's rows (e.g. the rows whose budget changed, beside "
                           "an imported record of the rest: docs/harness.md)")
     swp.set_defaults(run=_sweep)

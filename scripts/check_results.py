@@ -15,8 +15,8 @@ import sys
 from collections import Counter
 from pathlib import Path
 
-from apdt import registry
 from apdt.results import RUN_TAGS, ResultsDB, datasets_read, newest_per_cell
+from apdt_bench.cli import UsageError, only_rows, row_list
 from reports.claims import FROZEN, LEARNED, TEXTS
 from reports.data import load as load_results
 from reports.learning import false_positives
@@ -24,31 +24,26 @@ from sweeps import pipeline
 from sweeps.spec import load, read_table, resolve
 
 
-def in_part(listed: tuple[str, ...], algorithm: str, rows: tuple[str, ...] | None) -> bool:
-    """Whether a row of the sweep (`listed`: the rows its file names) is in a part run with `--rows`, as
-    `apdt sweep --rows` makes it: a frontier target comes with its row."""
-    if rows is None:
-        return True
-    return algorithm in rows or (algorithm not in listed and registry.parent(algorithm) in rows)
-
-
 def problems(root: Path, sweep_name: str, seeds: tuple[int, ...] | None = None,
              rows: tuple[str, ...] | None = None) -> list[str]:
     """What is wrong with the folder's runs of the sweep (of `seeds` and `rows` only, for a part run with
     them)."""
     sweep = load(sweep_name)
-    listed = tuple(read_table(resolve(sweep_name))["algorithms"])
     db = ResultsDB.at(root)
     found: list[str] = []
+    part = sweep
+    if rows is not None:  # the cells `apdt sweep --rows` runs, chosen by the same code
+        try:
+            part = only_rows(sweep, read_table(resolve(sweep_name)), rows)[0]
+        except UsageError as error:
+            return [str(error)]
     every = db.runs(sweep.experiment)
     repeated = Counter(r.data.tags.get("config_hash") for r in every if r.data.tags.get("config_hash"))
     found += [f"config_hash {key}: FINISHED {n} times" for key, n in sorted(repeated.items()) if n > 1]
     runs = newest_per_cell(every)  # what the report reads; the older runs of a re-run cell are superseded
     found += stale(sweep, root, runs)
     found += [f"seed {s} is not one of the sweep's" for s in seeds or () if s not in sweep.seeds]
-    found += [f"row {r} is not one the sweep file lists" for r in rows or () if r not in listed]
-    expected = {f"{a}-rho{d:g}-s{s}" for a, d, s in sweep.cells()
-                if (seeds is None or s in seeds) and in_part(listed, a, rows)}
+    expected = {f"{a}-rho{d:g}-s{s}" for a, d, s in part.cells() if seeds is None or s in seeds}
     names = [r.info.run_name for r in runs]
     if sorted(names) != sorted(expected):
         found.append(f"FINISHED runs {sorted(names)} != grid {sorted(expected)}")
@@ -76,8 +71,7 @@ def problems(root: Path, sweep_name: str, seeds: tuple[int, ...] | None = None,
     if (folder / "claims.csv").is_file():
         with open(folder / "claims.csv") as handle:
             ids = [row["id"] for row in csv.DictReader(handle)]
-        ran = [a for a in sweep.algorithms if in_part(listed, a, rows)]
-        c0 = [f"C0-{m}" for m in LEARNED if m in ran and m + FROZEN in ran]
+        c0 = [f"C0-{m}" for m in LEARNED if m in part.algorithms and m + FROZEN in part.algorithms]
         if ids != c0 + [c for c in TEXTS if c != "C0"]:
             found.append(f"claims.csv ids {ids}")
     results = load_results(db, sweep.experiment)
@@ -137,15 +131,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("results", type=Path)
     parser.add_argument("sweep")
     parser.add_argument("seeds", nargs="?", help="a part run with --seeds: e.g. 0,1")
-    parser.add_argument("--rows", help="a part run with --rows: e.g. dt,dt-frozen")
+    parser.add_argument("--rows", type=row_list, help="a part run with --rows: e.g. dt,dt-frozen")
     args = parser.parse_args(argv)
     try:
         seeds = tuple(int(s) for s in args.seeds.split(",")) if args.seeds else None
     except ValueError:
         print(f"check_results: SEEDS={args.seeds!r}: a comma-separated list of integers", file=sys.stderr)
         return 2
-    rows = tuple(r.strip() for r in args.rows.split(",")) if args.rows else None
-    found = problems(args.results.resolve(), args.sweep, seeds, rows)
+    found = problems(args.results.resolve(), args.sweep, seeds, args.rows)
     for line in found:
         print(f"check_results: {line}", file=sys.stderr)
     if not found:

@@ -388,6 +388,9 @@ def _parse(raw: dict[str, Any], source: str) -> Sweep:
         for row in rows:
             for target in targets:
                 name = registry.frontier_row(row, target, knob)
+                if name in algorithms:  # a listed row, or a variant, would be made twice
+                    raise SweepError(f"{where}.algorithms: {name} is also the name of {row}'s frontier "
+                                     f"target at {knob} = {target:g}: rename it")
                 variants[name] = {"algorithm": row, "config": {knob: target},
                                   **({"densities": variants[row]["densities"]}
                                      if "densities" in variants.get(row, {}) else {})}

@@ -137,6 +137,9 @@ def test_sqlite_with_a_remote_cluster_is_refused_naming_where_the_uri_came_from(
     ({"runs_after": "frontier"}, "runs_after='frontier': expected list"),
     ({"runs_after": ["a", "a"]}, "runs_after=\\['a', 'a'\\]: expected distinct sweep-file names"),
     ({"runs_after": ["../x"]}, "runs_after=\\['../x'\\]: expected distinct sweep-file names"),
+    ({"algorithms": ["apdt", "apdt-c0.55"], "target_costs": [0.55, 1.0],
+      "variants": {"apdt-c0.55": {"algorithm": "apdt", "config": {"target_cost": 0.55}}}},
+     "algorithms: apdt-c0.55 is also the name of apdt's frontier target at target_cost = 0.55"),
 ])
 def test_bad_sweep_fields_are_named(change, message):
     raw = {"experiment": "x", "profile": "smoke", "preset": "binding", "algorithms": ["td3-lag"],
@@ -1010,12 +1013,12 @@ def test_a_part_by_rows_has_the_whole_sweeps_cells_and_run_identities(tmp_path):
     line."""
     import tomllib
 
-    from apdt_bench.cli import UsageError, _only_rows
+    from apdt_bench.cli import UsageError, only_rows
 
     whole, root, _ = prepared(tmp_path, algorithms=("hover-oldest", "td3-lag", "dt", "dt-frozen", "apdt"),
                               top="target_returns = [0.8, 1.2]\ntarget_costs = [0.9, 1.1]")
     raw = tomllib.loads(Path(whole.source).read_text())
-    part, part_raw = _only_rows(whole, raw, ("dt-frozen", "dt"))
+    part, part_raw = only_rows(whole, raw, ("dt-frozen", "dt"))
     assert part.algorithms == ("dt", "dt-frozen", "dt-r0.8", "dt-r1.2")
     assert part.target_returns == (0.8, 1.2) and part.target_costs == () and "target_costs" not in part_raw
     cells = part.cells()
@@ -1028,10 +1031,10 @@ def test_a_part_by_rows_has_the_whole_sweeps_cells_and_run_identities(tmp_path):
     assert pipeline.recorded_bases(whole, "dt") == ["td3-lag"] and pipeline.recorded_bases(part, "dt") == []
     with pytest.raises(UsageError, match=r"^--rows dt,sac-lag: .*tiny.toml has no row sac-lag \(its rows: "
                                          r"hover-oldest, td3-lag, dt, dt-frozen, apdt\)$"):
-        _only_rows(whole, raw, ("dt", "sac-lag"))
+        only_rows(whole, raw, ("dt", "sac-lag"))
     with pytest.raises(UsageError, match=r"^--rows apdt-c0.9: apdt-c0.9 comes with its row apdt: give the "
                                          r"row alone$"):
-        _only_rows(whole, raw, ("apdt-c0.9",))
+        only_rows(whole, raw, ("apdt-c0.9",))
 
 
 def test_a_sweep_split_over_two_results_folders_and_joined_by_export_and_import_reports_as_one(tmp_path):
@@ -1044,6 +1047,7 @@ def test_a_sweep_split_over_two_results_folders_and_joined_by_export_and_import_
     from apdt.results import add_stage_time, stage_times
     from apdt.transfer import TransferError, read_record
     from apdt_bench.cli import _only_seeds, main
+    from scripts.check_results import main as check_main
     from scripts.check_results import problems
 
     extra = "[config.apdt]\npretrain_steps = 3\nd_model = 16\nlayers = 1\ncontext = 4\nbatch_size = 4"
@@ -1123,8 +1127,11 @@ def test_a_sweep_split_over_two_results_folders_and_joined_by_export_and_import_
             pipeline.online_run(rows, pipeline.Cell(algorithm, 4.0, seed), root_r, db_r, log=quiet)
     build_report(root_r, "tiny", log=quiet)
     assert problems(root_r, rows.source, rows=("hover-oldest", "random")) == []
+    assert check_main([str(root_r), rows.source, "--rows", "random,hover-oldest"]) == 0
+    assert check_main([str(root_r), rows.source]) == 1  # as the whole grid: apdt-pointer's cells lack
     assert any(line.startswith("FINISHED runs ") for line in problems(root_r, rows.source))
-    assert "row dt is not one the sweep file lists" in problems(root_r, rows.source, rows=("random", "dt"))
+    [missing] = problems(root_r, rows.source, rows=("random", "dt"))
+    assert missing.startswith("--rows random,dt: ") and "has no row dt" in missing
 
     payload = read_record(record)
     assert payload.experiment == "tiny" and len(payload.runs) == 3
