@@ -177,3 +177,41 @@ def test_a_verdict_reads_as_checked_only_when_its_controls_pass_and_its_models_r
             assert "reads no DT or APDT" in line, line
         elif not (RESULTS / source / "controls.md").is_file():
             assert "**no**: no positive control ran" in line, line
+
+
+def test_the_readmes_findings_are_what_docs_results_holds():
+    """The numbers the README's "What it found" paragraph gives in words, read again from the published
+    folders: a re-publication that moves one out of what the words say fails here, so the prose is
+    rewritten with it."""
+    import csv
+
+    prose = " ".join(README.split())  # as it reads, whatever the line breaks
+
+    with open(RESULTS / readme.SUMMARY_FILE) as handle:
+        aoi = {(r["experiment"], r["algorithm"]): float(r["final_aoi_iqm"]) for r in csv.DictReader(handle)}
+    paper = {a: v for (e, a), v in aoi.items() if e == "paper"}
+    drl = [paper[m] for m in ("td3-lag", "sac-lag", "ipo")]
+    assert "about 20 % above DT's" in prose and 1.15 <= paper["apdt"] / paper["dt"] <= 1.25
+    assert "about 35 % above the deep-RL" in prose and all(1.30 <= paper["apdt"] / v <= 1.40 for v in drl)
+    assert "more than twice that of the simplest rule" in prose and paper["apdt"] > 2 * paper["hover-oldest"]
+    contested = {a: v for (e, a), v in aoi.items() if e == "paper-contested"}
+    learned = [contested[m] for m in ("apdt", "dt", "td3-lag", "sac-lag", "ipo")]
+    assert "every learned method stays near hovering" in prose
+    assert all(v >= 0.9 * contested["hover-oldest"] for v in learned)  # within 10 % of hovering's AoI
+    assert all(v > 1.2 * contested["paced-oldest"] for v in learned)  # far from the rule that flies
+    claims = {r["id"]: r for r in readme.claim_rows(RESULTS / "ablation-apdt")}
+    assert "only one holds: APDT's prompt lowers its AoI (C8, by about 11 % at rho = 20)" in prose
+    assert claims["C8"]["verdict"] == "holds" and 0.09 <= float(claims["C8"]["value"]) <= 0.13
+    paper_claims = {r["id"]: r["verdict"] for r in readme.claim_rows(RESULTS / "paper")}
+    assert all(paper_claims[c] != "holds" for c in ("C2", "C3", "C6"))  # so C8 is the one that holds
+    assert claims["C7"]["verdict"] == "does not hold" and float(claims["C7"]["value"]) < 0
+    models = readme._table_rows(RESULTS / "paper" / "model_controls.md")
+    apdt = [float(r["AoI ratio"]) for r in models if r["model"] == "apdt-frozen"]
+    dt = [float(r["AoI ratio"]) for r in models if r["model"] == "dt-frozen"]
+    assert f"ends {round(100 * (min(apdt) - 1))}-{round(100 * (max(apdt) - 1))} % above that expert" in prose
+    assert "and DT itself, deployed frozen, within 10 % at every density" in prose
+    assert dt and all(abs(r - 1) <= 0.10 for r in dt)
+    cloner = next(r for r in readme._table_rows(RESULTS / "paper" / "controls.md")
+                  if r["control"] == "bc-expert-paper")
+    assert "a cloner in DT's own state comes within 2 % of the expert" in prose
+    assert abs(float(cloner["AoI ratio"]) - 1) <= 0.02
