@@ -21,20 +21,22 @@ from reports.claims import FROZEN, LEARNED, TEXTS
 from reports.data import load as load_results
 from reports.learning import false_positives
 from sweeps import pipeline
-from sweeps.spec import load, read_table, resolve
+from sweeps.spec import parse, read_table, resolve
 
 
 def problems(root: Path, sweep_name: str, seeds: tuple[int, ...] | None = None,
              rows: tuple[str, ...] | None = None) -> list[str]:
     """What is wrong with the folder's runs of the sweep (of `seeds` and `rows` only, for a part run with
     them)."""
-    sweep = load(sweep_name)
+    path = resolve(sweep_name)
+    raw = read_table(path)  # read once: the sweep, and the part `apdt sweep --rows` makes of it
+    sweep = parse(raw, str(path))
     db = ResultsDB.at(root)
     found: list[str] = []
     part = sweep
     if rows is not None:  # the cells `apdt sweep --rows` runs, chosen by the same code
         try:
-            part = only_rows(sweep, read_table(resolve(sweep_name)), rows)[0]
+            part = only_rows(sweep, raw, rows)[0]
         except UsageError as error:
             return [str(error)]
     every = db.runs(sweep.experiment)
